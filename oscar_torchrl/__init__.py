@@ -1,0 +1,37 @@
+"""oscar_torchrl: OSCAR (OOD State-Conservative Offline RL) as TorchRL components."""
+from .data import (
+    D4RLFormatError,
+    OSCARBatchSampler,
+    load_d4rl_hdf5,
+    load_d4rl_metadata,
+    make_dataset_buffer,
+    make_ood_buffer,
+    normalized_score,
+    save_d4rl_hdf5,
+)
+from .manifold import StateVAE, decoder_jacobian, fit_state_vae, null_space_directions, perturb_states
+from .models import make_actor, make_critic
+from .objectives import OSCARLoss
+from .transforms import OODStateTransform
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "D4RLFormatError",
+    "OODStateTransform",
+    "OSCARBatchSampler",
+    "OSCARLoss",
+    "StateVAE",
+    "decoder_jacobian",
+    "fit_state_vae",
+    "load_d4rl_hdf5",
+    "load_d4rl_metadata",
+    "make_actor",
+    "make_critic",
+    "make_dataset_buffer",
+    "make_ood_buffer",
+    "normalized_score",
+    "null_space_directions",
+    "perturb_states",
+    "save_d4rl_hdf5",
+]

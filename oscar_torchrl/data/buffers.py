@@ -1,0 +1,138 @@
+"""Replay buffers for D and D_ood, and the per-step joint batch that OSCARLoss reads.
+
+Algorithm 1 keeps two buffers: D, the dataset's transitions (TED layout), and
+D_ood, one perturbed state per dataset state built once after the VAE is fitted
+(line 6). Each step draws B transitions from D and, independently, B states from
+D_ood (lines 8-9); :class:`OSCARBatchSampler` returns both in one TensorDict,
+the OOD states under ``("ood", "observation")``.
+
+Users who do not want to store D_ood append an :class:`OODStateTransform` to D's
+buffer instead (``make_dataset_buffer(..., ood_transform=t)``): every sampled
+batch then carries fresh OOD states of its own transitions.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import RandomSampler
+
+from ..manifold import StateVAE, perturb_states
+from ..transforms import OODStateTransform
+
+__all__ = ["TED_KEYS", "make_dataset_buffer", "make_ood_buffer", "OSCARBatchSampler"]
+
+TED_KEYS = (
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+    ("next", "truncated"),
+)
+OOD_KEY = ("ood", "observation")
+
+
+def _check_batch_size(batch_size: int, n: int, what: str) -> None:
+    if not 1 <= batch_size <= n:
+        raise ValueError(f"batch_size={batch_size} must be between 1 and the size of {what} ({n})")
+
+
+def make_dataset_buffer(
+    data: TensorDictBase,
+    batch_size: int,
+    *,
+    device: torch.device | str | None = None,
+    ood_transform: OODStateTransform | None = None,
+) -> TensorDictReplayBuffer:
+    """D: a TensorDictReplayBuffer over the dataset's transitions in TED layout.
+
+    Batches of ``batch_size`` are drawn uniformly with replacement (torch's global
+    RNG, as TorchRL's samplers do). With ``ood_transform``, each sampled batch
+    also carries the transform's OOD states (the on-the-fly mode).
+    """
+    missing = [key for key in TED_KEYS if key not in data.keys(include_nested=True)]
+    if missing:
+        raise KeyError(f"dataset TensorDict lacks the TED key(s) {missing}")
+    if data.ndim != 1:
+        raise ValueError(f"dataset TensorDict must have one batch dimension, got {data.batch_size}")
+    _check_batch_size(batch_size, data.shape[0], "the dataset")
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(data.shape[0], device=device or data.device or "cpu"),
+        sampler=RandomSampler(),
+        batch_size=batch_size,
+    )
+    buffer.extend(data.select(*TED_KEYS))
+    if ood_transform is not None:
+        buffer.append_transform(ood_transform)
+    return buffer
+
+
+def make_ood_buffer(
+    observations: torch.Tensor,
+    vae: StateVAE,
+    alpha: float,
+    batch_size: int,
+    *,
+    generator: torch.Generator | None = None,
+    chunk_size: int = 65_536,
+    device: torch.device | str | None = None,
+) -> TensorDictReplayBuffer:
+    """D_ood (Algorithm 1, line 6): one state s + alpha * v(s) per dataset state s (Eq. 2).
+
+    Built once, chunk by chunk, from ``generator`` (so it is reproducible). The
+    buffer's entries hold the OOD state under ``("ood", "observation")`` and the
+    row of its source state under ``("ood", "source_index")``.
+    """
+    _check_batch_size(batch_size, observations.shape[0], "D_ood")
+    ood = perturb_states(vae, observations, alpha, generator=generator, chunk_size=chunk_size)
+    entries = TensorDict(
+        {OOD_KEY: ood, ("ood", "source_index"): torch.arange(observations.shape[0])},
+        batch_size=[observations.shape[0]],
+    )
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(observations.shape[0], device=device or observations.device),
+        sampler=RandomSampler(),
+        batch_size=batch_size,
+    )
+    buffer.extend(entries)
+    return buffer
+
+
+class OSCARBatchSampler:
+    """One TensorDict per step: B transitions of D plus B states of D_ood (Algorithm 1, lines 8-9).
+
+    The two draws are independent, as in the paper. Without ``ood_buffer`` the
+    batch is D's alone, which is what an on-the-fly D (an OODStateTransform
+    appended to it) or a beta = 0 run needs.
+
+    Args:
+        dataset_buffer: D, e.g. from :func:`make_dataset_buffer`.
+        ood_buffer: D_ood, e.g. from :func:`make_ood_buffer`.
+        ood_key: where the OOD states go in the batch.
+    """
+
+    def __init__(
+        self,
+        dataset_buffer: TensorDictReplayBuffer,
+        ood_buffer: TensorDictReplayBuffer | None = None,
+        *,
+        ood_key: NestedKey = OOD_KEY,
+    ) -> None:
+        self.dataset_buffer = dataset_buffer
+        self.ood_buffer = ood_buffer
+        self.ood_key = ood_key
+
+    def sample(self) -> TensorDictBase:
+        batch = self.dataset_buffer.sample()
+        if self.ood_buffer is not None:
+            batch.set(self.ood_key, self.ood_buffer.sample().get(OOD_KEY))
+        return batch
+
+    def __iter__(self) -> Iterator[TensorDictBase]:
+        while True:
+            yield self.sample()

@@ -1,0 +1,243 @@
+"""The state manifold: a VAE over dataset states, its decoder Jacobian (Eq. 1) and
+the null-space perturbation that pushes states off the manifold (Eq. 2).
+
+Everything below the VAE class is a pure tensor function: it takes tensors (and a
+module to differentiate) and returns tensors, with all randomness drawn from an
+explicit ``torch.Generator``.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch
+from torch import Tensor, nn
+from torch.func import jacfwd, vmap
+
+__all__ = [
+    "StateVAE",
+    "default_latent_dim",
+    "vae_loss",
+    "fit_state_vae",
+    "decoder_jacobian",
+    "null_space_directions",
+    "perturb_states",
+]
+
+LOG_STD_MIN, LOG_STD_MAX = -4.0, 15.0  # d3rlpy's VAE clamps log sigma to this range
+
+
+def default_latent_dim(state_dim: int) -> int:
+    """The paper's latent size, ``int(state_dim / 2) - 1`` (Appendix B)."""
+    return int(state_dim / 2) - 1
+
+
+def _mlp(in_dim: int, hidden: Sequence[int], out_dim: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for width in hidden:
+        layers += [nn.Linear(in_dim, width), nn.ReLU()]
+        in_dim = width
+    layers.append(nn.Linear(in_dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+class StateVAE(nn.Module):
+    """A Gaussian VAE over states, G = {E, D} of Algorithm 1 (lines 3-5).
+
+    The encoder maps a state to (mu, log sigma) of size ``latent_dim``; the
+    decoder maps a latent vector back to a state. Its decoder's Jacobian at
+    z = mu(E(s)) spans the tangent space of the data manifold at s (Eq. 1).
+
+    Args:
+        state_dim: size of a state.
+        latent_dim: size of the latent space; defaults to ``int(state_dim / 2) - 1``.
+            Must satisfy ``1 <= latent_dim < state_dim`` so that the manifold has
+            a non-empty normal space to perturb into.
+        hidden: hidden widths of both MLPs (Table A1: [128, 128]).
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        latent_dim: int | None = None,
+        hidden: Sequence[int] = (128, 128),
+    ) -> None:
+        super().__init__()
+        if latent_dim is None:
+            latent_dim = default_latent_dim(state_dim)
+        if not 1 <= latent_dim < state_dim:
+            raise ValueError(
+                f"latent_dim must satisfy 1 <= latent_dim < state_dim={state_dim}, "
+                f"got latent_dim={latent_dim}"
+            )
+        self.state_dim = int(state_dim)
+        self.latent_dim = int(latent_dim)
+        self.hidden = tuple(int(h) for h in hidden)
+        self.encoder = _mlp(state_dim, self.hidden, 2 * latent_dim)
+        self.decoder = _mlp(latent_dim, self.hidden, state_dim)
+
+    def encode(self, states: Tensor) -> tuple[Tensor, Tensor]:
+        """Returns (mu, log sigma) of q(z | s)."""
+        mu, log_std = self.encoder(states).chunk(2, dim=-1)
+        return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def decode(self, latents: Tensor) -> Tensor:
+        return self.decoder(latents)
+
+    def forward(self, states: Tensor) -> Tensor:
+        """Deterministic reconstruction D(mu(E(s)))."""
+        return self.decode(self.encode(states)[0])
+
+
+def vae_loss(
+    vae: StateVAE, states: Tensor, generator: torch.Generator | None = None
+) -> dict[str, Tensor]:
+    """Algorithm 1, line 5: sum_d (s - s~)^2 + KL(N(mu, sigma) || N(0, I)), batch mean.
+
+    s~ = D(z) with z ~ N(mu, sigma) drawn by reparameterisation.
+    """
+    mu, log_std = vae.encode(states)
+    std = log_std.exp()
+    noise = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
+    recon = vae.decode(mu + std * noise)
+    reconstruction = (states - recon).pow(2).sum(-1).mean()
+    kl = 0.5 * (mu.pow(2) + std.pow(2) - 1.0 - 2.0 * log_std).sum(-1).mean()
+    return {"loss": reconstruction + kl, "reconstruction": reconstruction, "kl": kl}
+
+
+def fit_state_vae(
+    observations: Tensor,
+    *,
+    steps: int = 10_000,
+    batch_size: int = 128,
+    lr: float = 1e-3,
+    seed: int = 0,
+    device: torch.device | str | None = None,
+    callback: Callable[[int, dict[str, float]], None] | None = None,
+    latent_dim: int | None = None,
+    hidden: Sequence[int] = (128, 128),
+) -> StateVAE:
+    """Fits a :class:`StateVAE` to dataset states (Algorithm 1, lines 2-5).
+
+    Table A1 gives 10,000 "epochs" without defining an epoch; as in the anchors we
+    read that as 10,000 gradient steps on mini-batches of ``batch_size`` states
+    drawn uniformly with replacement.
+
+    Training is seeded: the same observations, arguments and seed give the same
+    weights, and the global RNG is left untouched.
+
+    Args:
+        observations: (N, state_dim) dataset states.
+        steps: Adam gradient steps.
+        batch_size, lr: Table A1's 128 and 1e-3.
+        seed: seeds the weight initialisation, the batches and the VAE noise.
+        device: where to train; defaults to the observations' device.
+        callback: called as ``callback(step, losses)`` after each step, with
+            ``losses`` a dict of floats (loss, reconstruction, kl); a trainer
+            can drive a progress bar or a logger with it.
+        latent_dim, hidden: forwarded to :class:`StateVAE`.
+
+    Returns:
+        The fitted VAE, in eval mode.
+    """
+    if observations.ndim != 2:
+        raise ValueError(f"observations must be (N, state_dim), got shape {tuple(observations.shape)}")
+    if steps < 0 or batch_size < 1:
+        raise ValueError(f"steps must be >= 0 and batch_size >= 1, got {steps} and {batch_size}")
+    device = torch.device(device) if device is not None else observations.device
+    data = observations.to(device=device, dtype=torch.float32)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        vae = StateVAE(data.shape[-1], latent_dim=latent_dim, hidden=hidden).to(device)
+    generator = torch.Generator(device=device).manual_seed(seed)
+    optimizer = torch.optim.Adam(vae.parameters(), lr=lr)
+    vae.train()
+    for step in range(1, steps + 1):
+        index = torch.randint(data.shape[0], (batch_size,), generator=generator, device=device)
+        losses = vae_loss(vae, data[index], generator=generator)
+        optimizer.zero_grad(set_to_none=True)
+        losses["loss"].backward()
+        optimizer.step()
+        if callback is not None:
+            callback(step, {name: value.item() for name, value in losses.items()})
+    return vae.eval()
+
+
+def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 65_536) -> Tensor:
+    """J(s) = dD(z)/dz at z = mu(E(s)) (Eq. 1), for a batch of states.
+
+    Uses ``vmap(jacfwd(decoder))``: forward mode costs ``latent_dim`` JVPs per
+    state, fewer than ``state_dim`` VJPs. States are processed ``chunk_size`` at a
+    time so that memory is bounded by the chunk, not the dataset.
+
+    Args:
+        states: (B, state_dim).
+
+    Returns:
+        (B, state_dim, latent_dim), detached.
+    """
+    if states.ndim != 2:
+        raise ValueError(f"states must be (B, state_dim), got shape {tuple(states.shape)}")
+    if states.shape[0] == 0:
+        return states.new_zeros(0, vae.state_dim, vae.latent_dim)
+    jac = vmap(jacfwd(vae.decode))
+    with torch.no_grad():
+        return torch.cat([jac(vae.encode(chunk)[0]) for chunk in states.split(chunk_size)])
+
+
+def null_space_directions(jacobian: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    """Uniformly random unit vectors v(s) in N(s), the null space of J(s)^T (Eq. 2).
+
+    An isotropic Gaussian projected onto a subspace is isotropic within it, so
+    normalising the projection of g ~ N(0, I) onto the orthogonal complement of
+    J's column space gives a uniform direction on that subspace's unit sphere.
+    The column space comes from an SVD of J with a rank tolerance, so a
+    rank-deficient J (some directions of the decoder collapsed) simply enlarges
+    the null space instead of producing NaN. Computed in float64.
+
+    Args:
+        jacobian: (B, state_dim, latent_dim) with latent_dim < state_dim.
+
+    Returns:
+        (B, state_dim) unit vectors, in the Jacobian's dtype.
+    """
+    batch, state_dim, latent_dim = jacobian.shape
+    if latent_dim >= state_dim:
+        raise ValueError(
+            f"the null space of J^T is empty unless latent_dim < state_dim, got J of shape {tuple(jacobian.shape)}"
+        )
+    jac64 = jacobian.to(torch.float64)
+    basis, singular, _ = torch.linalg.svd(jac64, full_matrices=False)  # (B, D, d), (B, d)
+    # numpy.linalg.matrix_rank's tolerance, at the float32 precision J was computed in
+    tol = singular[:, :1] * max(state_dim, latent_dim) * torch.finfo(torch.float32).eps
+    basis = basis * (singular > tol).unsqueeze(1)
+    gaussian = torch.randn(
+        (batch, state_dim), generator=generator, device=jacobian.device, dtype=torch.float64
+    )
+    residual = gaussian - (basis @ (basis.transpose(1, 2) @ gaussian.unsqueeze(-1))).squeeze(-1)
+    norm = residual.norm(dim=-1, keepdim=True)
+    return (residual / norm.clamp_min(torch.finfo(torch.float64).tiny)).to(jacobian.dtype)
+
+
+def perturb_states(
+    vae: StateVAE,
+    states: Tensor,
+    alpha: float,
+    generator: torch.Generator | None = None,
+    chunk_size: int = 65_536,
+) -> Tensor:
+    """OOD states s + alpha * v(s) (Eq. 2), v(s) uniform on the unit sphere of N(s).
+
+    ``||s_ood - s|| = alpha`` for every state up to float32 rounding of the sum.
+    Works on any leading batch shape; memory is bounded by ``chunk_size``.
+    """
+    if not alpha > 0:
+        raise ValueError(f"alpha must be > 0, got {alpha}")
+    vae_dtype = next(vae.parameters()).dtype
+    flat = states.reshape(-1, states.shape[-1])
+    out = torch.empty_like(flat)
+    for start in range(0, flat.shape[0], chunk_size):
+        chunk = flat[start : start + chunk_size]
+        jacobian = decoder_jacobian(vae, chunk.to(vae_dtype), chunk_size)
+        directions = null_space_directions(jacobian, generator).to(torch.float64)
+        out[start : start + chunk_size] = chunk.to(torch.float64) + alpha * directions
+    return out.reshape(states.shape)
