@@ -218,6 +218,7 @@ def null_space_directions(jacobian: Tensor, generator: torch.Generator | None = 
     return (residual / norm.clamp_min(torch.finfo(torch.float64).tiny)).to(jacobian.dtype)
 
 
+@torch.no_grad()
 def perturb_states(
     vae: StateVAE,
     states: Tensor,
@@ -228,7 +229,10 @@ def perturb_states(
     """OOD states s + alpha * v(s) (Eq. 2), v(s) uniform on the unit sphere of N(s).
 
     ``||s_ood - s|| = alpha`` for every state up to float32 rounding of the sum.
-    Works on any leading batch shape; memory is bounded by ``chunk_size``.
+    Works on any leading batch shape; memory is bounded by ``chunk_size``. The
+    result is a function of the generator's state and of ``chunk_size`` (the
+    random draws are made chunk by chunk). The output is data: no gradient
+    flows through it.
     """
     if not alpha > 0:
         raise ValueError(f"alpha must be > 0, got {alpha}")

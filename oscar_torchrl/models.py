@@ -56,4 +56,4 @@ def make_critic(
     OSCARLoss copies it ``num_qvalue_nets`` times with independent initialisations.
     """
     net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=list(hidden), activation_class=nn.ReLU)
-    return ValueOperator(net, in_keys=[observation_key, action_key])
+    return ValueOperator(net, in_keys=[observation_key, action_key], out_keys=["state_action_value"])

@@ -127,10 +127,11 @@ class OSCARBatchSampler:
         self.ood_buffer = ood_buffer
         self.ood_key = ood_key
 
-    def sample(self) -> TensorDictBase:
-        batch = self.dataset_buffer.sample()
+    def sample(self, batch_size: int | None = None) -> TensorDictBase:
+        """B transitions and B OOD states; B is the buffers' batch size unless given."""
+        batch = self.dataset_buffer.sample(batch_size)
         if self.ood_buffer is not None:
-            batch.set(self.ood_key, self.ood_buffer.sample().get(OOD_KEY))
+            batch.set(self.ood_key, self.ood_buffer.sample(batch.shape[0]).get(OOD_KEY))
         return batch
 
     def __iter__(self) -> Iterator[TensorDictBase]:

@@ -1,0 +1,178 @@
+"""The manifold maths: the VAE (Alg. 1 l.5), its Jacobian (Eq. 1) and the null-space perturbation (Eq. 2)."""
+import math
+
+import pytest
+import torch
+
+from oscar_torchrl import StateVAE, decoder_jacobian, fit_state_vae, null_space_directions, perturb_states
+from oscar_torchrl.manifold import vae_loss
+
+STATE_DIM, SUBSPACE_DIM = 8, 3
+
+
+@pytest.fixture(scope="module")
+def linear_manifold():
+    """States on a known 3-dim linear subspace of R^8, plus tiny noise, and a VAE fitted to them."""
+    g = torch.Generator().manual_seed(0)
+    basis, _ = torch.linalg.qr(torch.randn(STATE_DIM, SUBSPACE_DIM, generator=g))  # orthonormal
+    coords = 2.0 * torch.randn(4000, SUBSPACE_DIM, generator=g)
+    states = coords @ basis.T + 1e-4 * torch.randn(4000, STATE_DIM, generator=g)
+    vae = fit_state_vae(states, steps=3000, batch_size=128, latent_dim=SUBSPACE_DIM, hidden=(64, 64), seed=0)
+    return basis, states, vae
+
+
+def distance_to_subspace(points, basis):
+    return (points - (points @ basis) @ basis.T).norm(dim=-1)
+
+
+def test_ood_states_are_at_distance_alpha(linear_manifold):
+    _, states, vae = linear_manifold
+    alpha = 0.05
+    ood = perturb_states(vae, states, alpha, generator=torch.Generator().manual_seed(1))
+    distance = (ood - states).norm(dim=-1)
+    # float32 rounding of s + alpha * v, relative to the size of s
+    tol = 4 * torch.finfo(torch.float32).eps * states.abs().max().item() * math.sqrt(STATE_DIM)
+    assert (distance - alpha).abs().max().item() <= tol
+    stats = [distance.min(), distance.mean(), distance.median(), distance.max()]
+    assert all(abs(s.item() - alpha) <= tol for s in stats)  # the paper's Table 2
+
+
+def test_ood_states_leave_the_true_subspace(linear_manifold):
+    basis, states, vae = linear_manifold
+    alpha = 0.05
+    ood = perturb_states(vae, states, alpha, generator=torch.Generator().manual_seed(2))
+    assert distance_to_subspace(ood, basis).min().item() >= 0.9 * alpha
+
+
+def test_tangent_perturbation_stays_on_the_subspace(linear_manifold):
+    """The control: moving alpha within the tangent space does not leave the manifold."""
+    basis, states, _ = linear_manifold
+    alpha = 0.05
+    g = torch.Generator().manual_seed(3)
+    tangent = torch.randn(states.shape[0], SUBSPACE_DIM, generator=g) @ basis.T
+    tangent = tangent / tangent.norm(dim=-1, keepdim=True)
+    moved = states + alpha * tangent
+    assert distance_to_subspace(moved, basis).max().item() < 0.1 * alpha
+
+
+def test_random_decoder_directions_are_unit_and_normal():
+    torch.manual_seed(0)
+    vae = StateVAE(17)
+    states = torch.randn(500, 17)
+    jac = decoder_jacobian(vae, states)
+    assert jac.shape == (500, 17, 7)
+    v = null_space_directions(jac, torch.Generator().manual_seed(0))
+    assert torch.allclose(v.norm(dim=-1), torch.ones(500), atol=1e-6)
+    # J^T v ~ 0, relative to the size of J
+    residual = (jac.transpose(1, 2) @ v.unsqueeze(-1)).squeeze(-1).norm(dim=-1)
+    assert (residual / jac.flatten(1).norm(dim=-1)).max().item() < 1e-5
+
+
+def test_decoder_jacobian_matches_autograd_per_state():
+    torch.manual_seed(1)
+    vae = StateVAE(11, latent_dim=4)
+    states = torch.randn(5, 11)
+    jac = decoder_jacobian(vae, states, chunk_size=2)  # several chunks
+    for i in range(5):
+        z = vae.encode(states[i : i + 1])[0][0]
+        expected = torch.autograd.functional.jacobian(vae.decode, z)
+        torch.testing.assert_close(jac[i], expected, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["zero_column", "duplicate_columns", "all_zero"])
+def test_rank_deficient_jacobian_gives_no_nan(kind):
+    g = torch.Generator().manual_seed(0)
+    jac = torch.randn(64, 6, 3, generator=g)
+    if kind == "zero_column":
+        jac[:, :, 1] = 0
+    elif kind == "duplicate_columns":
+        jac[:, :, 2] = jac[:, :, 0]
+    else:
+        jac.zero_()
+    v = null_space_directions(jac, torch.Generator().manual_seed(1))
+    assert torch.isfinite(v).all()
+    assert torch.allclose(v.norm(dim=-1), torch.ones(64), atol=1e-6)
+    assert (jac.transpose(1, 2) @ v.unsqueeze(-1)).abs().max().item() < 1e-5
+
+
+def test_directions_are_uniform_on_the_null_space():
+    """E[v] = 0 and E[v v^T] = P_null / dim(null) for a uniform unit vector in the null space."""
+    g = torch.Generator().manual_seed(0)
+    jac = torch.randn(1, 5, 2, generator=g).expand(40_000, 5, 2)
+    v = null_space_directions(jac, torch.Generator().manual_seed(1))
+    q, _ = torch.linalg.qr(jac[0])
+    p_null = torch.eye(5) - q @ q.T
+    second_moment = v.T @ v / v.shape[0]
+    torch.testing.assert_close(second_moment, p_null / 3, atol=0.01, rtol=0)
+    assert v.mean(0).abs().max().item() < 0.01
+
+
+def test_perturbation_is_reproducible_from_the_generator():
+    torch.manual_seed(0)
+    vae = StateVAE(9)
+    states = torch.randn(100, 9)
+    a = perturb_states(vae, states, 0.01, generator=torch.Generator().manual_seed(5))
+    b = perturb_states(vae, states, 0.01, generator=torch.Generator().manual_seed(5))
+    c = perturb_states(vae, states, 0.01, generator=torch.Generator().manual_seed(6))
+    assert torch.equal(a, b)
+    assert not torch.allclose(a, c)
+
+
+def test_perturb_any_batch_shape_and_dtype():
+    vae = StateVAE(6)
+    states = torch.randn(3, 4, 6, dtype=torch.float64)
+    ood = perturb_states(vae, states, 0.02)
+    assert ood.shape == states.shape and ood.dtype == torch.float64
+    torch.testing.assert_close((ood - states).norm(dim=-1), torch.full((3, 4), 0.02, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("latent_dim", [0, 6, 9])
+def test_latent_dim_out_of_range_is_a_clear_error(latent_dim):
+    with pytest.raises(ValueError, match="latent_dim"):
+        StateVAE(6, latent_dim=latent_dim)
+
+
+def test_default_latent_dim_is_the_papers():
+    assert StateVAE(17).latent_dim == 7
+    assert StateVAE(11).latent_dim == 4
+    with pytest.raises(ValueError, match="latent_dim"):
+        StateVAE(3)  # int(3 / 2) - 1 = 0
+
+
+def test_alpha_must_be_positive():
+    with pytest.raises(ValueError, match="alpha"):
+        perturb_states(StateVAE(6), torch.randn(2, 6), 0.0)
+
+
+def test_vae_loss_is_summed_squared_error_plus_kl():
+    torch.manual_seed(0)
+    vae = StateVAE(6, latent_dim=2)
+    states = torch.randn(16, 6)
+    losses = vae_loss(vae, states, generator=torch.Generator().manual_seed(0))
+    mu, log_std = vae.encode(states)
+    noise = torch.randn(mu.shape, generator=torch.Generator().manual_seed(0))
+    recon = vae.decode(mu + log_std.exp() * noise)
+    expected_rec = ((states - recon) ** 2).sum(-1).mean()
+    q = torch.distributions.Normal(mu, log_std.exp())
+    expected_kl = torch.distributions.kl_divergence(q, torch.distributions.Normal(0.0, 1.0)).sum(-1).mean()
+    torch.testing.assert_close(losses["reconstruction"], expected_rec)
+    torch.testing.assert_close(losses["kl"], expected_kl)
+    torch.testing.assert_close(losses["loss"], expected_rec + expected_kl)
+
+
+def test_fit_state_vae_is_seeded_reports_progress_and_learns():
+    g = torch.Generator().manual_seed(0)
+    states = torch.randn(500, 2, generator=g) @ torch.randn(2, 6, generator=g)
+    seen = []
+    rng_before = torch.get_rng_state()
+    a = fit_state_vae(states, steps=300, seed=3, callback=lambda step, losses: seen.append((step, losses)))
+    assert torch.equal(torch.get_rng_state(), rng_before)  # the global RNG is left alone
+    b = fit_state_vae(states, steps=300, seed=3)
+    c = fit_state_vae(states, steps=300, seed=4)
+    for pa, pb in zip(a.parameters(), b.parameters()):
+        assert torch.equal(pa, pb)
+    assert any(not torch.equal(pa, pc) for pa, pc in zip(a.parameters(), c.parameters()))
+    assert [s for s, _ in seen] == list(range(1, 301))
+    assert set(seen[0][1]) == {"loss", "reconstruction", "kl"}
+    assert seen[-1][1]["reconstruction"] < 0.5 * seen[0][1]["reconstruction"]
+    assert not a.training
