@@ -1,0 +1,148 @@
+"""The trainer's configuration: structured configs registered in Hydra's ConfigStore.
+
+The YAML files in conf/ fill these schemas: a typo or a wrong type in an override
+fails in Hydra before anything runs. Values that are well-typed but out of range
+are caught by :func:`check_config` with a one-line :class:`ConfigError`.
+Defaults are the paper's (Table A1, Appendix B).
+"""
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING
+
+__all__ = ["Config", "ConfigError", "check_config", "register_configs"]
+
+
+class ConfigError(ValueError):
+    """A user error in the configuration or the inputs; reported as one line, no traceback."""
+
+
+@dataclass
+class EnvConfig:
+    name: str = MISSING  # halfcheetah | hopper | walker2d
+    gym_id: str = MISSING  # the Gymnasium v5 MuJoCo env evaluated through torchrl's GymEnv
+    ref_min_score: float = MISSING  # D4RL's references for the normalized score
+    ref_max_score: float = MISSING
+    max_episode_steps: int = 1000
+
+
+@dataclass
+class DatasetConfig:
+    name: str = MISSING  # random | medium | medium-replay | full-replay | medium-expert | expert
+    path: Optional[str] = None  # any D4RL-format HDF5 file
+    normalize_states: bool = False  # standardize with the dataset's mean and std (eps 1e-3)
+
+
+@dataclass
+class VAEConfig:
+    steps: int = 10_000  # Table A1's 10,000 "epochs", read as gradient steps
+    batch_size: int = 128
+    lr: float = 1e-3
+    latent_dim: Optional[int] = None  # None: int(state_dim / 2) - 1
+    hidden: List[int] = field(default_factory=lambda: [128, 128])
+
+
+@dataclass
+class OODConfig:
+    alpha: float = 0.01  # 0.005 for medium-expert and expert (set by the dataset group)
+    chunk_size: int = 65_536
+
+
+@dataclass
+class LossConfig:
+    beta: float = 0.5  # 5 for medium-expert and expert (set by the dataset group)
+    num_random: int = 10
+    num_qvalue_nets: int = 3
+    gamma: float = 0.99
+    tau: float = 0.005
+    alpha_init: float = 1.0
+    fixed_alpha: bool = False
+    target_entropy: Optional[float] = None  # None: -|A|
+    deterministic_backup: bool = False
+    loss_function: str = "l2"
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 1_000_000
+    batch_size: int = 256
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    actor_hidden: List[int] = field(default_factory=lambda: [256, 256, 256])
+    critic_hidden: List[int] = field(default_factory=lambda: [256, 256, 256])
+    log_every: int = 1000
+
+
+@dataclass
+class EvalConfig:
+    every: int = 5000
+    episodes: int = 10
+
+
+@dataclass
+class CheckpointConfig:
+    every: int = 50_000
+    keep: int = 2
+
+
+@dataclass
+class Config:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    vae: VAEConfig = field(default_factory=VAEConfig)
+    ood: OODConfig = field(default_factory=OODConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    seed: int = 0
+    device: str = "auto"  # auto | cpu | cuda
+    compile: bool = False
+    logger: str = "csv"  # csv | tensorboard | wandb
+    resume: bool = False
+    progress: bool = True
+
+
+def register_configs() -> None:
+    """Registers the schema as ``base_config`` for conf/config.yaml's defaults list."""
+    ConfigStore.instance().store(name="base_config", node=Config)
+
+
+def check_config(cfg) -> None:
+    """Out-of-range values, caught before any work starts (one line each)."""
+    checks = [
+        (cfg.ood.alpha > 0, f"ood.alpha must be > 0, got {cfg.ood.alpha}"),
+        (cfg.loss.beta >= 0, f"loss.beta must be >= 0, got {cfg.loss.beta}"),
+        (cfg.loss.num_random >= 1, f"loss.num_random must be >= 1, got {cfg.loss.num_random}"),
+        (cfg.loss.num_qvalue_nets >= 1, f"loss.num_qvalue_nets must be >= 1, got {cfg.loss.num_qvalue_nets}"),
+        (0 < cfg.loss.gamma <= 1, f"loss.gamma must be in (0, 1], got {cfg.loss.gamma}"),
+        (0 < cfg.loss.tau <= 1, f"loss.tau must be in (0, 1], got {cfg.loss.tau}"),
+        (cfg.loss.loss_function in ("l2", "l1", "smooth_l1"), f"loss.loss_function must be l2, l1 or smooth_l1, got {cfg.loss.loss_function!r}"),
+        (cfg.vae.latent_dim is None or cfg.vae.latent_dim >= 1, f"vae.latent_dim must be >= 1, got {cfg.vae.latent_dim}"),
+        (cfg.vae.steps >= 0, f"vae.steps must be >= 0, got {cfg.vae.steps}"),
+        (cfg.vae.batch_size >= 1, f"vae.batch_size must be >= 1, got {cfg.vae.batch_size}"),
+        (cfg.train.steps >= 0, f"train.steps must be >= 0, got {cfg.train.steps}"),
+        (cfg.train.batch_size >= 1, f"train.batch_size must be >= 1, got {cfg.train.batch_size}"),
+        (cfg.train.log_every >= 1, f"train.log_every must be >= 1, got {cfg.train.log_every}"),
+        (cfg.eval.every >= 1, f"eval.every must be >= 1, got {cfg.eval.every}"),
+        (cfg.eval.episodes >= 1, f"eval.episodes must be >= 1, got {cfg.eval.episodes}"),
+        (cfg.checkpoint.every >= 1, f"checkpoint.every must be >= 1, got {cfg.checkpoint.every}"),
+        (cfg.checkpoint.keep >= 1, f"checkpoint.keep must be >= 1, got {cfg.checkpoint.keep}"),
+        (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"), f"device must be auto, cpu or cuda, got {cfg.device!r}"),
+        (cfg.logger in ("csv", "tensorboard", "wandb"), f"logger must be csv, tensorboard or wandb, got {cfg.logger!r}"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise ConfigError(message)
+
+
+def check_against_data(cfg, state_dim: int, num_transitions: int) -> None:
+    """The checks that need the dataset: the latent size and the batch sizes."""
+    latent = cfg.vae.latent_dim if cfg.vae.latent_dim is not None else int(state_dim / 2) - 1
+    if not 1 <= latent < state_dim:
+        raise ConfigError(f"vae.latent_dim must be between 1 and the state dim - 1 ({state_dim - 1}), got {latent}")
+    for name, size in (("train.batch_size", cfg.train.batch_size), ("vae.batch_size", cfg.vae.batch_size)):
+        if size > num_transitions:
+            raise ConfigError(f"{name}={size} is larger than the dataset ({num_transitions} transitions)")

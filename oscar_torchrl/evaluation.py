@@ -1,0 +1,48 @@
+"""Policy evaluation in TorchRL's GymEnv (Gymnasium MuJoCo), with D4RL normalized scores."""
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import Compose, DoubleToFloat, EnvBase, GymEnv, ObservationNorm, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+__all__ = ["make_eval_env", "evaluate_policy"]
+
+
+def make_eval_env(
+    gym_id: str,
+    *,
+    state_mean: torch.Tensor | None = None,
+    state_std: torch.Tensor | None = None,
+    device: torch.device | str = "cpu",
+) -> EnvBase:
+    """GymEnv(gym_id) with float32 observations, standardized like the dataset when asked.
+
+    With ``state_mean``/``state_std`` the observation becomes (s - mean) / std,
+    the same transform the trainer applied to the dataset.
+    """
+    transforms = [DoubleToFloat()]
+    if state_mean is not None:
+        transforms.append(
+            ObservationNorm(loc=state_mean.float(), scale=state_std.float(), in_keys=["observation"], standard_normal=True)
+        )
+    return TransformedEnv(GymEnv(gym_id, device=device), Compose(*transforms))
+
+
+@torch.no_grad()
+def evaluate_policy(
+    actor: TensorDictModuleBase, env: EnvBase, episodes: int, *, max_steps: int = 1000, seed: int = 0
+) -> list[float]:
+    """Undiscounted returns of ``episodes`` episodes of the deterministic policy.
+
+    Each episode runs to its own end (termination or the env's time limit), at
+    most ``max_steps`` steps. The env is seeded with ``seed`` first, so the same
+    policy gives the same returns.
+    """
+    env.set_seed(seed)
+    returns = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(episodes):
+            rollout = env.rollout(max_steps, actor, break_when_any_done=True, auto_cast_to_device=True)
+            returns.append(rollout.get(("next", "reward")).sum().item())
+    return returns

@@ -1,0 +1,81 @@
+"""A run's metrics: metrics.csv (one row per log interval and per evaluation) plus a torchrl logger."""
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+from .config import ConfigError
+
+__all__ = ["METRIC_FIELDS", "MetricsRecorder", "make_torchrl_logger"]
+
+METRIC_FIELDS = [
+    "step", "kind",
+    "loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha",
+    "alpha", "entropy", "q_data", "q_ood", "conservative_gap", "td_error",
+    "ood_alpha", "beta",
+    "return", "return_std", "normalized_score", "steps_per_s",
+    "vae_loss", "vae_reconstruction", "vae_kl",
+]
+
+
+def make_torchrl_logger(kind: str, run_dir: Path, exp_name: str):
+    """torchrl's CSVLogger, TensorboardLogger or WandbLogger (offline) under ``run_dir``."""
+    from torchrl.record.loggers import CSVLogger
+
+    log_dir = str(run_dir / "torchrl_logs")
+    if kind == "csv":
+        return CSVLogger(exp_name=exp_name, log_dir=log_dir)
+    try:
+        if kind == "tensorboard":
+            from torchrl.record.loggers import TensorboardLogger
+
+            return TensorboardLogger(exp_name=exp_name, log_dir=log_dir)
+        if kind == "wandb":
+            from torchrl.record.loggers import WandbLogger
+
+            return WandbLogger(exp_name=exp_name, offline=True, save_dir=log_dir, project="oscar_torchrl")
+    except ImportError as err:
+        package = "tensorboard" if kind == "tensorboard" else "wandb"
+        raise ConfigError(f"logger={kind} needs the {package} package: pip install {package} ({err})") from None
+    raise ConfigError(f"logger must be csv, tensorboard or wandb, got {kind!r}")
+
+
+class MetricsRecorder:
+    """Writes each record to ``metrics.csv`` and to a torchrl logger as ``<kind>/<name>`` scalars.
+
+    On resume, :meth:`truncate_after` drops the rows past the checkpoint's step,
+    so the file reads as if the run had never stopped.
+    """
+
+    def __init__(self, path: Path, logger=None) -> None:
+        self.path = path
+        self.logger = logger
+        if not path.exists():
+            with path.open("w", newline="") as handle:
+                csv.DictWriter(handle, METRIC_FIELDS).writeheader()
+
+    def record(self, step: int, kind: str, values: Mapping[str, float]) -> None:
+        row = {"step": step, "kind": kind}
+        for name, value in values.items():
+            if name not in METRIC_FIELDS:
+                raise KeyError(f"unknown metric {name!r}")
+            row[name] = f"{float(value):.6g}"
+        with self.path.open("a", newline="") as handle:
+            csv.DictWriter(handle, METRIC_FIELDS).writerow(row)
+        if self.logger is not None:
+            for name, value in values.items():
+                if math.isfinite(float(value)):
+                    self.logger.log_scalar(f"{kind}/{name}", float(value), step=step)
+
+    def rows(self) -> list[dict[str, str]]:
+        with self.path.open(newline="") as handle:
+            return list(csv.DictReader(handle))
+
+    def truncate_after(self, step: int, kinds: tuple[str, ...] = ("train", "eval")) -> None:
+        kept = [row for row in self.rows() if row["kind"] not in kinds or int(row["step"]) <= step]
+        with self.path.open("w", newline="") as handle:
+            writer = csv.DictWriter(handle, METRIC_FIELDS)
+            writer.writeheader()
+            writer.writerows(kept)

@@ -1,0 +1,396 @@
+"""OSCAR's trainer: Algorithm 1 read top to bottom in :func:`run`, one function per phase.
+
+1. :func:`load_dataset`   D, in TorchRL's TED layout (optionally standardized).
+2. :func:`fit_vae`        the state VAE (Alg. 1 lines 2-5).
+3. :func:`build_ood`      D_ood, one perturbed state per dataset state (line 6), with
+                          the paper's Table 2 statistics.
+4. :func:`make_agent`     SAC with N critics and OSCARLoss, one Adam, SoftUpdate.
+5. :func:`train`          the gradient steps (lines 7-12), evaluating every
+                          ``eval.every`` steps and checkpointing every
+                          ``checkpoint.every`` steps.
+
+Checkpoints hold everything a resume needs (networks, targets, optimiser, VAE,
+D_ood's generator seed, RNG state, step, the logging accumulators), so a resumed
+run on CPU ends with the same metrics as an uninterrupted one.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
+from torchrl.objectives import SoftUpdate
+from tqdm.auto import tqdm
+
+from .checkpoint import CheckpointDir
+from .config import ConfigError, check_against_data, check_config
+from .data import D4RLFormatError, OSCARBatchSampler, load_d4rl_hdf5, make_dataset_buffer, make_ood_buffer
+from .evaluation import evaluate_policy, make_eval_env
+from .manifold import StateVAE, fit_state_vae
+from .models import make_actor, make_critic
+from .objectives import OSCARLoss
+from .recording import MetricsRecorder, make_torchrl_logger
+
+__all__ = ["run", "hydra_entry", "load_dataset", "fit_vae", "build_ood", "make_agent", "train"]
+
+log = logging.getLogger("oscar_torchrl")
+
+LOSS_KEYS = ("loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha")
+TRAIN_METRICS = LOSS_KEYS + ("alpha", "entropy", "q_data", "q_ood", "conservative_gap", "td_error")
+STATE_STD_EPS = 1e-3
+USER_ERRORS = (ConfigError, D4RLFormatError)
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss became NaN or inf."""
+
+
+@dataclass
+class Dataset:
+    data: TensorDict  # TED layout, standardized when asked
+    description: str
+    state_mean: torch.Tensor | None = None
+    state_std: torch.Tensor | None = None
+
+
+@dataclass
+class Agent:
+    loss: OSCARLoss
+    optimizer: torch.optim.Optimizer
+    target_update: SoftUpdate
+
+
+# ---- phase 1: D ---------------------------------------------------------------------------
+
+
+def load_dataset(cfg: DictConfig) -> Dataset:
+    """D from ``dataset.path`` (a D4RL-format HDF5 file), checked and optionally standardized."""
+    if not cfg.dataset.path:
+        raise ConfigError(
+            f"no dataset for {cfg.env.name}-{cfg.dataset.name}: pass dataset.path=/path/to/file.hdf5 "
+            "(any D4RL-format HDF5 file)"
+        )
+    data = load_d4rl_hdf5(cfg.dataset.path)
+    description = f"{cfg.dataset.path} ({data.shape[0]:,} transitions)"
+    action = data.get("action")
+    if action.abs().max() > 1 + 1e-3:
+        raise ConfigError(
+            f"{cfg.dataset.path}: actions must lie in [-1, 1], found values up to {action.abs().max():.4g}"
+        )
+    data.set("action", action.clamp(-1, 1))
+    mean = std = None
+    if cfg.dataset.normalize_states:
+        mean = data.get("observation").mean(0)
+        std = data.get("observation").std(0) + STATE_STD_EPS
+        for key in ("observation", ("next", "observation")):
+            data.set(key, (data.get(key) - mean) / std)
+    log.info(
+        "dataset: %s; states %s", description,
+        "standardized with the dataset's mean and std (alpha is in standardized units)" if mean is not None else "raw",
+    )
+    return Dataset(data, description, mean, std)
+
+
+# ---- phase 2: the VAE (Alg. 1, lines 2-5) ----------------------------------------------------
+
+
+def fit_vae(cfg: DictConfig, states: torch.Tensor, recorder: MetricsRecorder, device, progress: bool) -> StateVAE:
+    bar = tqdm(total=cfg.vae.steps, desc="VAE", disable=not progress, dynamic_ncols=True)
+    every = max(1, cfg.vae.steps // 20)
+
+    def callback(step: int, losses: dict) -> None:
+        bar.update(1)
+        if step % every == 0 or step == cfg.vae.steps:
+            bar.set_postfix(loss=f"{losses['loss']:.4g}")
+            recorder.record(step, "vae", {f"vae_{k}": v for k, v in losses.items()})
+
+    vae = fit_state_vae(
+        states, steps=cfg.vae.steps, batch_size=cfg.vae.batch_size, lr=cfg.vae.lr, seed=cfg.seed,
+        device=device, callback=callback, latent_dim=cfg.vae.latent_dim, hidden=list(cfg.vae.hidden),
+    )
+    bar.close()
+    return vae
+
+
+# ---- phase 3: D_ood (Alg. 1, line 6) ------------------------------------------------------------
+
+
+def build_ood(cfg: DictConfig, states: torch.Tensor, vae: StateVAE, ood_seed: int, device):
+    """D_ood and the paper's Table 2 statistics (l2 distance; VAE reconstruction error of D and D_ood)."""
+    generator = torch.Generator(device=device).manual_seed(ood_seed)
+    d_ood = make_ood_buffer(
+        states, vae, cfg.ood.alpha, cfg.train.batch_size, generator=generator,
+        chunk_size=cfg.ood.chunk_size, device=device,
+    )
+    ood_states = d_ood[:].get(("ood", "observation"))
+    distance = (ood_states - states).norm(dim=-1)
+    with torch.no_grad():
+        recon_data = torch.cat([(s - vae(s)).pow(2).sum(-1) for s in states.split(cfg.ood.chunk_size)])
+        recon_ood = torch.cat([(s - vae(s)).pow(2).sum(-1) for s in ood_states.split(cfg.ood.chunk_size)])
+    stats = {
+        "min": distance.min().item(), "mean": distance.mean().item(),
+        "median": distance.median().item(), "max": distance.max().item(),
+        "recon_error_data": recon_data.mean().item(), "recon_error_ood": recon_ood.mean().item(),
+    }
+    log.info(
+        "D_ood: %d states at l2 distance min %.6g / mean %.6g / median %.6g / max %.6g; "
+        "VAE reconstruction error D %.4g vs D_ood %.4g",
+        len(d_ood), stats["min"], stats["mean"], stats["median"], stats["max"],
+        stats["recon_error_data"], stats["recon_error_ood"],
+    )
+    return d_ood, stats
+
+
+# ---- phase 4: the agent --------------------------------------------------------------------------
+
+
+def make_agent(cfg: DictConfig, obs_dim: int, action_spec, device) -> Agent:
+    act_dim = action_spec.shape[-1]
+    loss = OSCARLoss(
+        make_actor(obs_dim, action_spec, tuple(cfg.train.actor_hidden)),
+        make_critic(obs_dim, act_dim, tuple(cfg.train.critic_hidden)),
+        num_qvalue_nets=cfg.loss.num_qvalue_nets, beta=cfg.loss.beta, num_random=cfg.loss.num_random,
+        alpha_init=cfg.loss.alpha_init, fixed_alpha=cfg.loss.fixed_alpha,
+        target_entropy="auto" if cfg.loss.target_entropy is None else cfg.loss.target_entropy,
+        deterministic_backup=cfg.loss.deterministic_backup, loss_function=cfg.loss.loss_function,
+    ).to(device)
+    loss.make_value_estimator(gamma=cfg.loss.gamma)
+    groups = [
+        {"params": list(loss.actor_network_params.values(True, True)), "lr": cfg.train.actor_lr},
+        {"params": list(loss.qvalue_network_params.values(True, True)), "lr": cfg.train.critic_lr},
+    ]
+    if not cfg.loss.fixed_alpha:
+        groups.append({"params": [loss.log_alpha], "lr": cfg.train.alpha_lr})
+    return Agent(loss, torch.optim.Adam(groups), SoftUpdate(loss, tau=cfg.loss.tau))
+
+
+def make_update_step(agent: Agent, compile: bool = False):
+    """One gradient step: the loss forward and backward, the Adam step and the target update."""
+    loss_module = torch.compile(agent.loss) if compile else agent.loss
+
+    def update(batch: TensorDict) -> TensorDict:
+        out = loss_module(batch)
+        total = sum(out[key] for key in LOSS_KEYS)
+        agent.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        agent.optimizer.step()
+        agent.target_update.step()
+        return out.detach()
+
+    return update
+
+
+# ---- phase 5: training (Alg. 1, lines 7-12) with evaluation and checkpoints ---------------------
+
+
+def train(
+    cfg: DictConfig,
+    agent: Agent,
+    sampler: OSCARBatchSampler,
+    env,
+    recorder: MetricsRecorder,
+    checkpoints: CheckpointDir,
+    state: dict,
+) -> dict:
+    """Runs the gradient steps from ``state["step"]`` to ``train.steps``; returns the final state."""
+    update = make_update_step(agent, cfg.compile)
+    sums = state.setdefault("sums", {})
+    bar = tqdm(total=cfg.train.steps, initial=state["step"], desc="OSCAR", disable=not cfg.progress, dynamic_ncols=True)
+    interval_start, interval_steps = time.perf_counter(), 0
+    step = state["step"]
+    if step == cfg.train.steps == 0:
+        evaluate(cfg, agent, env, recorder, state)
+    while step < cfg.train.steps:
+        step += 1
+        out = update(sampler.sample())
+        for key in TRAIN_METRICS:
+            if key in out.keys():
+                sums[key] = sums.get(key, 0.0) + out[key]
+        interval_steps += 1
+        bar.update(1)
+        if step % cfg.train.log_every == 0 or step == cfg.train.steps:
+            count = step - state.get("last_log_step", 0)
+            means = {key: float(value) / count for key, value in sums.items()}
+            bad = [key for key in LOSS_KEYS if not math.isfinite(means.get(key, 0.0))]
+            if bad:
+                raise TrainingDiverged(f"{bad[0]} became {means[bad[0]]} by step {step}; stopping")
+            elapsed = time.perf_counter() - interval_start
+            means.update(ood_alpha=cfg.ood.alpha, beta=cfg.loss.beta, steps_per_s=interval_steps / max(elapsed, 1e-9))
+            recorder.record(step, "train", means)
+            sums.clear()
+            state["last_log_step"] = step
+            interval_start, interval_steps = time.perf_counter(), 0
+        state["step"] = step
+        if step % cfg.eval.every == 0 or step == cfg.train.steps:
+            evaluate(cfg, agent, env, recorder, state)
+            bar.set_postfix(score=f"{state['last_score']:.1f}")
+        if step % cfg.checkpoint.every == 0 or step == cfg.train.steps:
+            save_checkpoint(checkpoints, agent, state)
+    bar.close()
+    return state
+
+
+def evaluate(cfg: DictConfig, agent: Agent, env, recorder: MetricsRecorder, state: dict) -> None:
+    returns = torch.tensor(
+        evaluate_policy(
+            agent.loss.actor_network, env, cfg.eval.episodes,
+            max_steps=cfg.env.max_episode_steps, seed=cfg.seed + state["step"],
+        )
+    )
+    mean = returns.mean().item()
+    score = 100.0 * (mean - cfg.env.ref_min_score) / (cfg.env.ref_max_score - cfg.env.ref_min_score)
+    std = returns.std().item() if returns.numel() > 1 else 0.0
+    recorder.record(state["step"], "eval", {"return": mean, "return_std": std, "normalized_score": score})
+    state["last_return"], state["last_score"] = mean, score
+    state["best_score"] = max(state.get("best_score", -math.inf), score)
+    tqdm.write(
+        f"[eval] step {state['step']:,}: return {mean:.1f} ± {std:.1f} over {returns.numel()} episodes, "
+        f"normalized score {score:.1f} (best {state['best_score']:.1f})",
+        file=sys.stderr,
+    )
+
+
+def save_checkpoint(checkpoints: CheckpointDir, agent: Agent, state: dict) -> None:
+    payload = {
+        "step": state["step"],
+        "loss": agent.loss.state_dict(),
+        "optimizer": agent.optimizer.state_dict(),
+        "vae": state["vae"].state_dict(),
+        "vae_config": {"state_dim": state["vae"].state_dim, "latent_dim": state["vae"].latent_dim, "hidden": list(state["vae"].hidden)},
+        "ood_seed": state["ood_seed"],
+        "rng_torch": torch.get_rng_state(),
+        "rng_cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+        "scalars": {key: state[key] for key in ("last_return", "last_score", "best_score", "last_log_step") if key in state},
+        "sums": {key: float(value) for key, value in state.get("sums", {}).items()},
+        "elapsed_s": state["wall_time_base"] + time.time() - state["start_time"],
+    }
+    checkpoints.save(payload, state["step"])
+
+
+# ---- the run -------------------------------------------------------------------------------------
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device={name} but CUDA is not available")
+    return torch.device(name)
+
+
+def prepare_run_dir(run_dir: Path) -> None:
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        probe = run_dir / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise ConfigError(f"output dir {run_dir} cannot be written: {err.strerror or err}") from None
+
+
+def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
+    """Algorithm 1, top to bottom. Returns the summary that is also written to summary.json."""
+    start_time = time.time()
+    check_config(cfg)
+    run_dir = Path(run_dir)
+    prepare_run_dir(run_dir)
+    device = resolve_device(cfg.device)
+    checkpoints = CheckpointDir(run_dir / "checkpoints", keep=cfg.checkpoint.keep)
+    if checkpoints.paths() and not cfg.resume:
+        raise ConfigError(f"{run_dir} already holds checkpoints: pass resume=true to continue it, or choose another hydra.run.dir")
+    resumed = checkpoints.load_latest(map_location=device) if cfg.resume else None
+    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+
+    # 1. D
+    dataset = load_dataset(cfg)
+    states = dataset.data.get("observation")
+    env = make_eval_env(cfg.env.gym_id, state_mean=dataset.state_mean, state_std=dataset.state_std)
+    env_obs_dim = env.observation_spec["observation"].shape[-1]
+    if env_obs_dim != states.shape[-1] or env.action_spec.shape[-1] != dataset.data.get("action").shape[-1]:
+        raise ConfigError(
+            f"{cfg.dataset.path}: states of dim {states.shape[-1]} and actions of dim {dataset.data.get('action').shape[-1]} "
+            f"do not match {cfg.env.gym_id} ({env_obs_dim} and {env.action_spec.shape[-1]})"
+        )
+    check_against_data(cfg, states.shape[-1], states.shape[0])
+    recorder = MetricsRecorder(run_dir / "metrics.csv", make_torchrl_logger(cfg.logger, run_dir, f"{cfg.env.name}-{cfg.dataset.name}"))
+    torch.manual_seed(cfg.seed)
+
+    # 2. the VAE
+    if resumed is not None:
+        vae = StateVAE(**resumed["vae_config"]).to(device)
+        vae.load_state_dict(resumed["vae"])
+        vae.eval()
+        log.info("resuming from step %d (%s)", resumed["step"], checkpoints.paths()[-1].name)
+    else:
+        vae = fit_vae(cfg, states, recorder, device, cfg.progress)
+
+    # 3. D_ood, rebuilt bit for bit from its seed on resume
+    ood_seed = resumed["ood_seed"] if resumed is not None else cfg.seed + 10_007
+    d_ood, ood_stats = build_ood(cfg, states.to(device), vae, ood_seed, device)
+    sampler = OSCARBatchSampler(make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device), d_ood)
+
+    # 4. the agent
+    agent = make_agent(cfg, states.shape[-1], env.action_spec.to(device), device)
+    state = {"step": 0, "vae": vae, "ood_seed": ood_seed, "start_time": start_time, "wall_time_base": 0.0}
+    if resumed is not None:
+        agent.loss.load_state_dict(resumed["loss"])
+        agent.optimizer.load_state_dict(resumed["optimizer"])
+        torch.set_rng_state(resumed["rng_torch"])
+        if resumed["rng_cuda"] is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(resumed["rng_cuda"])
+        state.update(resumed["scalars"], step=resumed["step"], sums=dict(resumed["sums"]), wall_time_base=resumed["elapsed_s"])
+        recorder.truncate_after(resumed["step"])
+    else:
+        save_checkpoint(checkpoints, agent, state)
+
+    # 5. training, with evaluation and checkpoints
+    state = train(cfg, agent, sampler, env, recorder, checkpoints, state)
+    env.close()
+
+    summary = {
+        "final_return": state["last_return"],
+        "final_normalized_score": state["last_score"],
+        "best_normalized_score": state["best_score"],
+        "steps": state["step"],
+        "ood_distance": {key: ood_stats[key] for key in ("min", "mean", "median", "max")},
+        "ood_reconstruction_error": {"data": ood_stats["recon_error_data"], "ood": ood_stats["recon_error_ood"]},
+        "dataset": dataset.description,
+        "normalize_states": bool(cfg.dataset.normalize_states),
+        "alpha": cfg.ood.alpha,
+        "beta": cfg.loss.beta,
+        "seed": cfg.seed,
+        "wall_time_s": state["wall_time_base"] + time.time() - start_time,
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    log.info("done: final normalized score %.1f (best %.1f)", summary["final_normalized_score"], summary["best_normalized_score"])
+    return summary
+
+
+def hydra_entry(cfg: DictConfig) -> float:
+    """train.py's body: runs in Hydra's output dir and turns user errors into one line."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    hydra_cfg = HydraConfig.get()
+    run_dir = Path(hydra_cfg.runtime.output_dir)
+    try:
+        return run(cfg, run_dir)["final_normalized_score"]
+    except Exception as err:
+        user_error = isinstance(err, USER_ERRORS + (TrainingDiverged,))
+        message = str(err).splitlines()[0] if user_error else f"{type(err).__name__}: {err}".splitlines()[0]
+        if hydra_cfg.mode == RunMode.MULTIRUN:
+            # the other jobs go on; the sweep report reads this line
+            (run_dir / "error.txt").write_text(message + "\n")
+            raise
+        if not user_error:
+            raise
+        print(f"error: {message}", file=sys.stderr)
+        sys.exit(2)
