@@ -99,6 +99,7 @@ class Config:
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
+    num_threads: Optional[int] = None  # torch CPU threads; None: torch's default. Use 1 per parallel sweep job.
     compile: bool = False
     logger: str = "csv"  # csv | tensorboard | wandb
     resume: bool = False
@@ -131,6 +132,7 @@ def check_config(cfg) -> None:
         (cfg.checkpoint.every >= 1, f"checkpoint.every must be >= 1, got {cfg.checkpoint.every}"),
         (cfg.checkpoint.keep >= 1, f"checkpoint.keep must be >= 1, got {cfg.checkpoint.keep}"),
         (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"), f"device must be auto, cpu or cuda, got {cfg.device!r}"),
+        (cfg.num_threads is None or cfg.num_threads >= 1, f"num_threads must be >= 1, got {cfg.num_threads}"),
         (cfg.logger in ("csv", "tensorboard", "wandb"), f"logger must be csv, tensorboard or wandb, got {cfg.logger!r}"),
     ]
     for ok, message in checks:

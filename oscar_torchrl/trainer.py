@@ -303,6 +303,8 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     run_dir = Path(run_dir)
     prepare_run_dir(run_dir)
     device = resolve_device(cfg.device)
+    if cfg.num_threads is not None:
+        torch.set_num_threads(cfg.num_threads)
     checkpoints = CheckpointDir(run_dir / "checkpoints", keep=cfg.checkpoint.keep)
     if checkpoints.paths() and not cfg.resume:
         raise ConfigError(f"{run_dir} already holds checkpoints: pass resume=true to continue it, or choose another hydra.run.dir")

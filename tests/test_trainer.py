@@ -1,0 +1,206 @@
+"""The Hydra trainer end to end, on tiny budgets: outputs, errors, resume and sweeps."""
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import make_ted
+from hydra import compose, initialize_config_dir
+
+from oscar_torchrl import save_d4rl_hdf5
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "env=hopper", "dataset=medium", "vae.steps=50", "train.steps=200", "eval.every=100", "eval.episodes=2",
+    "train.log_every=50", "checkpoint.every=100", "train.actor_hidden=[32,32]", "train.critic_hidden=[32,32]",
+    "loss.num_random=4", "train.batch_size=64", "num_threads=1",
+]
+
+
+@pytest.fixture(scope="module")
+def hopper_file(tmp_path_factory):
+    """A small Hopper-shaped D4RL-format file: 11-dim states, 3-dim actions."""
+    return save_d4rl_hdf5(make_ted(n=1000, obs_dim=11, act_dim=3, episode_len=200), tmp_path_factory.mktemp("data") / "tiny-hopper.hdf5")
+
+
+def train(*overrides, timeout=300, **popen):
+    return subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), *overrides], cwd=ROOT, capture_output=True, text=True, timeout=timeout, **popen
+    )
+
+
+def read_csv(path):
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
+    run_dir = tmp_path / "run"
+    result = train(*TINY, f"dataset.path={hopper_file}", f"hydra.run.dir={run_dir}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "[eval] step 200" in result.stderr and "normalized score" in result.stderr
+
+    config = (run_dir / "config.yaml").read_text()
+    assert "gym_id: Hopper-v5" in config and "beta: 0.5" in config
+    assert (run_dir / ".hydra" / "overrides.yaml").exists()
+
+    rows = read_csv(run_dir / "metrics.csv")
+    kinds = [r["kind"] for r in rows]
+    assert kinds.count("train") == 4 and kinds.count("eval") == 2 and "vae" in kinds
+    train_row = next(r for r in rows if r["kind"] == "train")
+    for column in ("loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha", "q_data", "q_ood", "conservative_gap", "alpha", "steps_per_s"):
+        assert train_row[column] != "", column
+    assert float(train_row["ood_alpha"]) == 0.01
+
+    assert list((run_dir / "torchrl_logs").rglob("*.csv")), "torchrl's CSVLogger wrote nothing"
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["step_000000100.pt", "step_000000200.pt"]
+
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["steps"] == 200
+    assert set(summary["ood_distance"]) == {"min", "mean", "median", "max"}
+    for value in summary["ood_distance"].values():
+        assert value == pytest.approx(0.01, rel=1e-4)
+    last_eval = [r for r in rows if r["kind"] == "eval"][-1]
+    assert float(last_eval["normalized_score"]) == pytest.approx(summary["final_normalized_score"], rel=1e-5)
+
+    # the score comes from real GymEnv episodes: replaying the final policy gives the same return
+    from oscar_torchrl.evaluation import evaluate_policy, make_eval_env
+    from oscar_torchrl import OSCARLoss, make_actor, make_critic
+
+    env = make_eval_env("Hopper-v5")
+    loss = OSCARLoss(make_actor(11, env.action_spec, (32, 32)), make_critic(11, 3, (32, 32)), num_random=4)
+    loss.make_value_estimator(gamma=0.99)
+    loss.load_state_dict(torch.load(run_dir / "checkpoints" / "step_000000200.pt", weights_only=False)["loss"])
+    returns = evaluate_policy(loss.actor_network, env, 2, seed=0 + 200)
+    assert sum(returns) / 2 == pytest.approx(summary["final_return"], rel=1e-5)
+    expected_score = 100 * (summary["final_return"] + 20.272305) / (3234.3 + 20.272305)
+    assert summary["final_normalized_score"] == pytest.approx(expected_score)
+
+
+def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins():
+    from oscar_torchrl.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        expert = compose("config", overrides=["dataset=expert"])
+        assert (expert.ood.alpha, expert.loss.beta) == (0.005, 5.0)
+        override = compose("config", overrides=["dataset=medium-expert", "loss.beta=0.5"])
+        assert (override.ood.alpha, override.loss.beta) == (0.005, 0.5)
+        default = compose("config")
+        assert (default.env.gym_id, default.dataset.name, default.ood.alpha, default.loss.beta) == ("HalfCheetah-v5", "medium-replay", 0.01, 0.5)
+        assert (default.train.steps, default.eval.every, default.eval.episodes, default.loss.num_qvalue_nets) == (1_000_000, 5000, 10, 3)
+        for env, gym_id in (("hopper", "Hopper-v5"), ("walker2d", "Walker2d-v5")):
+            assert compose("config", overrides=[f"env={env}"]).env.gym_id == gym_id
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("loss.betta=1", "Could not override 'loss.betta'"),
+        ("loss.beta=abc", "loss.beta"),
+    ],
+)
+def test_typos_and_wrong_types_fail_in_hydra(override, message, hopper_file, tmp_path):
+    result = train(*TINY, f"dataset.path={hopper_file}", override, f"hydra.run.dir={tmp_path / 'run'}")
+    assert result.returncode != 0
+    assert message in result.stderr
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("loss.beta=-1", "loss.beta must be >= 0"),
+        ("ood.alpha=0", "ood.alpha must be > 0"),
+        ("loss.num_random=0", "loss.num_random must be >= 1"),
+        ("vae.latent_dim=11", "vae.latent_dim must be between 1 and the state dim"),
+        ("train.batch_size=5000", "train.batch_size=5000 is larger than the dataset"),
+    ],
+)
+def test_out_of_range_values_fail_with_one_line(override, message, hopper_file, tmp_path):
+    result = train(*TINY, f"dataset.path={hopper_file}", override, f"hydra.run.dir={tmp_path / 'run'}")
+    assert result.returncode == 2
+    lines = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1 and message in lines[0], result.stderr[-2000:]
+    assert "Traceback" not in result.stderr
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file):
+    overrides = [*TINY, f"dataset.path={hopper_file}", "train.steps=400", "eval.every=100", "checkpoint.every=100", "progress=false"]
+    straight = tmp_path / "straight"
+    assert train(*overrides, f"hydra.run.dir={straight}").returncode == 0
+
+    killed = tmp_path / "killed"
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / "train.py"), *overrides, f"hydra.run.dir={killed}"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    deadline = time.time() + 240
+    while not (killed / "checkpoints" / "step_000000200.pt").exists():
+        assert process.poll() is None, "the run ended before it could be killed"
+        assert time.time() < deadline
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert not (killed / "summary.json").exists()
+
+    resumed = train(*overrides, "resume=true", f"hydra.run.dir={killed}")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "resuming from step 200" in resumed.stdout
+    a = json.loads((straight / "summary.json").read_text())
+    b = json.loads((killed / "summary.json").read_text())
+    for key in ("final_return", "final_normalized_score", "best_normalized_score", "steps", "ood_distance"):
+        assert a[key] == b[key], key
+    evals = lambda d: [(r["step"], r["return"]) for r in read_csv(d / "metrics.csv") if r["kind"] == "eval"]  # noqa: E731
+    losses = lambda d: [(r["step"], r["loss_qvalue"], r["q_ood"]) for r in read_csv(d / "metrics.csv") if r["kind"] == "train"]  # noqa: E731
+    assert evals(straight) == evals(killed)
+    assert losses(straight) == losses(killed)
+
+
+def test_rerun_into_a_run_dir_without_resume_is_refused(tmp_path, hopper_file):
+    run_dir = tmp_path / "run"
+    assert train(*TINY, f"dataset.path={hopper_file}", "train.steps=0", f"hydra.run.dir={run_dir}").returncode == 0
+    before = (run_dir / "summary.json").read_text()
+    again = train(*TINY, f"dataset.path={hopper_file}", "train.steps=0", f"hydra.run.dir={run_dir}")
+    assert again.returncode == 2 and "resume=true" in again.stderr
+    assert (run_dir / "summary.json").read_text() == before
+
+
+def test_multirun_with_joblib_and_the_sweep_report(tmp_path, hopper_file):
+    sweep_dir = tmp_path / "sweep"
+    result = train(
+        "-m", "hydra/launcher=joblib", *TINY, f"dataset.path={hopper_file}", "progress=false",
+        "ood.alpha=0.005,0.01", "loss.beta=0,0.5", f"hydra.sweep.dir={sweep_dir}", timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert len(list(sweep_dir.glob("*/summary.json"))) == 4
+
+    report = subprocess.run(
+        [sys.executable, "-m", "oscar_torchrl.sweep_report", str(sweep_dir), "--out", str(tmp_path / "plots")],
+        capture_output=True, text=True, cwd=ROOT,
+    )
+    assert report.returncode == 0, report.stderr
+    rows = [line.split() for line in report.stdout.splitlines()[1:5]]
+    assert sorted((float(r[0]), float(r[1])) for r in rows) == [(0.005, 0.0), (0.005, 0.5), (0.01, 0.0), (0.01, 0.5)]
+    assert all(r[3] == "±" and r[5] == "1" for r in rows)
+    for name in ("score_vs_beta.png", "learning_curves.png"):
+        assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_failing_job_does_not_lose_the_others(tmp_path, hopper_file):
+    sweep_dir = tmp_path / "sweep"
+    overrides = [o for o in TINY if not o.startswith("loss.num_random")]
+    result = train("-m", *overrides, f"dataset.path={hopper_file}", "train.steps=50", "progress=false", "loss.num_random=4,0", f"hydra.sweep.dir={sweep_dir}")
+    assert result.returncode != 0
+    assert (sweep_dir / "0" / "summary.json").exists()
+    assert "num_random" in (sweep_dir / "1" / "error.txt").read_text()
+    report = subprocess.run([sys.executable, "-m", "oscar_torchrl.sweep_report", str(sweep_dir)], capture_output=True, text=True, cwd=ROOT)
+    assert report.returncode == 0
+    assert "failed jobs:" in report.stdout and "loss.num_random must be >= 1" in report.stdout
