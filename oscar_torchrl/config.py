@@ -30,7 +30,10 @@ class EnvConfig:
 @dataclass
 class DatasetConfig:
     name: str = MISSING  # random | medium | medium-replay | full-replay | medium-expert | expert
+    source: str = "auto"  # auto | d4rl | minari | path | bundled (see oscar_torchrl.data.sources)
     path: Optional[str] = None  # any D4RL-format HDF5 file
+    minari_id: Optional[str] = None  # e.g. mujoco/halfcheetah/medium-v0, for source=minari
+    d4rl_url: str = "http://rail.eecs.berkeley.edu/datasets/offline_rl/gym_mujoco_v2"
     normalize_states: bool = False  # standardize with the dataset's mean and std (eps 1e-3)
 
 

@@ -32,7 +32,8 @@ from tqdm.auto import tqdm
 
 from .checkpoint import CheckpointDir
 from .config import ConfigError, check_against_data, check_config
-from .data import D4RLFormatError, OSCARBatchSampler, load_d4rl_hdf5, make_dataset_buffer, make_ood_buffer
+from .data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
+from .data.sources import DatasetNotFound, resolve_dataset
 from .evaluation import evaluate_policy, make_eval_env
 from .manifold import StateVAE, fit_state_vae
 from .models import make_actor, make_critic
@@ -46,7 +47,7 @@ log = logging.getLogger("oscar_torchrl")
 LOSS_KEYS = ("loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha")
 TRAIN_METRICS = LOSS_KEYS + ("alpha", "entropy", "q_data", "q_ood", "conservative_gap", "td_error")
 STATE_STD_EPS = 1e-3
-USER_ERRORS = (ConfigError, D4RLFormatError)
+USER_ERRORS = (ConfigError, D4RLFormatError, DatasetNotFound)
 
 
 class TrainingDiverged(RuntimeError):
@@ -57,6 +58,8 @@ class TrainingDiverged(RuntimeError):
 class Dataset:
     data: TensorDict  # TED layout, standardized when asked
     description: str
+    ref_min_score: float
+    ref_max_score: float
     state_mean: torch.Tensor | None = None
     state_std: torch.Tensor | None = None
 
@@ -72,19 +75,16 @@ class Agent:
 
 
 def load_dataset(cfg: DictConfig) -> Dataset:
-    """D from ``dataset.path`` (a D4RL-format HDF5 file), checked and optionally standardized."""
-    if not cfg.dataset.path:
-        raise ConfigError(
-            f"no dataset for {cfg.env.name}-{cfg.dataset.name}: pass dataset.path=/path/to/file.hdf5 "
-            "(any D4RL-format HDF5 file)"
-        )
-    data = load_d4rl_hdf5(cfg.dataset.path)
-    description = f"{cfg.dataset.path} ({data.shape[0]:,} transitions)"
+    """D from ``dataset.source`` (a path, D4RL's cache or URL, Minari, or the bundled files),
+    checked and optionally standardized."""
+    resolved = resolve_dataset(
+        cfg.env.name, cfg.dataset.name, source=cfg.dataset.source, path=cfg.dataset.path,
+        minari_id=cfg.dataset.minari_id, d4rl_url=cfg.dataset.d4rl_url, progress=cfg.progress,
+    )
+    data = resolved.data
     action = data.get("action")
     if action.abs().max() > 1 + 1e-3:
-        raise ConfigError(
-            f"{cfg.dataset.path}: actions must lie in [-1, 1], found values up to {action.abs().max():.4g}"
-        )
+        raise ConfigError(f"{resolved.description}: actions must lie in [-1, 1], found values up to {action.abs().max():.4g}")
     data.set("action", action.clamp(-1, 1))
     mean = std = None
     if cfg.dataset.normalize_states:
@@ -92,11 +92,13 @@ def load_dataset(cfg: DictConfig) -> Dataset:
         std = data.get("observation").std(0) + STATE_STD_EPS
         for key in ("observation", ("next", "observation")):
             data.set(key, (data.get(key) - mean) / std)
+    log.info("dataset: %s", resolved.description)
     log.info(
-        "dataset: %s; states %s", description,
-        "standardized with the dataset's mean and std (alpha is in standardized units)" if mean is not None else "raw",
+        "states: %s; scores normalized with %s's references (%g, %g)",
+        "standardized with the dataset's mean and std, eps 1e-3 (alpha is in standardized units)" if mean is not None else "raw",
+        resolved.score_reference, resolved.ref_min_score, resolved.ref_max_score,
     )
-    return Dataset(data, description, mean, std)
+    return Dataset(data, resolved.description, resolved.ref_min_score, resolved.ref_max_score, mean, std)
 
 
 # ---- phase 2: the VAE (Alg. 1, lines 2-5) ----------------------------------------------------
@@ -246,7 +248,8 @@ def evaluate(cfg: DictConfig, agent: Agent, env, recorder: MetricsRecorder, stat
         )
     )
     mean = returns.mean().item()
-    score = 100.0 * (mean - cfg.env.ref_min_score) / (cfg.env.ref_max_score - cfg.env.ref_min_score)
+    low, high = state["ref_scores"]
+    score = 100.0 * (mean - low) / (high - low)
     std = returns.std().item() if returns.numel() > 1 else 0.0
     recorder.record(state["step"], "eval", {"return": mean, "return_std": std, "normalized_score": score})
     state["last_return"], state["last_score"] = mean, score
@@ -318,7 +321,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     env_obs_dim = env.observation_spec["observation"].shape[-1]
     if env_obs_dim != states.shape[-1] or env.action_spec.shape[-1] != dataset.data.get("action").shape[-1]:
         raise ConfigError(
-            f"{cfg.dataset.path}: states of dim {states.shape[-1]} and actions of dim {dataset.data.get('action').shape[-1]} "
+            f"{dataset.description}: states of dim {states.shape[-1]} and actions of dim {dataset.data.get('action').shape[-1]} "
             f"do not match {cfg.env.gym_id} ({env_obs_dim} and {env.action_spec.shape[-1]})"
         )
     check_against_data(cfg, states.shape[-1], states.shape[0])
@@ -341,7 +344,10 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
 
     # 4. the agent
     agent = make_agent(cfg, states.shape[-1], env.action_spec.to(device), device)
-    state = {"step": 0, "vae": vae, "ood_seed": ood_seed, "start_time": start_time, "wall_time_base": 0.0}
+    state = {
+        "step": 0, "vae": vae, "ood_seed": ood_seed, "start_time": start_time, "wall_time_base": 0.0,
+        "ref_scores": (dataset.ref_min_score, dataset.ref_max_score),
+    }
     if resumed is not None:
         agent.loss.load_state_dict(resumed["loss"])
         agent.optimizer.load_state_dict(resumed["optimizer"])

@@ -1,5 +1,6 @@
 """The Hydra trainer end to end, on tiny budgets: outputs, errors, resume and sweeps."""
 import csv
+import math
 import json
 import os
 import signal
@@ -204,3 +205,34 @@ def test_a_failing_job_does_not_lose_the_others(tmp_path, hopper_file):
     report = subprocess.run([sys.executable, "-m", "oscar_torchrl.sweep_report", str(sweep_dir)], capture_output=True, text=True, cwd=ROOT)
     assert report.returncode == 0
     assert "failed jobs:" in report.stdout and "loss.num_random must be >= 1" in report.stdout
+
+
+def test_quick_preset_composes():
+    from oscar_torchrl.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        quick = compose("config", overrides=["+experiment=quick", "dataset=expert"])
+    assert (quick.train.steps, quick.eval.every, quick.vae.steps) == (20_000, 2000, 2000)
+    assert (quick.ood.alpha, quick.loss.beta) == (0.005, 5.0)  # the dataset's choices still apply
+
+
+def test_missing_dataset_says_what_was_tried(tmp_path):
+    result = train(
+        *TINY, "env=walker2d", "dataset=random", "dataset.d4rl_url=http://127.0.0.1:9", f"hydra.run.dir={tmp_path / 'run'}",
+        env={**os.environ, "OSCAR_DATA_DIR": str(tmp_path / "cache")},
+    )
+    assert result.returncode == 2
+    error = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert len(error) == 1 and "no dataset for walker2d-random" in error[0] and "dataset.path=" in error[0]
+    assert "Traceback" not in result.stderr
+
+
+def test_compile_true_works_on_cpu(tmp_path, hopper_file):
+    result = train(
+        *TINY, f"dataset.path={hopper_file}", "compile=true", "train.steps=20", "eval.every=20", "eval.episodes=1",
+        "train.log_every=10", f"hydra.run.dir={tmp_path / 'run'}", timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["steps"] == 20 and math.isfinite(summary["final_return"])

@@ -162,8 +162,9 @@ def save_d4rl_hdf5(
     """Writes a TED TensorDict as a gzip-compressed D4RL-format HDF5 file.
 
     ``terminals`` = next.terminated, ``timeouts`` = next.truncated and
-    ``next_observations`` = next.observation, so :func:`load_d4rl_hdf5` gives the
-    same transitions back. ``metadata`` entries go under ``metadata/``. The file
+    ``next_observations`` = next.observation (omitted when the TensorDict has
+    none, for contiguous episodes), so :func:`load_d4rl_hdf5` gives the same
+    transitions back. ``metadata`` entries go under ``metadata/``. The file
     is written to a temporary name and renamed into place, so an existing file is
     never left half-written.
     """
@@ -176,11 +177,12 @@ def save_d4rl_hdf5(
     arrays = {
         "observations": data.get("observation").detach().cpu().float().numpy(),
         "actions": data.get("action").detach().cpu().float().numpy(),
-        "next_observations": nxt.get("observation").detach().cpu().float().numpy(),
         "rewards": column(nxt.get("reward").float()),
         "terminals": column(nxt.get("terminated").bool()),
         "timeouts": column(nxt.get("truncated").bool()),
     }
+    if "observation" in nxt.keys():
+        arrays["next_observations"] = nxt.get("observation").detach().cpu().float().numpy()
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
@@ -192,6 +194,7 @@ def save_d4rl_hdf5(
                 file.create_dataset(f"metadata/{key}", data=value)
         with open(tmp, "rb") as handle:
             os.fsync(handle.fileno())
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -1,0 +1,250 @@
+"""A generator of D4RL-style datasets on Gymnasium v5 MuJoCo envs, following D4RL's recipes.
+
+    python -m oscar_torchrl.collect env=halfcheetah dataset=medium-replay sac_steps=100000 out=data.hdf5
+    python -m oscar_torchrl.collect env=halfcheetah dataset=medium+medium-replay out_dir=datasets/
+    python -m oscar_torchrl.collect env=hopper dataset=all out_dir=datasets/
+
+One online SAC run (TorchRL's SACLoss, a Collector, GymEnv) yields every type:
+
+- random: ``rollout_steps`` steps of a randomly initialised policy;
+- medium: the SAC policy stopped early, at the first evaluation whose normalized
+  score reaches ``medium_score`` (D4RL: about a third of expert), then rolled out
+  for ``rollout_steps`` steps;
+- medium-replay: the whole replay buffer up to that point;
+- expert: the policy after ``sac_steps`` steps, rolled out for ``rollout_steps``;
+- medium-expert: medium and expert rollouts, half each;
+- full-replay: the whole replay buffer of the ``sac_steps`` of training.
+
+Rollouts sample the stochastic policy, as D4RL's did. Files use D4RL's layout
+(terminals = true terminations, timeouts = the 1000-step limit) and record in
+``metadata/`` the env id, this package's version, the seed, the SAC steps and the
+behaviour policy's mean return. If SAC never reaches ``medium_score``, medium is
+taken from the final policy and the metadata says so.
+
+Budgets: on 2 CPU cores one SAC update of 256x2 networks costs about 17 ms, so
+100k steps take about half an hour; run it in the background.
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import List, Optional
+
+import hydra
+import torch
+from hydra.core.config_store import ConfigStore
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from .data.buffers import TED_KEYS
+from .data.hdf5 import save_d4rl_hdf5
+from .data.scores import D4RL_REF_SCORES, env_family, normalized_score
+from .evaluation import evaluate_policy
+from .models import make_actor, make_critic
+
+log = logging.getLogger("oscar_torchrl.collect")
+
+GYM_IDS = {"halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "Walker2d-v5"}
+DATASET_TYPES = ("random", "medium", "medium-replay", "expert", "medium-expert", "full-replay")
+
+
+@dataclass
+class CollectConfig:
+    env: str = "halfcheetah"
+    dataset: str = "medium-replay"  # one of DATASET_TYPES, several joined by "+", or "all"
+    seed: int = 0
+    sac_steps: int = 100_000  # environment steps of SAC training (one update per step)
+    medium_score: float = 40.0  # normalized score at which SAC is stopped for medium / medium-replay
+    rollout_steps: int = 100_000  # transitions recorded for random / medium / expert
+    init_random_steps: int = 5_000
+    frames_per_batch: int = 1_000
+    batch_size: int = 256
+    hidden: List[int] = field(default_factory=lambda: [256, 256])
+    lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    eval_every: int = 5_000
+    eval_episodes: int = 3
+    next_observations: bool = True  # store next_observations (larger files; none dropped on load)
+    out: Optional[str] = None  # the file, for a single dataset type
+    out_dir: str = "."  # where <env>-<type>-v5.hdf5 files go otherwise
+    num_threads: Optional[int] = None
+
+
+ConfigStore.instance().store(name="collect_config", node=CollectConfig)
+
+
+def dataset_file_name(env: str, dataset: str) -> str:
+    """D4RL's naming, with the Gymnasium version: halfcheetah-medium-replay-v5.hdf5."""
+    return f"{env}-{dataset}-v5.hdf5"
+
+
+def make_env(gym_id: str, seed: int):
+    env = TransformedEnv(GymEnv(gym_id), DoubleToFloat())
+    env.set_seed(seed)
+    return env
+
+
+def rollout(policy, gym_id: str, steps: int, seed: int) -> TensorDict:
+    """``steps`` transitions of the stochastic policy, episodes reset at their ends."""
+    collector = Collector(
+        make_env(gym_id, seed), policy, frames_per_batch=min(steps, 10_000), total_frames=steps,
+        exploration_type=ExplorationType.RANDOM, auto_register_policy_transforms=False,
+    )
+    batches = [batch.reshape(-1).select(*TED_KEYS).clone() for batch in collector]
+    collector.shutdown()
+    return cut_episode(torch.cat(batches)[:steps])
+
+
+def cut_episode(data: TensorDict) -> TensorDict:
+    """Marks the last transition as a timeout unless it terminates: the recording stops mid-episode there."""
+    data = data.clone()
+    last_terminated = data.get(("next", "terminated"))[-1]
+    data.get(("next", "truncated"))[-1] |= ~last_terminated
+    data.get(("next", "done"))[-1] = True
+    return data
+
+
+def mean_episode_return(data: TensorDict) -> float:
+    """Mean return of the complete episodes in ``data`` (of all of it if none completes)."""
+    rewards = data.get(("next", "reward")).squeeze(-1)
+    ends = data.get(("next", "done")).squeeze(-1).nonzero().squeeze(-1).tolist()
+    returns, start = [], 0
+    for end in ends:
+        returns.append(rewards[start : end + 1].sum().item())
+        start = end + 1
+    return sum(returns) / len(returns) if returns else rewards.sum().item()
+
+
+def run_sac(cfg: CollectConfig, gym_id: str, stop_at_medium: bool):
+    """Online SAC; returns (medium policy, medium replay, expert policy, full replay, info)."""
+    torch.manual_seed(cfg.seed)
+    env = make_env(gym_id, cfg.seed)
+    obs_dim, spec = env.observation_spec["observation"].shape[-1], env.action_spec
+    actor = make_actor(obs_dim, spec, tuple(cfg.hidden))
+    loss = SACLoss(actor, make_critic(obs_dim, spec.shape[-1], tuple(cfg.hidden)), num_qvalue_nets=2, loss_function="l2")
+    loss.make_value_estimator(gamma=cfg.gamma)
+    updater = SoftUpdate(loss, tau=cfg.tau)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
+    replay = TensorDictReplayBuffer(storage=LazyTensorStorage(max(cfg.sac_steps, 1)), batch_size=cfg.batch_size)
+    eval_env = make_env(gym_id, cfg.seed + 1)
+    collector = Collector(
+        env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=cfg.sac_steps,
+        init_random_frames=cfg.init_random_steps, exploration_type=ExplorationType.RANDOM,
+        auto_register_policy_transforms=False,
+    )
+    medium_policy = medium_replay = None
+    info = {"medium_reached_at": -1, "medium_eval_score": math.nan}
+    frames = next_eval = 0
+    for batch in collector:
+        replay.extend(batch.reshape(-1).select(*TED_KEYS))
+        frames += batch.numel()
+        if frames >= cfg.init_random_steps:
+            for _ in range(batch.numel()):
+                out = loss(replay.sample())
+                optimizer.zero_grad()
+                (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+                optimizer.step()
+                updater.step()
+        collector.update_policy_weights_()
+        if frames >= next_eval:
+            next_eval += cfg.eval_every
+            score = normalized_score(gym_id, sum(evaluate_policy(actor, eval_env, cfg.eval_episodes, seed=frames)) / cfg.eval_episodes)
+            log.info("SAC %s: %d env steps, eval normalized score %.1f", gym_id, frames, score)
+            if medium_policy is None and score >= cfg.medium_score:
+                medium_policy, medium_replay = copy.deepcopy(actor), cut_episode(replay[:])
+                info.update(medium_reached_at=frames, medium_eval_score=score)
+                if stop_at_medium:
+                    break
+    collector.shutdown()
+    full_replay = cut_episode(replay[:])
+    if medium_policy is None:
+        log.warning("SAC never reached normalized score %.1f in %d steps: medium uses the final policy", cfg.medium_score, frames)
+        medium_policy, medium_replay = copy.deepcopy(actor), full_replay
+        info["medium_reached_at"] = frames
+    info["sac_steps"] = frames
+    return medium_policy, medium_replay, actor, full_replay, info
+
+
+def collect(cfg: CollectConfig) -> dict[str, Path]:
+    """Makes the requested dataset type(s) and writes them; returns {type: path}."""
+    from . import __version__
+
+    family = env_family(cfg.env)
+    gym_id = GYM_IDS[family]
+    wanted = DATASET_TYPES if cfg.dataset == "all" else tuple(cfg.dataset.split("+"))
+    unknown = [t for t in wanted if t not in DATASET_TYPES]
+    if unknown:
+        raise ValueError(f"unknown dataset type {unknown[0]!r}; choose one of {', '.join(DATASET_TYPES)} or all")
+    if cfg.out and len(wanted) > 1:
+        raise ValueError("out= names one file; use out_dir= with dataset=all")
+    datasets: dict[str, TensorDict] = {}
+    info: dict = {"sac_steps": 0}
+    if "random" in wanted:
+        torch.manual_seed(cfg.seed)
+        env = make_env(gym_id, cfg.seed)
+        policy = make_actor(env.observation_spec["observation"].shape[-1], env.action_spec, tuple(cfg.hidden))
+        datasets["random"] = rollout(policy, gym_id, cfg.rollout_steps, cfg.seed + 2)
+    if set(wanted) - {"random"}:
+        only_medium = set(wanted) <= {"random", "medium", "medium-replay"}
+        medium_policy, medium_replay, expert_policy, full_replay, info = run_sac(cfg, gym_id, stop_at_medium=only_medium)
+        if "medium-replay" in wanted:
+            datasets["medium-replay"] = medium_replay
+        if "full-replay" in wanted:
+            datasets["full-replay"] = full_replay
+        if {"medium", "medium-expert"} & set(wanted):
+            datasets["medium"] = rollout(medium_policy, gym_id, cfg.rollout_steps, cfg.seed + 3)
+        if {"expert", "medium-expert"} & set(wanted):
+            datasets["expert"] = rollout(expert_policy, gym_id, cfg.rollout_steps, cfg.seed + 4)
+        if "medium-expert" in wanted:
+            half = cfg.rollout_steps // 2
+            datasets["medium-expert"] = torch.cat([datasets["medium"][:half], datasets["expert"][:half]])
+    written = {}
+    for kind in wanted:
+        data = datasets[kind]
+        behaviour_return = mean_episode_return(data)
+        metadata = {
+            "env_id": gym_id,
+            "dataset_type": kind,
+            "generator": f"oscar_torchrl {__version__} (oscar_torchrl.collect)",
+            "note": "D4RL-style dataset recorded on a Gymnasium v5 MuJoCo env; not one of D4RL's files",
+            "seed": cfg.seed,
+            "sac_steps": int(info["sac_steps"]) if kind != "random" else 0,
+            "medium_reached_at": int(info.get("medium_reached_at", -1)),
+            "behaviour_return": behaviour_return,
+            "behaviour_normalized_score": float(normalized_score(gym_id, behaviour_return)),
+            "transitions": data.shape[0],
+        }
+        path = Path(cfg.out) if cfg.out else Path(cfg.out_dir) / dataset_file_name(family, kind)
+        if not cfg.next_observations:
+            data = data.exclude(("next", "observation"))
+        save_d4rl_hdf5(data, path, metadata=metadata)
+        log.info(
+            "wrote %s: %d transitions, behaviour return %.1f (normalized %.1f)",
+            path, data.shape[0], behaviour_return, metadata["behaviour_normalized_score"],
+        )
+        written[kind] = path
+    return written
+
+
+@hydra.main(version_base="1.3", config_path=None, config_name="collect_config")
+def main(cfg) -> None:
+    if cfg.num_threads:
+        torch.set_num_threads(cfg.num_threads)
+    try:
+        collect(cfg)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()
