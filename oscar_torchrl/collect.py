@@ -206,7 +206,9 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
             datasets["expert"] = rollout(expert_policy, gym_id, cfg.rollout_steps, cfg.seed + 4)
         if "medium-expert" in wanted:
             half = cfg.rollout_steps // 2
-            datasets["medium-expert"] = torch.cat([datasets["medium"][:half], datasets["expert"][:half]])
+            datasets["medium-expert"] = torch.cat(
+                [cut_episode(datasets["medium"][:half]), cut_episode(datasets["expert"][: cfg.rollout_steps - half])]
+            )
     written = {}
     for kind in wanted:
         data = datasets[kind]

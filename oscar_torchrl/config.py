@@ -49,7 +49,7 @@ class VAEConfig:
 @dataclass
 class OODConfig:
     alpha: float = 0.01  # 0.005 for medium-expert and expert (set by the dataset group)
-    chunk_size: int = 65_536
+    chunk_size: int = 4096
 
 
 @dataclass

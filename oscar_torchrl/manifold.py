@@ -19,6 +19,7 @@ __all__ = [
     "vae_loss",
     "fit_state_vae",
     "decoder_jacobian",
+    "tangent_basis",
     "null_space_directions",
     "perturb_states",
 ]
@@ -162,7 +163,7 @@ def fit_state_vae(
     return vae.eval()
 
 
-def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 65_536) -> Tensor:
+def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096) -> Tensor:
     """J(s) = dD(z)/dz at z = mu(E(s)) (Eq. 1), for a batch of states.
 
     Uses ``vmap(jacfwd(decoder))``: forward mode costs ``latent_dim`` JVPs per
@@ -184,15 +185,46 @@ def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 65_536) ->
         return torch.cat([jac(vae.encode(chunk)[0]) for chunk in states.split(chunk_size)])
 
 
+def tangent_basis(jacobian: Tensor) -> Tensor:
+    """An orthonormal basis of each J(s)'s column space, the tangent space of Eq. 1, in float64.
+
+    Modified Gram-Schmidt, run twice ("twice is enough" for orthogonality),
+    vectorised over the batch: the only Python loop is over the latent_dim
+    columns. A column whose remainder is negligible (numpy.linalg.matrix_rank's
+    tolerance at float32 precision) is dropped to zero, so a rank-deficient J
+    gives a smaller basis rather than NaN.
+
+    Args:
+        jacobian: (B, state_dim, latent_dim).
+
+    Returns:
+        (B, state_dim, latent_dim) float64; columns orthonormal or zero.
+    """
+    jac = jacobian.to(torch.float64)
+    state_dim, latent_dim = jac.shape[-2:]
+    scale = jac.norm(dim=-2).amax(-1, keepdim=True)  # (B, 1), the largest column norm
+    tol = scale * max(state_dim, latent_dim) * torch.finfo(torch.float32).eps
+    columns: list[Tensor] = []
+    for k in range(latent_dim):
+        v = jac[..., k]
+        for _ in range(2):
+            for q in columns:
+                v = v - (q * v).sum(-1, keepdim=True) * q
+        norm = v.norm(dim=-1, keepdim=True)
+        keep = norm > tol
+        columns.append(torch.where(keep, v / torch.where(keep, norm, torch.ones_like(norm)), torch.zeros_like(v)))
+    return torch.stack(columns, dim=-1)
+
+
 def null_space_directions(jacobian: Tensor, generator: torch.Generator | None = None) -> Tensor:
     """Uniformly random unit vectors v(s) in N(s), the null space of J(s)^T (Eq. 2).
 
     An isotropic Gaussian projected onto a subspace is isotropic within it, so
     normalising the projection of g ~ N(0, I) onto the orthogonal complement of
     J's column space gives a uniform direction on that subspace's unit sphere.
-    The column space comes from an SVD of J with a rank tolerance, so a
-    rank-deficient J (some directions of the decoder collapsed) simply enlarges
-    the null space instead of producing NaN. Computed in float64.
+    The column space comes from :func:`tangent_basis`, so a rank-deficient J
+    (some decoder directions collapsed) enlarges the null space instead of
+    producing NaN. Computed in float64.
 
     Args:
         jacobian: (B, state_dim, latent_dim) with latent_dim < state_dim.
@@ -205,11 +237,7 @@ def null_space_directions(jacobian: Tensor, generator: torch.Generator | None = 
         raise ValueError(
             f"the null space of J^T is empty unless latent_dim < state_dim, got J of shape {tuple(jacobian.shape)}"
         )
-    jac64 = jacobian.to(torch.float64)
-    basis, singular, _ = torch.linalg.svd(jac64, full_matrices=False)  # (B, D, d), (B, d)
-    # numpy.linalg.matrix_rank's tolerance, at the float32 precision J was computed in
-    tol = singular[:, :1] * max(state_dim, latent_dim) * torch.finfo(torch.float32).eps
-    basis = basis * (singular > tol).unsqueeze(1)
+    basis = tangent_basis(jacobian)
     gaussian = torch.randn(
         (batch, state_dim), generator=generator, device=jacobian.device, dtype=torch.float64
     )
@@ -224,7 +252,7 @@ def perturb_states(
     states: Tensor,
     alpha: float,
     generator: torch.Generator | None = None,
-    chunk_size: int = 65_536,
+    chunk_size: int = 4096,
 ) -> Tensor:
     """OOD states s + alpha * v(s) (Eq. 2), v(s) uniform on the unit sphere of N(s).
 

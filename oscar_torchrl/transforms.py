@@ -57,7 +57,7 @@ class OODStateTransform(Transform):
         alpha: float = 0.01,
         in_keys: Sequence[NestedKey] = ("observation",),
         out_keys: Sequence[NestedKey] | None = (("ood", "observation"),),
-        chunk_size: int = 65_536,
+        chunk_size: int = 4096,
         generator: torch.Generator | None = None,
     ) -> None:
         if not alpha > 0:

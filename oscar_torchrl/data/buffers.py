@@ -79,7 +79,7 @@ def make_ood_buffer(
     batch_size: int,
     *,
     generator: torch.Generator | None = None,
-    chunk_size: int = 65_536,
+    chunk_size: int = 4096,
     device: torch.device | str | None = None,
 ) -> TensorDictReplayBuffer:
     """D_ood (Algorithm 1, line 6): one state s + alpha * v(s) per dataset state s (Eq. 2).

@@ -1,0 +1,139 @@
+"""Full update step time: OSCARLoss (paper config) vs TorchRL's CQLLoss and SACLoss (3 critics).
+
+    python benchmarks/step_time.py [--device cpu|cuda] [--steps 30] [--threads 2] [--compile]
+
+Each step is the loss forward and backward, the Adam step and the target update.
+After warm-up the three alternate step by step in one process, so machine noise
+hits them alike; the medians and the OSCAR/CQL ratio are printed, with OSCAR's
+achieved GFLOP/s (MLP FLOPs only) against a dense matmul of the step's shapes.
+"""
+import argparse
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+from torchrl.objectives import CQLLoss, SACLoss, SoftUpdate
+
+from oscar_torchrl import OSCARLoss, make_actor, make_critic
+from oscar_torchrl.trainer import Agent, make_update_step
+
+OBS, ACT, BATCH, N, HIDDEN = 17, 6, 256, 10, (256, 256, 256)
+
+
+def batch(device):
+    g = torch.Generator().manual_seed(0)
+    false = torch.zeros(BATCH, 1, dtype=torch.bool)
+    return TensorDict(
+        {
+            "observation": torch.randn(BATCH, OBS, generator=g), "action": torch.rand(BATCH, ACT, generator=g) * 2 - 1,
+            ("ood", "observation"): torch.randn(BATCH, OBS, generator=g),
+            "next": {"observation": torch.randn(BATCH, OBS, generator=g), "reward": torch.randn(BATCH, 1, generator=g),
+                     "done": false, "terminated": false},
+        },
+        [BATCH],
+    ).to(device)
+
+
+def make_step(kind, device, compile):
+    spec = Bounded(-1.0, 1.0, (ACT,), device=device)
+    actor, critic = make_actor(OBS, spec, HIDDEN), make_critic(OBS, ACT, HIDDEN)
+    if kind == "oscar":
+        loss = OSCARLoss(actor, critic, num_qvalue_nets=3, beta=0.5, num_random=N)
+    elif kind == "cql":
+        loss = CQLLoss(actor, critic, num_random=N, loss_function="l2")
+    else:
+        loss = SACLoss(actor, critic, num_qvalue_nets=3, loss_function="l2")
+    loss = loss.to(device)
+    loss.make_value_estimator(gamma=0.99)
+    if kind == "oscar":
+        return make_update_step(Agent(loss, torch.optim.Adam(loss.parameters(), 3e-4), SoftUpdate(loss, tau=0.005)), compile)
+    keys = [k for k in loss.out_keys if k.startswith("loss_")]
+    optim, updater = torch.optim.Adam(loss.parameters(), 3e-4), SoftUpdate(loss, tau=0.005)
+
+    def step(data):
+        out = loss(data)
+        optim.zero_grad(set_to_none=True)
+        sum(out[k] for k in keys).backward()
+        optim.step()
+        updater.step()
+        return out
+
+    return step
+
+
+def mlp_macs(sizes):
+    return sum(a * b for a, b in zip(sizes[:-1], sizes[1:]))
+
+
+def oscar_flops():
+    critic = mlp_macs([OBS + ACT, *HIDDEN, 1])
+    actor = mlp_macs([OBS, *HIDDEN, 2 * ACT])
+    k = 3
+    rows_critic = k * (BATCH + 2 * N * BATCH)
+    macs = (
+        3 * rows_critic * critic  # current critics: forward + 2x backward
+        + k * BATCH * critic  # target critics, forward
+        + 2 * k * BATCH * critic  # actor loss's critic: forward + input-gradient backward
+        + 3 * BATCH * actor  # actor with gradient
+        + 2 * BATCH * actor  # actor without gradient (next states, OOD states)
+    )
+    return 2 * macs
+
+
+def matmul_gflops(device, rows=BATCH * (2 * N + 1), width=HIDDEN[0], reps=50):
+    a, w = torch.randn(3, rows, width, device=device), torch.randn(3, width, width, device=device)
+    for _ in range(5):
+        torch.bmm(a, w)
+    sync(device)
+    start = time.perf_counter()
+    for _ in range(reps):
+        torch.bmm(a, w)
+    sync(device)
+    return 2 * 3 * rows * width * width * reps / (time.perf_counter() - start) / 1e9
+
+
+def sync(device):
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--steps", type=int, default=30)
+    parser.add_argument("--warmup", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--compile", action="store_true", help="torch.compile OSCAR's loss, as compile=true does")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    torch.manual_seed(0)
+    data = batch(device)
+    steps = {kind: make_step(kind, device, args.compile and kind == "oscar") for kind in ("oscar", "cql", "sac3")}
+    for _ in range(args.warmup):
+        for step in steps.values():
+            step(data.clone())
+    times = {kind: [] for kind in steps}
+    for _ in range(args.steps):
+        for kind, step in steps.items():
+            sync(device)
+            start = time.perf_counter()
+            step(data.clone())
+            sync(device)
+            times[kind].append(time.perf_counter() - start)
+    print(f"device {device}, threads {torch.get_num_threads()}, {args.steps} steps each after {args.warmup} warm-up, batch {BATCH}, N {N}, hidden {HIDDEN}")
+    for kind, label in (("oscar", "OSCARLoss, 3 critics"), ("cql", "CQLLoss, 2 critics"), ("sac3", "SACLoss, 3 critics")):
+        t = sorted(times[kind])
+        print(f"  {label:22s} median {1e3 * statistics.median(t):8.2f} ms/step  (p10 {1e3 * t[len(t) // 10]:.2f}, p90 {1e3 * t[9 * len(t) // 10]:.2f})")
+    oscar, cql = statistics.median(times["oscar"]), statistics.median(times["cql"])
+    print(f"  OSCAR/CQL ratio {oscar / cql:.3f}")
+    achieved = oscar_flops() / oscar / 1e9
+    dense = matmul_gflops(device)
+    print(f"  OSCAR achieved {achieved:.1f} GFLOP/s (MLP FLOPs {oscar_flops() / 1e9:.2f} G/step); dense bmm of the step's shapes {dense:.1f} GFLOP/s -> {100 * achieved / dense:.0f}%")
+
+
+if __name__ == "__main__":
+    main()
