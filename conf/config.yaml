@@ -13,3 +13,6 @@ hydra:
     subdir: ${hydra.job.num}
   job:
     chdir: false
+  callbacks:
+    check_output_dir:
+      _target_: oscar_torchrl.hydra_callbacks.CheckOutputDir

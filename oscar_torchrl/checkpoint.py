@@ -9,6 +9,8 @@ from pathlib import Path
 
 import torch
 
+from .faults import fault_point
+
 __all__ = ["CheckpointDir"]
 
 log = logging.getLogger(__name__)
@@ -41,6 +43,9 @@ class CheckpointDir:
             with os.fdopen(fd, "wb") as handle:
                 torch.save(state, handle)
                 handle.flush()
+                if os.environ.get("OSCAR_FAULT") == "checkpoint_write":
+                    handle.truncate(handle.tell() // 2)  # a kill in mid-write leaves half a file
+                    fault_point("checkpoint_write")
                 os.fsync(handle.fileno())
             os.chmod(tmp, 0o644)
             os.replace(tmp, path)
@@ -55,6 +60,12 @@ class CheckpointDir:
         for old in self.paths()[: -self.keep]:
             old.unlink(missing_ok=True)
         return path
+
+    def remove_partial_writes(self) -> None:
+        """Deletes the temporary files that a kill during :meth:`save` leaves behind."""
+        if self.directory.is_dir():
+            for tmp in self.directory.glob(".step_*.tmp"):
+                tmp.unlink(missing_ok=True)
 
     def load_latest(self, map_location=None) -> dict | None:
         """The newest checkpoint that loads; a corrupt one is reported and skipped."""

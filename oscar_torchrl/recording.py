@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -73,9 +74,16 @@ class MetricsRecorder:
         with self.path.open(newline="") as handle:
             return list(csv.DictReader(handle))
 
+    def clear(self) -> None:
+        self._rewrite([])
+
     def truncate_after(self, step: int, kinds: tuple[str, ...] = ("train", "eval")) -> None:
-        kept = [row for row in self.rows() if row["kind"] not in kinds or int(row["step"]) <= step]
-        with self.path.open("w", newline="") as handle:
+        self._rewrite([row for row in self.rows() if row["kind"] not in kinds or int(row["step"]) <= step])
+
+    def _rewrite(self, kept: list[dict[str, str]]) -> None:
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        with tmp.open("w", newline="") as handle:
             writer = csv.DictWriter(handle, METRIC_FIELDS)
             writer.writeheader()
             writer.writerows(kept)
+        os.replace(tmp, self.path)  # a kill mid-rewrite keeps the old file

@@ -35,6 +35,7 @@ from .config import ConfigError, check_against_data, check_config
 from .data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
 from .data.sources import DatasetNotFound, resolve_dataset
 from .evaluation import evaluate_policy, make_eval_env
+from .faults import fault_point
 from .manifold import StateVAE, fit_state_vae
 from .models import make_actor, make_critic
 from .objectives import OSCARLoss
@@ -110,6 +111,8 @@ def fit_vae(cfg: DictConfig, states: torch.Tensor, recorder: MetricsRecorder, de
 
     def callback(step: int, losses: dict) -> None:
         bar.update(1)
+        if step == cfg.vae.steps // 2:
+            fault_point("vae_fit")
         if step % every == 0 or step == cfg.vae.steps:
             bar.set_postfix(loss=f"{losses['loss']:.4g}")
             recorder.record(step, "vae", {f"vae_{k}": v for k, v in losses.items()})
@@ -132,6 +135,7 @@ def build_ood(cfg: DictConfig, states: torch.Tensor, vae: StateVAE, ood_seed: in
         states, vae, cfg.ood.alpha, cfg.train.batch_size, generator=generator,
         chunk_size=cfg.ood.chunk_size, device=device,
     )
+    fault_point("ood_build")
     ood_states = d_ood[:].get(("ood", "observation"))
     distance = (ood_states - states).norm(dim=-1)
     with torch.no_grad():
@@ -213,6 +217,7 @@ def train(
     while step < cfg.train.steps:
         step += 1
         out = update(sampler.sample())
+        fault_point(f"train_step:{step}")
         for key in TRAIN_METRICS:
             if key in out.keys():
                 sums[key] = sums.get(key, 0.0) + out[key]
@@ -223,7 +228,12 @@ def train(
             means = {key: float(value) / count for key, value in sums.items()}
             bad = [key for key in LOSS_KEYS if not math.isfinite(means.get(key, 0.0))]
             if bad:
-                raise TrainingDiverged(f"{bad[0]} became {means[bad[0]]} by step {step}; stopping")
+                diagnostics = recorder.path.parent / "diverged.json"
+                diagnostics.write_text(json.dumps({"step": step, "means_since_last_log": means}, indent=2))
+                raise TrainingDiverged(
+                    f"{bad[0]} became {means[bad[0]]} between steps {state.get('last_log_step', 0) + 1} and {step}; "
+                    f"stopped (diagnostics in {diagnostics}; the last good checkpoint is kept)"
+                )
             elapsed = time.perf_counter() - interval_start
             means.update(ood_alpha=cfg.ood.alpha, beta=cfg.loss.beta, steps_per_s=interval_steps / max(elapsed, 1e-9))
             recorder.record(step, "train", means)
@@ -241,6 +251,7 @@ def train(
 
 
 def evaluate(cfg: DictConfig, agent: Agent, env, recorder: MetricsRecorder, state: dict) -> None:
+    fault_point("eval")
     returns = torch.tensor(
         evaluate_policy(
             agent.loss.actor_network, env, cfg.eval.episodes,
@@ -262,6 +273,10 @@ def evaluate(cfg: DictConfig, agent: Agent, env, recorder: MetricsRecorder, stat
 
 
 def save_checkpoint(checkpoints: CheckpointDir, agent: Agent, state: dict) -> None:
+    """Writes a checkpoint, unless a parameter is NaN or inf: a non-finite one never replaces a good one."""
+    for name, tensor in agent.loss.state_dict().items():
+        if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+            raise TrainingDiverged(f"{name} is NaN or inf at step {state['step']}; stopped, the last good checkpoint is kept")
     payload = {
         "step": state["step"],
         "loss": agent.loss.state_dict(),
@@ -289,30 +304,25 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def prepare_run_dir(run_dir: Path) -> None:
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        probe = run_dir / ".write_test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as err:
-        raise ConfigError(f"output dir {run_dir} cannot be written: {err.strerror or err}") from None
-
-
 def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     """Algorithm 1, top to bottom. Returns the summary that is also written to summary.json."""
     start_time = time.time()
     check_config(cfg)
     run_dir = Path(run_dir)
-    prepare_run_dir(run_dir)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"output dir {run_dir} cannot be written: {err.strerror or err}") from None
     device = resolve_device(cfg.device)
     if cfg.num_threads is not None:
         torch.set_num_threads(cfg.num_threads)
     checkpoints = CheckpointDir(run_dir / "checkpoints", keep=cfg.checkpoint.keep)
     if checkpoints.paths() and not cfg.resume:
         raise ConfigError(f"{run_dir} already holds checkpoints: pass resume=true to continue it, or choose another hydra.run.dir")
+    checkpoints.remove_partial_writes()
     resumed = checkpoints.load_latest(map_location=device) if cfg.resume else None
-    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    if cfg.resume and resumed is None:
+        log.info("resume=true but %s holds no usable checkpoint: starting from the beginning", checkpoints.directory)
 
     # 1. D
     dataset = load_dataset(cfg)
@@ -325,7 +335,13 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
             f"do not match {cfg.env.gym_id} ({env_obs_dim} and {env.action_spec.shape[-1]})"
         )
     check_against_data(cfg, states.shape[-1], states.shape[0])
+    # every input is checked: from here on the run writes
+    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     recorder = MetricsRecorder(run_dir / "metrics.csv", make_torchrl_logger(cfg.logger, run_dir, f"{cfg.env.name}-{cfg.dataset.name}"))
+    if resumed is not None:
+        recorder.truncate_after(resumed["step"])
+    else:
+        recorder.clear()  # rows of an attempt killed before its first checkpoint
     torch.manual_seed(cfg.seed)
 
     # 2. the VAE
@@ -355,7 +371,6 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         if resumed["rng_cuda"] is not None and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(resumed["rng_cuda"])
         state.update(resumed["scalars"], step=resumed["step"], sums=dict(resumed["sums"]), wall_time_base=resumed["elapsed_s"])
-        recorder.truncate_after(resumed["step"])
     else:
         save_checkpoint(checkpoints, agent, state)
 

@@ -100,39 +100,6 @@ def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins(
             assert compose("config", overrides=[f"env={env}"]).env.gym_id == gym_id
 
 
-@pytest.mark.parametrize(
-    "override, message",
-    [
-        ("loss.betta=1", "Could not override 'loss.betta'"),
-        ("loss.beta=abc", "loss.beta"),
-    ],
-)
-def test_typos_and_wrong_types_fail_in_hydra(override, message, hopper_file, tmp_path):
-    result = train(*TINY, f"dataset.path={hopper_file}", override, f"hydra.run.dir={tmp_path / 'run'}")
-    assert result.returncode != 0
-    assert message in result.stderr
-    assert not (tmp_path / "run").exists()
-
-
-@pytest.mark.parametrize(
-    "override, message",
-    [
-        ("loss.beta=-1", "loss.beta must be >= 0"),
-        ("ood.alpha=0", "ood.alpha must be > 0"),
-        ("loss.num_random=0", "loss.num_random must be >= 1"),
-        ("vae.latent_dim=11", "vae.latent_dim must be between 1 and the state dim"),
-        ("train.batch_size=5000", "train.batch_size=5000 is larger than the dataset"),
-    ],
-)
-def test_out_of_range_values_fail_with_one_line(override, message, hopper_file, tmp_path):
-    result = train(*TINY, f"dataset.path={hopper_file}", override, f"hydra.run.dir={tmp_path / 'run'}")
-    assert result.returncode == 2
-    lines = [line for line in result.stderr.splitlines() if line.startswith("error:")]
-    assert len(lines) == 1 and message in lines[0], result.stderr[-2000:]
-    assert "Traceback" not in result.stderr
-    assert not (tmp_path / "run" / "checkpoints").exists()
-
-
 def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file):
     overrides = [*TINY, f"dataset.path={hopper_file}", "train.steps=400", "eval.every=100", "checkpoint.every=100", "progress=false"]
     straight = tmp_path / "straight"

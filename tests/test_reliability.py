@@ -1,0 +1,191 @@
+"""Reliability: bad inputs get one clear line, kills lose nothing, numerical faults are caught."""
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from conftest import make_ted
+
+from oscar_torchrl import save_d4rl_hdf5
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "env=hopper", "dataset=medium", "vae.steps=40", "train.steps=120", "eval.every=60", "eval.episodes=1",
+    "train.log_every=30", "checkpoint.every=60", "train.actor_hidden=[32,32]", "train.critic_hidden=[32,32]",
+    "loss.num_random=4", "train.batch_size=64", "num_threads=1", "progress=false",
+]
+
+
+def train(*overrides, env=None, timeout=300):
+    return subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), *overrides], cwd=ROOT, capture_output=True, text=True,
+        timeout=timeout, env={**os.environ, **(env or {})},
+    )
+
+
+def tree_digest(directory: Path) -> dict[str, str]:
+    return {str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+def raw_hopper(n=400):
+    rng = np.random.default_rng(0)
+    timeouts = np.zeros(n, dtype=bool)
+    timeouts[99::100] = True
+    return {
+        "observations": rng.standard_normal((n, 11)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (n, 3)).astype(np.float32),
+        "rewards": rng.standard_normal(n).astype(np.float32),
+        "terminals": np.zeros(n, dtype=bool),
+        "timeouts": timeouts,
+    }
+
+
+def write_raw(path, **arrays):
+    with h5py.File(path, "w") as f:
+        for key, value in arrays.items():
+            f.create_dataset(key, data=value)
+    return path
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("inputs")
+    raw = raw_hopper()
+    good = save_d4rl_hdf5(make_ted(n=400, obs_dim=11, act_dim=3, episode_len=100), d / "good.hdf5")
+    (d / "text.hdf5").write_text("not an HDF5 file")
+    big = write_raw(d / "big.hdf5", **raw_hopper(20000))
+    (d / "truncated.hdf5").write_bytes(big.read_bytes()[: big.stat().st_size // 2])
+    nan_obs, inf_rew, wide_act = raw["observations"].copy(), raw["rewards"].copy(), raw["actions"].copy()
+    nan_obs[5, 2], inf_rew[7], wide_act[3, 1] = np.nan, np.inf, 2.5
+    (d / "a_file").write_text("")
+    return {
+        "good": good,
+        "missing": d / "nope.hdf5",
+        "directory": d,
+        "text": d / "text.hdf5",
+        "truncated": d / "truncated.hdf5",
+        "missing_key": write_raw(d / "nokey.hdf5", **{k: v for k, v in raw.items() if k != "rewards"}),
+        "lengths": write_raw(d / "lengths.hdf5", **{**raw, "actions": raw["actions"][:-3]}),
+        "nan_obs": write_raw(d / "nan.hdf5", **{**raw, "observations": nan_obs}),
+        "inf_reward": write_raw(d / "inf.hdf5", **{**raw, "rewards": inf_rew}),
+        "obs_dim": write_raw(d / "dim.hdf5", **{**raw, "observations": raw["observations"][:, :10]}),
+        "wide_actions": write_raw(d / "wide.hdf5", **{**raw, "actions": wide_act}),
+        "a_file": d / "a_file",
+    }
+
+
+@pytest.fixture(scope="module")
+def earlier_run(tmp_path_factory, files):
+    """A finished run beside which every bad input runs; none of its files may change."""
+    parent = tmp_path_factory.mktemp("runs")
+    result = train(*TINY, f"dataset.path={files['good']}", f"hydra.run.dir={parent / 'earlier'}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    return parent
+
+
+CATALOGUE = {
+    "unknown env": (["env=ant"], "Could not find 'env/ant'"),
+    "unknown dataset type": (["dataset=mediocre"], "Could not find 'dataset/mediocre'"),
+    "missing path": (["dataset.path={missing}"], "nope.hdf5: no such file"),
+    "directory path": (["dataset.path={directory}"], "is a directory"),
+    "not HDF5": (["dataset.path={text}"], "not a readable HDF5 file"),
+    "truncated HDF5": (["dataset.path={truncated}"], "truncated.hdf5: "),
+    "missing key": (["dataset.path={missing_key}"], "missing key(s) ['rewards']"),
+    "mismatched lengths": (["dataset.path={lengths}"], "mismatched lengths"),
+    "NaN observations": (["dataset.path={nan_obs}"], "'observations' holds 1 NaN or inf values"),
+    "inf rewards": (["dataset.path={inf_reward}"], "'rewards' holds 1 NaN or inf values"),
+    "observation dim": (["dataset.path={obs_dim}"], "states of dim 10 and actions of dim 3 do not match Hopper-v5 (11 and 3)"),
+    "actions outside [-1, 1]": (["dataset.path={wide_actions}"], "actions must lie in [-1, 1], found values up to 2.5"),
+    "alpha <= 0": (["ood.alpha=0"], "ood.alpha must be > 0"),
+    "beta < 0": (["loss.beta=-0.5"], "loss.beta must be >= 0"),
+    "num_random = 0": (["loss.num_random=0"], "loss.num_random must be >= 1"),
+    "latent_dim >= state dim": (["vae.latent_dim=11"], "vae.latent_dim must be between 1 and the state dim - 1 (10), got 11"),
+    "batch larger than the dataset": (["train.batch_size=401"], "train.batch_size=401 is larger than the dataset (400 transitions)"),
+    "unwritable output dir": (["hydra.run.dir={a_file}/run"], "cannot be written: Not a directory"),
+    "typo": (["loss.betta=1"], "Could not override 'loss.betta'"),
+    "wrong type": (["loss.beta=abc"], "loss.beta"),
+}
+
+
+@pytest.mark.parametrize("case", list(CATALOGUE))
+def test_bad_input_catalogue(case, files, earlier_run):
+    overrides, expected = CATALOGUE[case]
+    overrides = [o.format(**files) for o in overrides]
+    before = tree_digest(earlier_run / "earlier")
+    run_dir = earlier_run / ("bad-" + "".join(c if c.isalnum() else "_" for c in case))
+    args = [*TINY, f"dataset.path={files['good']}", *overrides]
+    if not any(o.startswith("hydra.run.dir") for o in overrides):
+        args.append(f"hydra.run.dir={run_dir}")
+    result = train(*args)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr, result.stderr[-3000:]
+    first_lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert any(expected in line for line in first_lines[:3]), result.stderr[-2000:]
+    if case not in ("unknown env", "unknown dataset type", "typo", "wrong type"):
+        errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
+        assert len(errors) == 1 and expected in errors[0]
+    assert tree_digest(earlier_run / "earlier") == before
+    assert not (run_dir / "checkpoints").exists() and not (run_dir / "metrics.csv").exists()
+
+
+def test_resume_from_a_corrupt_checkpoint_falls_back_and_says_so(tmp_path, files):
+    run_dir = tmp_path / "run"
+    args = [*TINY, f"dataset.path={files['good']}", f"hydra.run.dir={run_dir}"]
+    assert train(*args, env={"OSCAR_FAULT": "train_step:100"}).returncode != 0  # killed after the step-60 checkpoint
+    checkpoints = sorted((run_dir / "checkpoints").glob("step_*.pt"))
+    assert [p.name for p in checkpoints] == ["step_000000000.pt", "step_000000060.pt"]
+    checkpoints[-1].write_bytes(checkpoints[-1].read_bytes()[:1000])  # corrupt the newest
+    resumed = train(*args, "resume=true")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    output = resumed.stdout + resumed.stderr
+    assert "step_000000060.pt is corrupt" in output and "falling back" in output
+    assert "resuming from step 0" in output
+    assert json.loads((run_dir / "summary.json").read_text())["steps"] == 120
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory, files):
+    run_dir = tmp_path_factory.mktemp("straight") / "run"
+    assert train(*TINY, f"dataset.path={files['good']}", f"hydra.run.dir={run_dir}").returncode == 0
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("point", ["vae_fit", "ood_build", "train_step:75", "checkpoint_write", "eval"])
+def test_sigkill_anywhere_then_resume_ends_like_an_uninterrupted_run(point, tmp_path, files, uninterrupted):
+    run_dir = tmp_path / "run"
+    args = [*TINY, f"dataset.path={files['good']}", f"hydra.run.dir={run_dir}"]
+    killed = train(*args, env={"OSCAR_FAULT": point})
+    assert killed.returncode == -9, killed.stderr[-2000:]
+    assert not (run_dir / "summary.json").exists()
+    for checkpoint in (run_dir / "checkpoints").glob("step_*.pt"):
+        torch.load(checkpoint, weights_only=False)  # every checkpoint left is whole
+    resumed = train(*args, "resume=true")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert not list((run_dir / "checkpoints").glob(".*.tmp"))
+    summary = json.loads((run_dir / "summary.json").read_text())
+    for key in ("final_return", "final_normalized_score", "best_normalized_score", "steps", "ood_distance"):
+        assert summary[key] == uninterrupted[key], key
+
+
+def test_divergence_stops_with_the_loss_and_step_and_keeps_the_good_checkpoint(tmp_path, files):
+    run_dir = tmp_path / "run"
+    result = train(*TINY, f"dataset.path={files['good']}", "train.critic_lr=1e30", "train.actor_lr=1e30", f"hydra.run.dir={run_dir}")
+    assert result.returncode == 2
+    error = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
+    assert len(error) == 1 and "loss_" in error[0] and "step" in error[0], result.stderr[-2000:]
+    assert (run_dir / "diverged.json").exists()
+    for checkpoint in (run_dir / "checkpoints").glob("step_*.pt"):
+        state = torch.load(checkpoint, weights_only=False)["loss"]
+        assert all(torch.isfinite(t).all() for t in state.values() if t.is_floating_point())
+
+
+def test_keeps_the_last_k_checkpoints(tmp_path, files):
+    run_dir = tmp_path / "run"
+    assert train(*TINY, f"dataset.path={files['good']}", "checkpoint.every=30", "checkpoint.keep=3", f"hydra.run.dir={run_dir}").returncode == 0
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["step_000000060.pt", "step_000000090.pt", "step_000000120.pt"]
