@@ -14,9 +14,10 @@ from tensordict.nn import (
     set_composite_lp_aggregate,
 )
 from tensordict.utils import NestedKey
-from torch import Tensor
+from torch import Tensor, nn
 from torchrl.data.tensor_specs import Composite, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MLP
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import (
@@ -33,6 +34,34 @@ __all__ = ["OSCARLoss"]
 def _rsample_and_log_prob(dist, sample_shape=()) -> tuple[Tensor, Tensor]:
     with set_composite_lp_aggregate(True):
         return rsample_and_log_prob(dist, sample_shape)
+
+
+def _stacked_mlp_layers(critic: TensorDictModule, keys) -> list[tuple[str, bool]] | None:
+    """The Linear layers (name, ReLU follows) of a critic that is a plain ReLU MLP on (s, a).
+
+    Such a critic (``make_critic``'s, or any ValueOperator over a torchrl MLP of
+    Linear and ReLU layers) is evaluated for all K stacked parameter sets with one
+    ``baddbmm`` per layer, which fuses the bias into the matmul; any other critic
+    goes through vmap over its functional call.
+    """
+    module = getattr(critic, "module", None)
+    if (
+        not isinstance(module, MLP)
+        or list(critic.in_keys) != [keys.observation, keys.action]
+        or list(critic.out_keys) != [keys.state_action_value]
+    ):
+        return None
+    children = list(module.named_children())
+    if not children or any(type(m) not in (nn.Linear, nn.ReLU) for _, m in children):
+        return None
+    layers = []
+    for i, (name, child) in enumerate(children):
+        if isinstance(child, nn.Linear):
+            follows_relu = i + 1 < len(children) and isinstance(children[i + 1][1], nn.ReLU)
+            layers.append((name, follows_relu))
+        elif i == 0 or not isinstance(children[i - 1][1], nn.Linear):
+            return None
+    return layers if children[-1][1].__class__ is nn.Linear and children[-1][1].out_features == 1 else None
 
 
 class OSCARLoss(LossModule):
@@ -233,6 +262,7 @@ class OSCARLoss(LossModule):
         self._vmap_qvalue = _vmap_func(
             self.qvalue_network, (None, 0), randomness=self.vmap_randomness
         )
+        self._mlp_layers = _stacked_mlp_layers(self.qvalue_network, self.tensor_keys)
         log_prob_keys = getattr(self.actor_network, "log_prob_keys", [])
         if len(log_prob_keys) == 1:
             self.set_keys(log_prob=log_prob_keys[0])
@@ -253,6 +283,8 @@ class OSCARLoss(LossModule):
     # ---- keys and value estimator, as in TorchRL's losses -------------------------------
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
+        if hasattr(self, "_mlp_layers"):
+            self._mlp_layers = _stacked_mlp_layers(self.qvalue_network, self.tensor_keys)
         if self._value_estimator is not None:
             self._value_estimator.set_keys(
                 value=self.tensor_keys.value,
@@ -335,7 +367,16 @@ class OSCARLoss(LossModule):
         return _rsample_and_log_prob(dist, sample_shape)
 
     def _qvalues(self, observation: Tensor, action: Tensor, params: TensorDictBase) -> Tensor:
-        """Q_k(s, a) for every critic k in one vmapped call: (K, *batch)."""
+        """Q_k(s, a) for every critic k in one batched call: (K, *batch)."""
+        if self._mlp_layers is not None:
+            x = torch.cat([observation, action], -1)
+            x = x.expand(self.num_qvalue_nets, *x.shape)
+            for name, relu in self._mlp_layers:
+                weight, bias = params.get(("module", name, "weight")), params.get(("module", name, "bias"))
+                x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+                if relu:
+                    x = torch.relu(x)
+            return x.squeeze(-1)
         td = TensorDict(
             {self.tensor_keys.observation: observation, self.tensor_keys.action: action},
             observation.shape[:-1],

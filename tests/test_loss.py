@@ -257,3 +257,15 @@ def test_users_own_modules_plug_in():
     loss.make_value_estimator(gamma=0.99)
     out = loss(make_batch())
     assert torch.isfinite(total(out))
+
+
+def test_stacked_mlp_fast_path_matches_vmap_over_the_functional_critic():
+    loss = make_loss()
+    assert loss._mlp_layers == [("0", True), ("2", True), ("4", False)]
+    obs, act = torch.randn(7, OBS), torch.rand(7, ACT) * 2 - 1
+    fast = loss._qvalues(obs, act, loss.qvalue_network_params)
+    loss._mlp_layers = None
+    slow = loss._qvalues(obs, act, loss.qvalue_network_params)
+    torch.testing.assert_close(fast, slow)
+    grads = [torch.autograd.grad(q.sum(), loss.qvalue_network_params["module", "0", "weight"])[0] for q in (fast, slow)]
+    torch.testing.assert_close(*grads)

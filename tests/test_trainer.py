@@ -203,3 +203,14 @@ def test_compile_true_works_on_cpu(tmp_path, hopper_file):
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["steps"] == 20 and math.isfinite(summary["final_return"])
+
+
+def test_multirun_with_the_submitit_local_launcher(tmp_path, hopper_file):
+    sweep_dir = tmp_path / "sweep"
+    result = train(
+        "-m", "hydra/launcher=submitit_local", *TINY, f"dataset.path={hopper_file}", "train.steps=20", "eval.every=20",
+        "eval.episodes=1", "progress=false", "seed=0,1", f"hydra.sweep.dir={sweep_dir}", timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    seeds = sorted(json.loads(p.read_text())["seed"] for p in sweep_dir.glob("*/summary.json"))
+    assert seeds == [0, 1]
