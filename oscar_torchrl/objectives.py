@@ -370,12 +370,12 @@ class OSCARLoss(LossModule):
         """Q_k(s, a) for every critic k in one batched call: (K, *batch)."""
         if self._mlp_layers is not None:
             x = torch.cat([observation, action], -1)
-            x = x.expand(self.num_qvalue_nets, *x.shape)
+            x = x.expand(self.num_qvalue_nets, *x.shape).contiguous()
             for name, relu in self._mlp_layers:
                 weight, bias = params.get(("module", name, "weight")), params.get(("module", name, "bias"))
                 x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
                 if relu:
-                    x = torch.relu(x)
+                    x = x.relu_()  # in place: ReLU's backward needs only its output
             return x.squeeze(-1)
         td = TensorDict(
             {self.tensor_keys.observation: observation, self.tensor_keys.action: action},
