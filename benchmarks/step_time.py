@@ -3,6 +3,8 @@
     python benchmarks/step_time.py [--device cpu|cuda] [--steps 30] [--threads 2] [--compile]
 
 Each step is the loss forward and backward, the Adam step and the target update.
+OSCAR's is the trainer's own (make_agent + make_update_step, its default config);
+CQL's and SAC's are TorchRL's losses with a plain Adam, as in TorchRL's recipes.
 After warm-up the three alternate step by step in one process, so machine noise
 hits them alike; the medians and the OSCAR/CQL ratio are printed, with OSCAR's
 achieved GFLOP/s (MLP FLOPs only) against a dense matmul of the step's shapes.
@@ -10,14 +12,16 @@ achieved GFLOP/s (MLP FLOPs only) against a dense matmul of the step's shapes.
 import argparse
 import statistics
 import time
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.objectives import CQLLoss, SACLoss, SoftUpdate
 
-from oscar_torchrl import OSCARLoss, make_actor, make_critic
-from oscar_torchrl.trainer import Agent, make_update_step
+from oscar_torchrl import make_actor, make_critic
+from oscar_torchrl.config import register_configs
+from oscar_torchrl.trainer import make_agent, make_update_step
 
 OBS, ACT, BATCH, N, HIDDEN = 17, 6, 256, 10, (256, 256, 256)
 
@@ -36,19 +40,32 @@ def batch(device):
     ).to(device)
 
 
-def make_step(kind, device, compile):
+def trainer_config():
+    """The trainer's own default config (the paper's), as train.py composes it."""
+    from hydra import compose, initialize_config_dir
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
+        cfg = compose("config")
+    assert (cfg.loss.num_qvalue_nets, cfg.loss.num_random, cfg.train.batch_size) == (3, N, BATCH)
+    assert tuple(cfg.train.critic_hidden) == HIDDEN
+    return cfg
+
+
+def make_step(kind, device, compile=False, precision="fp32"):
     spec = Bounded(-1.0, 1.0, (ACT,), device=device)
-    actor, critic = make_actor(OBS, spec, HIDDEN), make_critic(OBS, ACT, HIDDEN)
     if kind == "oscar":
-        loss = OSCARLoss(actor, critic, num_qvalue_nets=3, beta=0.5, num_random=N)
-    elif kind == "cql":
+        # exactly the trainer's step: make_agent (OSCARLoss, fused Adam, SoftUpdate) + make_update_step
+        return make_update_step(make_agent(trainer_config(), OBS, spec, device), compile, precision)
+    actor, critic = make_actor(OBS, spec, HIDDEN), make_critic(OBS, ACT, HIDDEN)
+    if kind == "cql":
         loss = CQLLoss(actor, critic, num_random=N, loss_function="l2")
     else:
         loss = SACLoss(actor, critic, num_qvalue_nets=3, loss_function="l2")
     loss = loss.to(device)
     loss.make_value_estimator(gamma=0.99)
     if kind == "oscar":
-        return make_update_step(Agent(loss, torch.optim.Adam(loss.parameters(), 3e-4), SoftUpdate(loss, tau=0.005)), compile)
+        return make_update_step(make_agent(trainer_config(), OBS, spec, device), compile, precision)
     keys = [k for k in loss.out_keys if k.startswith("loss_")]
     optim, updater = torch.optim.Adam(loss.parameters(), 3e-4), SoftUpdate(loss, tau=0.005)
 
@@ -106,13 +123,18 @@ def main():
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--compile", action="store_true", help="torch.compile OSCAR's loss, as compile=true does")
+    parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"], help="OSCAR's train.precision")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     torch.manual_seed(0)
     data = batch(device)
-    steps = {kind: make_step(kind, device, args.compile and kind == "oscar") for kind in ("oscar", "cql", "sac3")}
+    steps = {
+        "oscar": make_step("oscar", device, args.compile, args.precision),
+        "cql": make_step("cql", device),
+        "sac3": make_step("sac3", device),
+    }
     for _ in range(args.warmup):
         for step in steps.values():
             step(data.clone())
@@ -124,7 +146,7 @@ def main():
             step(data.clone())
             sync(device)
             times[kind].append(time.perf_counter() - start)
-    print(f"device {device}, threads {torch.get_num_threads()}, {args.steps} steps each after {args.warmup} warm-up, batch {BATCH}, N {N}, hidden {HIDDEN}")
+    print(f"device {device}, threads {torch.get_num_threads()}, OSCAR compile={args.compile} precision={args.precision}, {args.steps} steps each after {args.warmup} warm-up, batch {BATCH}, N {N}, hidden {HIDDEN}")
     for kind, label in (("oscar", "OSCARLoss, 3 critics"), ("cql", "CQLLoss, 2 critics"), ("sac3", "SACLoss, 3 critics")):
         t = sorted(times[kind])
         print(f"  {label:22s} median {1e3 * statistics.median(t):8.2f} ms/step  (p10 {1e3 * t[len(t) // 10]:.2f}, p90 {1e3 * t[9 * len(t) // 10]:.2f})")

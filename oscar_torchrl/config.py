@@ -76,6 +76,7 @@ class TrainConfig:
     actor_hidden: List[int] = field(default_factory=lambda: [256, 256, 256])
     critic_hidden: List[int] = field(default_factory=lambda: [256, 256, 256])
     log_every: int = 1000
+    precision: str = "fp32"  # fp32 (the paper's) | bf16 (autocast; faster on AMX CPUs and recent GPUs)
 
 
 @dataclass
@@ -136,6 +137,7 @@ def check_config(cfg) -> None:
         (cfg.checkpoint.keep >= 1, f"checkpoint.keep must be >= 1, got {cfg.checkpoint.keep}"),
         (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"), f"device must be auto, cpu or cuda, got {cfg.device!r}"),
         (cfg.num_threads is None or cfg.num_threads >= 1, f"num_threads must be >= 1, got {cfg.num_threads}"),
+        (cfg.train.precision in ("fp32", "bf16"), f"train.precision must be fp32 or bf16, got {cfg.train.precision!r}"),
         (cfg.logger in ("csv", "tensorboard", "wandb"), f"logger must be csv, tensorboard or wandb, got {cfg.logger!r}"),
     ]
     for ok, message in checks:

@@ -175,15 +175,24 @@ def make_agent(cfg: DictConfig, obs_dim: int, action_spec, device) -> Agent:
     ]
     if not cfg.loss.fixed_alpha:
         groups.append({"params": [loss.log_alpha], "lr": cfg.train.alpha_lr})
-    return Agent(loss, torch.optim.Adam(groups), SoftUpdate(loss, tau=cfg.loss.tau))
+    # the fused Adam kernel is several times faster than the per-tensor loop on CPU too
+    return Agent(loss, torch.optim.Adam(groups, fused=True), SoftUpdate(loss, tau=cfg.loss.tau))
 
 
-def make_update_step(agent: Agent, compile: bool = False):
-    """One gradient step: the loss forward and backward, the Adam step and the target update."""
+def make_update_step(agent: Agent, compile: bool = False, precision: str = "fp32"):
+    """One gradient step: the loss forward and backward, the Adam step and the target update.
+
+    ``compile`` wraps the loss in torch.compile. ``precision="bf16"`` runs the loss
+    forward under bfloat16 autocast (matmuls in bf16 with fp32 accumulation; on CPUs
+    with AMX about 3x faster): an opt-in that departs from the paper's fp32 numerics.
+    """
     loss_module = torch.compile(agent.loss) if compile else agent.loss
+    device_type = next(agent.loss.parameters()).device.type
+    autocast = precision == "bf16"
 
     def update(batch: TensorDict) -> TensorDict:
-        out = loss_module(batch)
+        with torch.autocast(device_type, dtype=torch.bfloat16, enabled=autocast):
+            out = loss_module(batch)
         total = sum(out[key] for key in LOSS_KEYS)
         agent.optimizer.zero_grad(set_to_none=True)
         total.backward()
@@ -207,7 +216,7 @@ def train(
     state: dict,
 ) -> dict:
     """Runs the gradient steps from ``state["step"]`` to ``train.steps``; returns the final state."""
-    update = make_update_step(agent, cfg.compile)
+    update = make_update_step(agent, cfg.compile, cfg.train.precision)
     sums = state.setdefault("sums", {})
     bar = tqdm(total=cfg.train.steps, initial=state["step"], desc="OSCAR", disable=not cfg.progress, dynamic_ncols=True)
     interval_start, interval_steps = time.perf_counter(), 0
