@@ -52,11 +52,13 @@ def trainer_config():
     return cfg
 
 
-def make_step(kind, device, compile=False, precision="fp32"):
+def make_step(kind, device, compile=False, precision="fp32", cudagraphs=False):
     spec = Bounded(-1.0, 1.0, (ACT,), device=device)
     if kind == "oscar":
         # exactly the trainer's step: make_agent (OSCARLoss, fused Adam, SoftUpdate) + make_update_step
-        return make_update_step(make_agent(trainer_config(), OBS, spec, device), compile, precision)
+        cfg = trainer_config()
+        cfg.cudagraphs = cudagraphs
+        return make_update_step(make_agent(cfg, OBS, spec, device), compile, precision, cudagraphs)
     actor, critic = make_actor(OBS, spec, HIDDEN), make_critic(OBS, ACT, HIDDEN)
     if kind == "cql":
         loss = CQLLoss(actor, critic, num_random=N, loss_function="l2")
@@ -65,7 +67,9 @@ def make_step(kind, device, compile=False, precision="fp32"):
     loss = loss.to(device)
     loss.make_value_estimator(gamma=0.99)
     if kind == "oscar":
-        return make_update_step(make_agent(trainer_config(), OBS, spec, device), compile, precision)
+        cfg = trainer_config()
+        cfg.cudagraphs = cudagraphs
+        return make_update_step(make_agent(cfg, OBS, spec, device), compile, precision, cudagraphs)
     keys = [k for k in loss.out_keys if k.startswith("loss_")]
     optim, updater = torch.optim.Adam(loss.parameters(), 3e-4), SoftUpdate(loss, tau=0.005)
 
@@ -123,6 +127,7 @@ def main():
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--compile", action="store_true", help="torch.compile OSCAR's loss, as compile=true does")
+    parser.add_argument("--cudagraphs", action="store_true", help="capture OSCAR's step in a CUDA graph, as cudagraphs=true does")
     parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"], help="OSCAR's train.precision")
     args = parser.parse_args()
     if args.threads:
@@ -131,7 +136,7 @@ def main():
     torch.manual_seed(0)
     data = batch(device)
     steps = {
-        "oscar": make_step("oscar", device, args.compile, args.precision),
+        "oscar": make_step("oscar", device, args.compile, args.precision, args.cudagraphs),
         "cql": make_step("cql", device),
         "sac3": make_step("sac3", device),
     }
@@ -146,12 +151,14 @@ def main():
             step(data.clone())
             sync(device)
             times[kind].append(time.perf_counter() - start)
-    print(f"device {device}, threads {torch.get_num_threads()}, OSCAR compile={args.compile} precision={args.precision}, {args.steps} steps each after {args.warmup} warm-up, batch {BATCH}, N {N}, hidden {HIDDEN}")
+    print(f"device {device}, threads {torch.get_num_threads()}, OSCAR compile={args.compile} cudagraphs={args.cudagraphs} precision={args.precision}, {args.steps} steps each after {args.warmup} warm-up, batch {BATCH}, N {N}, hidden {HIDDEN}")
     for kind, label in (("oscar", "OSCARLoss, 3 critics"), ("cql", "CQLLoss, 2 critics"), ("sac3", "SACLoss, 3 critics")):
         t = sorted(times[kind])
         print(f"  {label:22s} median {1e3 * statistics.median(t):8.2f} ms/step  (p10 {1e3 * t[len(t) // 10]:.2f}, p90 {1e3 * t[9 * len(t) // 10]:.2f})")
     oscar, cql = statistics.median(times["oscar"]), statistics.median(times["cql"])
     print(f"  OSCAR/CQL ratio {oscar / cql:.3f}")
+    if device.type == "cuda":
+        print(f"  peak GPU memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB (all three losses)")
     achieved = oscar_flops() / oscar / 1e9
     dense = matmul_gflops(device)
     print(f"  OSCAR achieved {achieved:.1f} GFLOP/s (MLP FLOPs {oscar_flops() / 1e9:.2f} G/step); dense bmm of the step's shapes {dense:.1f} GFLOP/s -> {100 * achieved / dense:.0f}%")

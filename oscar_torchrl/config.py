@@ -105,6 +105,7 @@ class Config:
     device: str = "auto"  # auto | cpu | cuda
     num_threads: Optional[int] = None  # torch CPU threads; None: torch's default. Use 1 per parallel sweep job.
     compile: bool = False
+    cudagraphs: bool = False  # capture the update step in a CUDA graph (CUDA only)
     logger: str = "csv"  # csv | tensorboard | wandb
     resume: bool = False
     progress: bool = True

@@ -175,14 +175,19 @@ def make_agent(cfg: DictConfig, obs_dim: int, action_spec, device) -> Agent:
     ]
     if not cfg.loss.fixed_alpha:
         groups.append({"params": [loss.log_alpha], "lr": cfg.train.alpha_lr})
-    # the fused Adam kernel is several times faster than the per-tensor loop on CPU too
-    return Agent(loss, torch.optim.Adam(groups, fused=True), SoftUpdate(loss, tau=cfg.loss.tau))
+    # the fused Adam kernel is several times faster than the per-tensor loop on CPU too;
+    # a CUDA graph needs its state on the GPU (capturable)
+    optimizer = torch.optim.Adam(groups, fused=True, capturable=bool(cfg.cudagraphs))
+    return Agent(loss, optimizer, SoftUpdate(loss, tau=cfg.loss.tau))
 
 
-def make_update_step(agent: Agent, compile: bool = False, precision: str = "fp32"):
+def make_update_step(agent: Agent, compile: bool = False, precision: str = "fp32", cudagraphs: bool = False):
     """One gradient step: the loss forward and backward, the Adam step and the target update.
 
-    ``compile`` wraps the loss in torch.compile. ``precision="bf16"`` runs the loss
+    ``compile`` wraps the loss in torch.compile; ``cudagraphs`` captures the whole
+    step in a CUDA graph (tensordict's CudaGraphModule, CUDA only), which removes
+    the per-kernel launch cost that dominates a step of this size on a GPU.
+    ``precision="bf16"`` runs the loss
     forward under bfloat16 autocast (matmuls in bf16 with fp32 accumulation; on CPUs
     with AMX about 3x faster): an opt-in that departs from the paper's fp32 numerics.
     """
@@ -200,6 +205,10 @@ def make_update_step(agent: Agent, compile: bool = False, precision: str = "fp32
         agent.target_update.step()
         return out.detach()
 
+    if cudagraphs:
+        from tensordict.nn import CudaGraphModule
+
+        return CudaGraphModule(update, in_keys=[], out_keys=[], warmup=5)
     return update
 
 
@@ -216,7 +225,7 @@ def train(
     state: dict,
 ) -> dict:
     """Runs the gradient steps from ``state["step"]`` to ``train.steps``; returns the final state."""
-    update = make_update_step(agent, cfg.compile, cfg.train.precision)
+    update = make_update_step(agent, cfg.compile, cfg.train.precision, cfg.cudagraphs)
     sums = state.setdefault("sums", {})
     bar = tqdm(total=cfg.train.steps, initial=state["step"], desc="OSCAR", disable=not cfg.progress, dynamic_ncols=True)
     interval_start, interval_steps = time.perf_counter(), 0
@@ -323,6 +332,8 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     except OSError as err:
         raise ConfigError(f"output dir {run_dir} cannot be written: {err.strerror or err}") from None
     device = resolve_device(cfg.device)
+    if cfg.cudagraphs and device.type != "cuda":
+        raise ConfigError(f"cudagraphs=true needs a CUDA device, got device={cfg.device} ({device})")
     if cfg.num_threads is not None:
         torch.set_num_threads(cfg.num_threads)
     checkpoints = CheckpointDir(run_dir / "checkpoints", keep=cfg.checkpoint.keep)
@@ -401,6 +412,8 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         "seed": cfg.seed,
         "wall_time_s": state["wall_time_base"] + time.time() - start_time,
     }
+    if device.type == "cuda":
+        summary["peak_gpu_memory_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     log.info("done: final normalized score %.1f (best %.1f)", summary["final_normalized_score"], summary["best_normalized_score"])
     return summary

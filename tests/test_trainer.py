@@ -214,3 +214,14 @@ def test_multirun_with_the_submitit_local_launcher(tmp_path, hopper_file):
     assert result.returncode == 0, result.stderr[-3000:]
     seeds = sorted(json.loads(p.read_text())["seed"] for p in sweep_dir.glob("*/summary.json"))
     assert seeds == [0, 1]
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="the CUDA-graph path needs a GPU")
+def test_cudagraph_step_runs_on_cuda(tmp_path, hopper_file):
+    result = train(*TINY, f"dataset.path={hopper_file}", "device=cuda", "cudagraphs=true", "train.steps=40", f"hydra.run.dir={tmp_path / 'run'}")
+    assert result.returncode == 0, result.stderr[-3000:]
+
+
+def test_cudagraphs_on_cpu_is_a_clear_error(tmp_path, hopper_file):
+    result = train(*TINY, f"dataset.path={hopper_file}", "device=cpu", "cudagraphs=true", f"hydra.run.dir={tmp_path / 'run'}")
+    assert result.returncode == 2 and "cudagraphs=true needs a CUDA device" in result.stderr
