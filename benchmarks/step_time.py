@@ -84,6 +84,32 @@ def make_step(kind, device, compile=False, precision="fp32", cudagraphs=False):
     return step
 
 
+def batch_assembly_ms(device, transitions=1_000_000, reps=100):
+    """Median ms to draw one step's batch: B transitions of D and B states of D_ood."""
+    from oscar_torchrl import OSCARBatchSampler, make_dataset_buffer
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    false = torch.zeros(transitions, 1, dtype=torch.bool)
+    data = TensorDict(
+        {"observation": torch.randn(transitions, OBS), "action": torch.rand(transitions, ACT) * 2 - 1,
+         "next": {"observation": torch.randn(transitions, OBS), "reward": torch.randn(transitions, 1),
+                  "done": false, "terminated": false, "truncated": false}},
+        [transitions],
+    )
+    d_ood = TensorDictReplayBuffer(storage=LazyTensorStorage(transitions, device=device), batch_size=BATCH)
+    d_ood.extend(TensorDict({("ood", "observation"): torch.randn(transitions, OBS)}, [transitions]))
+    sampler = OSCARBatchSampler(make_dataset_buffer(data, BATCH, device=device), d_ood)
+    times = []
+    for i in range(reps + 10):
+        sync(device)
+        start = time.perf_counter()
+        sampler.sample()
+        sync(device)
+        if i >= 10:
+            times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
 def mlp_macs(sizes):
     return sum(a * b for a, b in zip(sizes[:-1], sizes[1:]))
 
@@ -159,6 +185,8 @@ def main():
     print(f"  OSCAR/CQL ratio {oscar / cql:.3f}")
     if device.type == "cuda":
         print(f"  peak GPU memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB (all three losses)")
+    assembly = batch_assembly_ms(device)
+    print(f"  batch assembly (D + D_ood, 1M transitions each): {assembly:.3f} ms = {100 * assembly / (1e3 * oscar):.1f}% of OSCAR's step")
     achieved = oscar_flops() / oscar / 1e9
     dense = matmul_gflops(device)
     print(f"  OSCAR achieved {achieved:.1f} GFLOP/s (MLP FLOPs {oscar_flops() / 1e9:.2f} G/step); dense bmm of the step's shapes {dense:.1f} GFLOP/s -> {100 * achieved / dense:.0f}%")
