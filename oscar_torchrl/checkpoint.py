@@ -4,11 +4,11 @@ from __future__ import annotations
 import logging
 import os
 import re
-import tempfile
 from pathlib import Path
 
 import torch
 
+from .atomic import atomic_path
 from .faults import fault_point
 
 __all__ = ["CheckpointDir"]
@@ -36,27 +36,12 @@ class CheckpointDir:
         return [p for _, p in sorted(found)]
 
     def save(self, state: dict, step: int) -> Path:
-        self.directory.mkdir(parents=True, exist_ok=True)
         path = self.directory / f"step_{step:09d}.pt"
-        fd, tmp = tempfile.mkstemp(dir=self.directory, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                torch.save(state, handle)
-                handle.flush()
-                if os.environ.get("OSCAR_FAULT") == "checkpoint_write":
-                    handle.truncate(handle.tell() // 2)  # a kill in mid-write leaves half a file
-                    fault_point("checkpoint_write")
-                os.fsync(handle.fileno())
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, path)
-            dir_fd = os.open(self.directory, os.O_RDONLY)
-            try:
-                os.fsync(dir_fd)
-            finally:
-                os.close(dir_fd)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_path(path) as tmp:
+            torch.save(state, tmp)
+            if os.environ.get("OSCAR_FAULT") == "checkpoint_write":
+                os.truncate(tmp, tmp.stat().st_size // 2)  # a kill in mid-write leaves half a file
+                fault_point("checkpoint_write")
         for old in self.paths()[: -self.keep]:
             old.unlink(missing_ok=True)
         return path

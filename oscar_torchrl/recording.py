@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from collections.abc import Mapping
 from pathlib import Path
 
+from .atomic import atomic_path
 from .config import ConfigError
 
 __all__ = ["METRIC_FIELDS", "MetricsRecorder", "make_torchrl_logger"]
@@ -81,9 +81,7 @@ class MetricsRecorder:
         self._rewrite([row for row in self.rows() if row["kind"] not in kinds or int(row["step"]) <= step])
 
     def _rewrite(self, kept: list[dict[str, str]]) -> None:
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        with tmp.open("w", newline="") as handle:
+        with atomic_path(self.path) as tmp, tmp.open("w", newline="") as handle:
             writer = csv.DictWriter(handle, METRIC_FIELDS)
             writer.writeheader()
             writer.writerows(kept)
-        os.replace(tmp, self.path)  # a kill mid-rewrite keeps the old file

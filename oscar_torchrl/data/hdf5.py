@@ -12,7 +12,6 @@ comes from ``terminals`` only, so bootstrapping goes on through a timeout.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -20,6 +19,8 @@ import h5py
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
+
+from ..atomic import atomic_path
 
 __all__ = ["D4RLFormatError", "load_d4rl_hdf5", "save_d4rl_hdf5", "load_d4rl_metadata"]
 
@@ -183,20 +184,9 @@ def save_d4rl_hdf5(
     }
     if "observation" in nxt.keys():
         arrays["next_observations"] = nxt.get("observation").detach().cpu().float().numpy()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as file:
-            for key, array in arrays.items():
-                file.create_dataset(key, data=array, compression="gzip")
-            for key, value in (metadata or {}).items():
-                file.create_dataset(f"metadata/{key}", data=value)
-        with open(tmp, "rb") as handle:
-            os.fsync(handle.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as file:
+        for key, array in arrays.items():
+            file.create_dataset(key, data=array, compression="gzip")
+        for key, value in (metadata or {}).items():
+            file.create_dataset(f"metadata/{key}", data=value)
     return path

@@ -17,8 +17,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
-import tempfile
 import urllib.error
 import urllib.request
 from dataclasses import dataclass, field
@@ -31,6 +29,7 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from ..atomic import atomic_path
 from .hdf5 import D4RLFormatError, load_d4rl_hdf5, load_d4rl_metadata
 from .scores import D4RL_REF_SCORES, env_family
 
@@ -86,10 +85,8 @@ def download(url: str, destination: Path, timeout: float = 30.0, progress: bool 
 
     Raises OSError (network, size) or D4RLFormatError (content); neither leaves a file behind.
     """
-    destination.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=destination.parent, prefix=f".{destination.name}.", suffix=".part")
-    try:
-        with urllib.request.urlopen(url, timeout=timeout) as response, os.fdopen(fd, "wb") as out:
+    with atomic_path(destination, suffix=".part") as tmp:
+        with urllib.request.urlopen(url, timeout=timeout) as response, tmp.open("wb") as out:
             expected = response.headers.get("Content-Length")
             expected = int(expected) if expected is not None else None
             received = 0
@@ -98,16 +95,9 @@ def download(url: str, destination: Path, timeout: float = 30.0, progress: bool 
                     out.write(chunk)
                     received += len(chunk)
                     bar.update(len(chunk))
-            out.flush()
-            os.fsync(out.fileno())
         if expected is not None and received != expected:
             raise OSError(f"download of {url} is incomplete: {received} of {expected} bytes")
         load_d4rl_hdf5(tmp)  # refuse a corrupt file before it takes the final name
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, destination)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return destination
 
 
