@@ -113,13 +113,17 @@ def cut_episode(data: TensorDict) -> TensorDict:
     return data
 
 
-def mean_episode_return(data: TensorDict) -> float:
-    """Mean return of the complete episodes in ``data`` (of all of it if none completes)."""
+def mean_episode_return(data: TensorDict, max_episode_steps: int = 1000) -> float:
+    """Mean return of the complete episodes in ``data``: those that terminate or reach the
+    time limit. Episodes cut short by the recording are left out (all of it counts if
+    no episode is complete)."""
     rewards = data.get(("next", "reward")).squeeze(-1)
+    terminated = data.get(("next", "terminated")).squeeze(-1)
     ends = data.get(("next", "done")).squeeze(-1).nonzero().squeeze(-1).tolist()
     returns, start = [], 0
     for end in ends:
-        returns.append(rewards[start : end + 1].sum().item())
+        if terminated[end] or end + 1 - start >= max_episode_steps:
+            returns.append(rewards[start : end + 1].sum().item())
         start = end + 1
     return sum(returns) / len(returns) if returns else rewards.sum().item()
 
@@ -134,7 +138,9 @@ def run_sac(cfg: CollectConfig, gym_id: str, stop_at_medium: bool):
     loss.make_value_estimator(gamma=cfg.gamma)
     updater = SoftUpdate(loss, tau=cfg.tau)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
-    replay = TensorDictReplayBuffer(storage=LazyTensorStorage(max(cfg.sac_steps, 1)), batch_size=cfg.batch_size)
+    # the collector rounds total_frames up to whole batches: size the buffer so that it never wraps
+    capacity = max(1, math.ceil(cfg.sac_steps / cfg.frames_per_batch) * cfg.frames_per_batch)
+    replay = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=cfg.batch_size)
     eval_env = make_env(gym_id, cfg.seed + 1)
     collector = Collector(
         env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=cfg.sac_steps,

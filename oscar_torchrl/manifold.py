@@ -146,7 +146,8 @@ def fit_state_vae(
         raise ValueError(f"steps must be >= 0 and batch_size >= 1, got {steps} and {batch_size}")
     device = torch.device(device) if device is not None else observations.device
     data = observations.to(device=device, dtype=torch.float32)
-    with torch.random.fork_rng(devices=[]):
+    # fork every CUDA generator too: manual_seed reseeds them all
+    with torch.random.fork_rng(devices=list(range(torch.cuda.device_count()))):
         torch.manual_seed(seed)
         vae = StateVAE(data.shape[-1], latent_dim=latent_dim, hidden=hidden).to(device)
     generator = torch.Generator(device=device).manual_seed(seed)
@@ -264,12 +265,12 @@ def perturb_states(
     """
     if not alpha > 0:
         raise ValueError(f"alpha must be > 0, got {alpha}")
-    vae_dtype = next(vae.parameters()).dtype
+    vae_param = next(vae.parameters())
     flat = states.reshape(-1, states.shape[-1])
     out = torch.empty_like(flat)
     for start in range(0, flat.shape[0], chunk_size):
         chunk = flat[start : start + chunk_size]
-        jacobian = decoder_jacobian(vae, chunk.to(vae_dtype), chunk_size)
-        directions = null_space_directions(jacobian, generator).to(torch.float64)
+        jacobian = decoder_jacobian(vae, chunk.to(device=vae_param.device, dtype=vae_param.dtype), chunk_size)
+        directions = null_space_directions(jacobian, generator).to(device=flat.device, dtype=torch.float64)
         out[start : start + chunk_size] = chunk.to(torch.float64) + alpha * directions
     return out.reshape(states.shape)

@@ -177,7 +177,8 @@ class OSCARLoss(LossModule):
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     default_value_estimator = ValueEstimators.TD0
-    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0, ValueEstimators.TD1, ValueEstimators.TDLambda)
+    # offline batches are independent transitions, not trajectories: only the one-step target applies
+    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
 
     actor_network: TensorDictModule
     qvalue_network: TensorDictModule

@@ -387,9 +387,10 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     if resumed is not None:
         agent.loss.load_state_dict(resumed["loss"])
         agent.optimizer.load_state_dict(resumed["optimizer"])
-        torch.set_rng_state(resumed["rng_torch"])
+        # map_location moved the RNG states to the device; the setters take CPU byte tensors
+        torch.set_rng_state(resumed["rng_torch"].cpu())
         if resumed["rng_cuda"] is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(resumed["rng_cuda"])
+            torch.cuda.set_rng_state_all([state.cpu() for state in resumed["rng_cuda"]])
         state.update(resumed["scalars"], step=resumed["step"], sums=dict(resumed["sums"]), wall_time_base=resumed["elapsed_s"])
     else:
         save_checkpoint(checkpoints, agent, state)

@@ -29,7 +29,7 @@ def hopper_files(tmp_path_factory):
     out_dir = tmp_path_factory.mktemp("gen")
     cfg = OmegaConf.structured(
         CollectConfig(
-            env="hopper", dataset="all", sac_steps=800, init_random_steps=300, rollout_steps=600,
+            env="hopper", dataset="all", sac_steps=750, init_random_steps=300, rollout_steps=600,
             frames_per_batch=200, eval_every=400, eval_episodes=1, hidden=[32, 32], medium_score=1.0, out_dir=str(out_dir),
         )
     )
@@ -49,6 +49,7 @@ def test_every_type_is_written_in_d4rl_layout(hopper_files):
         assert isinstance(metadata["behaviour_return"], float)
     sizes = {kind: load_d4rl_hdf5(p).shape[0] for kind, p in hopper_files.items()}
     assert sizes["random"] == sizes["medium"] == sizes["expert"] == sizes["medium-expert"] == 600
+    # the collector rounds 750 up to whole batches of 200: the buffer holds all 800, in order
     assert sizes["full-replay"] == 800 and sizes["medium-replay"] <= 800
     assert load_d4rl_metadata(hopper_files["expert"])["sac_steps"] == 800
     # a falling hopper terminates: true terminals are recorded
@@ -67,3 +68,21 @@ def test_timeouts_at_the_1000_step_limit(tmp_path):
 def test_unknown_type_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="unknown dataset type 'mediocre'"):
         collect(OmegaConf.structured(CollectConfig(dataset="mediocre", out_dir=str(tmp_path))))
+
+
+def test_behaviour_return_counts_complete_episodes_only():
+    from tensordict import TensorDict
+
+    from oscar_torchrl.collect import cut_episode, mean_episode_return
+
+    n = 2500  # two 1000-step timeouts, then 500 steps cut by the end of the recording
+    truncated = torch.zeros(n, 1, dtype=torch.bool)
+    truncated[[999, 1999]] = True
+    terminated = torch.zeros(n, 1, dtype=torch.bool)
+    data = TensorDict(
+        {"next": {"reward": torch.ones(n, 1), "terminated": terminated, "truncated": truncated, "done": truncated.clone()}}, [n]
+    )
+    assert mean_episode_return(cut_episode(data)) == 1000.0
+    terminated[2099] = True  # a terminated short episode counts
+    data["next", "done"] = terminated | truncated
+    assert mean_episode_return(cut_episode(data)) == pytest.approx((1000 + 1000 + 100) / 3)

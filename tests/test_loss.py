@@ -269,3 +269,11 @@ def test_stacked_mlp_fast_path_matches_vmap_over_the_functional_critic():
     torch.testing.assert_close(fast, slow)
     grads = [torch.autograd.grad(q.sum(), loss.qvalue_network_params["module", "0", "weight"])[0] for q in (fast, slow)]
     torch.testing.assert_close(*grads)
+
+
+def test_only_the_one_step_target_is_offered():
+    from torchrl.objectives import ValueEstimators
+
+    loss = make_loss()
+    with pytest.raises(NotImplementedError):
+        loss.make_value_estimator(ValueEstimators.TDLambda, gamma=0.9)

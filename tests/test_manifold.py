@@ -176,3 +176,12 @@ def test_fit_state_vae_is_seeded_reports_progress_and_learns():
     assert set(seen[0][1]) == {"loss", "reconstruction", "kl"}
     assert seen[-1][1]["reconstruction"] < 0.5 * seen[0][1]["reconstruction"]
     assert not a.training
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
+def test_cpu_states_with_a_cuda_vae():
+    vae = StateVAE(6).cuda()
+    states = torch.randn(10, 6)
+    ood = perturb_states(vae, states, 0.01, generator=torch.Generator(device="cuda").manual_seed(0))
+    assert ood.device == states.device
+    torch.testing.assert_close((ood - states).norm(dim=-1), torch.full((10,), 0.01))

@@ -217,9 +217,12 @@ def test_multirun_with_the_submitit_local_launcher(tmp_path, hopper_file):
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="the CUDA-graph path needs a GPU")
-def test_cudagraph_step_runs_on_cuda(tmp_path, hopper_file):
-    result = train(*TINY, f"dataset.path={hopper_file}", "device=cuda", "cudagraphs=true", "train.steps=40", f"hydra.run.dir={tmp_path / 'run'}")
-    assert result.returncode == 0, result.stderr[-3000:]
+def test_cudagraph_step_runs_and_resumes_on_cuda(tmp_path, hopper_file):
+    args = [*TINY, f"dataset.path={hopper_file}", "device=cuda", "cudagraphs=true", "train.steps=40", "checkpoint.every=20", f"hydra.run.dir={tmp_path / 'run'}"]
+    result = train(*args, env={**os.environ, "OSCAR_FAULT": "train_step:30"})
+    assert result.returncode == -9
+    resumed = train(*args, "resume=true")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
 
 
 def test_cudagraphs_on_cpu_is_a_clear_error(tmp_path, hopper_file):
