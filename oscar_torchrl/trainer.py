@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 from .checkpoint import CheckpointDir
 from .config import ConfigError, check_against_data, check_config
 from .data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
+from .data.scores import normalize_return
 from .data.sources import DatasetNotFound, resolve_dataset
 from .evaluation import evaluate_policy, make_eval_env
 from .faults import fault_point
@@ -187,9 +188,9 @@ def make_update_step(agent: Agent, compile: bool = False, precision: str = "fp32
     ``compile`` wraps the loss in torch.compile; ``cudagraphs`` captures the whole
     step in a CUDA graph (tensordict's CudaGraphModule, CUDA only), which removes
     the per-kernel launch cost that dominates a step of this size on a GPU.
-    ``precision="bf16"`` runs the loss
-    forward under bfloat16 autocast (matmuls in bf16 with fp32 accumulation; on CPUs
-    with AMX about 3x faster): an opt-in that departs from the paper's fp32 numerics.
+    ``precision="bf16"`` runs the loss forward under bfloat16 autocast (matmuls in
+    bf16 with fp32 accumulation; on CPUs with AMX about 3x faster): an opt-in that
+    departs from the paper's fp32 numerics.
     """
     loss_module = torch.compile(agent.loss) if compile else agent.loss
     device_type = next(agent.loss.parameters()).device.type
@@ -277,8 +278,7 @@ def evaluate(cfg: DictConfig, agent: Agent, env, recorder: MetricsRecorder, stat
         )
     )
     mean = returns.mean().item()
-    low, high = state["ref_scores"]
-    score = 100.0 * (mean - low) / (high - low)
+    score = normalize_return(mean, *state["ref_scores"])
     std = returns.std().item() if returns.numel() > 1 else 0.0
     recorder.record(state["step"], "eval", {"return": mean, "return_std": std, "normalized_score": score})
     state["last_return"], state["last_score"] = mean, score

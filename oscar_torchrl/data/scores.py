@@ -6,7 +6,7 @@ import re
 import numpy as np
 import torch
 
-__all__ = ["D4RL_REF_SCORES", "env_family", "normalized_score"]
+__all__ = ["D4RL_REF_SCORES", "env_family", "normalize_return", "normalized_score"]
 
 # D4RL's references for the MuJoCo locomotion tasks (the same for v0-v2).
 D4RL_REF_SCORES = {
@@ -27,15 +27,21 @@ def env_family(env_name: str) -> str:
     )
 
 
-def normalized_score(env_name: str, returns):
-    """D4RL's normalized score, x100 as in the paper: 0 is random, 100 is expert.
+def normalize_return(returns, ref_min: float, ref_max: float):
+    """100 * (returns - ref_min) / (ref_max - ref_min), for any reference pair (D4RL's, Minari's).
 
     ``returns`` may be a float, a sequence, a numpy array or a tensor; the result
     has the same kind (floats for a float).
     """
-    low, high = D4RL_REF_SCORES[env_family(env_name)]
     if isinstance(returns, torch.Tensor):
-        return 100.0 * (returns.double() - low) / (high - low)
-    if np.isscalar(returns):
-        return 100.0 * (float(returns) - low) / (high - low)
-    return 100.0 * (np.asarray(returns, dtype=np.float64) - low) / (high - low)
+        returns = returns.double()
+    elif np.isscalar(returns):
+        returns = float(returns)
+    else:
+        returns = np.asarray(returns, dtype=np.float64)
+    return 100.0 * (returns - ref_min) / (ref_max - ref_min)
+
+
+def normalized_score(env_name: str, returns):
+    """D4RL's normalized score, x100 as in the paper: 0 is random, 100 is expert."""
+    return normalize_return(returns, *D4RL_REF_SCORES[env_family(env_name)])
