@@ -100,8 +100,9 @@ class OSCARLoss(LossModule):
             observation key.
         qvalue_network: a critic reading the observation and action keys and
             writing ``"state_action_value"``; copied ``num_qvalue_nets`` times with
-            independent initialisations and evaluated with vmap over stacked
-            parameters.
+            independent initialisations; the stacked parameters are evaluated in
+            one batched call (one ``baddbmm`` per layer for a ReLU MLP on (s, a),
+            vmap over the functional critic otherwise).
 
     Keyword Args:
         num_qvalue_nets: critics in the ensemble (Table A1: 3).
@@ -438,7 +439,7 @@ class OSCARLoss(LossModule):
     def critic_values(
         self, observation: Tensor, action: Tensor, ood_observation: Tensor | None
     ) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
-        """All Q evaluations of the critic loss in one vmapped call over the ensemble.
+        """All Q evaluations of the critic loss in one batched call over the ensemble.
 
         The rows are the B dataset pairs followed, when ``ood_observation`` is
         given, by the N uniform and N policy actions of each OOD state.
