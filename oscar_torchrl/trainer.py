@@ -355,9 +355,10 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
             f"do not match {cfg.env.gym_id} ({env_obs_dim} and {env.action_spec.shape[-1]})"
         )
     check_against_data(cfg, states.shape[-1], states.shape[0])
+    logger = make_torchrl_logger(cfg.logger, run_dir, f"{cfg.env.name}-{cfg.dataset.name}")
     # every input is checked: from here on the run writes
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    recorder = MetricsRecorder(run_dir / "metrics.csv", make_torchrl_logger(cfg.logger, run_dir, f"{cfg.env.name}-{cfg.dataset.name}"))
+    recorder = MetricsRecorder(run_dir / "metrics.csv", logger)
     if resumed is not None:
         recorder.truncate_after(resumed["step"])
     else:

@@ -228,3 +228,31 @@ def test_cudagraph_step_runs_and_resumes_on_cuda(tmp_path, hopper_file):
 def test_cudagraphs_on_cpu_is_a_clear_error(tmp_path, hopper_file):
     result = train(*TINY, f"dataset.path={hopper_file}", "device=cpu", "cudagraphs=true", f"hydra.run.dir={tmp_path / 'run'}")
     assert result.returncode == 2 and "cudagraphs=true needs a CUDA device" in result.stderr
+
+
+def test_standardized_states_reach_the_eval_env_too(tmp_path, hopper_file):
+    run_dir = tmp_path / "run"
+    result = train(*TINY, f"dataset.path={hopper_file}", "dataset.normalize_states=true", "train.steps=20", "eval.every=20",
+                   "eval.episodes=1", f"hydra.run.dir={run_dir}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "standardized with the dataset's mean and std" in result.stdout
+    assert json.loads((run_dir / "summary.json").read_text())["normalize_states"] is True
+
+
+def test_eval_env_standardizes_like_the_dataset():
+    from oscar_torchrl.evaluation import make_eval_env
+
+    raw = make_eval_env("Hopper-v5")
+    raw.set_seed(0)
+    first = raw.reset()["observation"]
+    mean, std = torch.linspace(-1, 1, 11), torch.linspace(0.5, 2, 11)
+    env = make_eval_env("Hopper-v5", state_mean=mean, state_std=std)
+    env.set_seed(0)
+    torch.testing.assert_close(env.reset()["observation"], (first - mean) / std)
+
+
+@pytest.mark.skipif(__import__("importlib").util.find_spec("tensorboard") is not None, reason="tensorboard is installed")
+def test_a_logger_without_its_package_is_a_clear_error(tmp_path, hopper_file):
+    result = train(*TINY, f"dataset.path={hopper_file}", "logger=tensorboard", f"hydra.run.dir={tmp_path / 'run'}")
+    assert result.returncode == 2 and "logger=tensorboard needs the tensorboard package" in result.stderr
+    assert not (tmp_path / "run" / "config.yaml").exists()
