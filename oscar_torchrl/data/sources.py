@@ -232,6 +232,8 @@ def resolve_dataset(
         resolved = _from_d4rl(env, dataset_type, d4rl_url, tried, progress)
     if resolved is None and source in ("auto", "bundled"):
         resolved = _from_bundled(env, dataset_type, tried)
+        if resolved is not None and tried:
+            log.info("dataset: falling back to the bundled file: %s", "; ".join(tried))
     if resolved is None:
         raise DatasetNotFound(
             f"no dataset for {env}-{dataset_type}: " + "; ".join(tried)
