@@ -38,23 +38,26 @@ def main():
     parser.add_argument("--naive-states", type=int, default=2_000)
     parser.add_argument("--chunk", type=int, default=4096)
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--compile", action="store_true", help="torch.compile the Jacobian, as compile=true does")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     vae = StateVAE(17).eval().requires_grad_(False)
-    perturb_states(vae, torch.randn(args.chunk, 17), 0.01)  # warm-up
+    start = time.perf_counter()
+    perturb_states(vae, torch.randn(args.chunk, 17), 0.01, chunk_size=args.chunk, compile=args.compile)  # warm-up
+    warmup_s = time.perf_counter() - start
     states = torch.randn(args.states, 17)
     rss_before = max_rss_mb()
     start = time.perf_counter()
-    ood = perturb_states(vae, states, 0.01, generator=torch.Generator().manual_seed(0), chunk_size=args.chunk)
+    ood = perturb_states(vae, states, 0.01, generator=torch.Generator().manual_seed(0), chunk_size=args.chunk, compile=args.compile)
     fast = args.states / (time.perf_counter() - start)
     growth = max_rss_mb() - rss_before - ood.numel() * 4 / 2**20
     distance = (ood - states).norm(dim=-1)
     start = time.perf_counter()
     naive(vae, states[: args.naive_states], 0.01, torch.Generator().manual_seed(0))
     slow = args.naive_states / (time.perf_counter() - start)
-    print(f"threads {torch.get_num_threads()}, chunk {args.chunk}")
+    print(f"threads {torch.get_num_threads()}, chunk {args.chunk}, compile {args.compile} (warm-up {warmup_s:.1f} s)")
     print(f"  perturb_states: {fast:,.0f} states/s over {args.states:,} states")
     print(f"  naive (autograd jacobian + SVD per state): {slow:,.0f} states/s over {args.naive_states:,} states")
     print(f"  speed-up {fast / slow:.0f}x; peak memory growth beyond the output: {growth:.0f} MiB")

@@ -7,6 +7,7 @@ explicit ``torch.Generator``.
 """
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable, Sequence
 
 import torch
@@ -164,12 +165,27 @@ def fit_state_vae(
     return vae.eval()
 
 
-def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096) -> Tensor:
+_COMPILED_JACOBIANS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _jacobian_function(vae: StateVAE, compile: bool):
+    jac = vmap(jacfwd(vae.decode))
+    if not compile:
+        return jac
+    # one compiled function per VAE, reused by every chunk (the shapes are kept static)
+    if vae not in _COMPILED_JACOBIANS:
+        _COMPILED_JACOBIANS[vae] = torch.compile(jac, dynamic=False)
+    return _COMPILED_JACOBIANS[vae]
+
+
+def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096, compile: bool = False) -> Tensor:
     """J(s) = dD(z)/dz at z = mu(E(s)) (Eq. 1), for a batch of states.
 
     Uses ``vmap(jacfwd(decoder))``: forward mode costs ``latent_dim`` JVPs per
     state, fewer than ``state_dim`` VJPs. States are processed ``chunk_size`` at a
-    time so that memory is bounded by the chunk, not the dataset.
+    time so that memory is bounded by the chunk, not the dataset. ``compile=True``
+    runs it through torch.compile (a few seconds once, then 2-3x faster on CPU):
+    worth it for large datasets; the last chunk is padded so that no shape recompiles.
 
     Args:
         states: (B, state_dim).
@@ -181,9 +197,17 @@ def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096) -> T
         raise ValueError(f"states must be (B, state_dim), got shape {tuple(states.shape)}")
     if states.shape[0] == 0:
         return states.new_zeros(0, vae.state_dim, vae.latent_dim)
-    jac = vmap(jacfwd(vae.decode))
+    jac = _jacobian_function(vae, compile)
+    out = []
     with torch.no_grad():
-        return torch.cat([jac(vae.encode(chunk)[0]) for chunk in states.split(chunk_size)])
+        for chunk in states.split(chunk_size):
+            n = chunk.shape[0]
+            # contiguous: torch.compile of vmap(jacfwd) mis-traces a strided input (torch 2.13)
+            mu = vae.encode(chunk)[0].contiguous()
+            if compile and n < chunk_size:
+                mu = torch.cat([mu, mu.new_zeros(chunk_size - n, mu.shape[-1])])
+            out.append(jac(mu)[:n])
+    return torch.cat(out)
 
 
 def tangent_basis(jacobian: Tensor) -> Tensor:
@@ -254,6 +278,7 @@ def perturb_states(
     alpha: float,
     generator: torch.Generator | None = None,
     chunk_size: int = 4096,
+    compile: bool = False,
 ) -> Tensor:
     """OOD states s + alpha * v(s) (Eq. 2), v(s) uniform on the unit sphere of N(s).
 
@@ -261,7 +286,7 @@ def perturb_states(
     Works on any leading batch shape; memory is bounded by ``chunk_size``. The
     result is a function of the generator's state and of ``chunk_size`` (the
     random draws are made chunk by chunk). The output is data: no gradient
-    flows through it.
+    flows through it. ``compile`` is :func:`decoder_jacobian`'s.
     """
     if not alpha > 0:
         raise ValueError(f"alpha must be > 0, got {alpha}")
@@ -270,7 +295,7 @@ def perturb_states(
     out = torch.empty_like(flat)
     for start in range(0, flat.shape[0], chunk_size):
         chunk = flat[start : start + chunk_size]
-        jacobian = decoder_jacobian(vae, chunk.to(device=vae_param.device, dtype=vae_param.dtype), chunk_size)
+        jacobian = decoder_jacobian(vae, chunk.to(device=vae_param.device, dtype=vae_param.dtype), chunk_size, compile)
         directions = null_space_directions(jacobian, generator).to(device=flat.device, dtype=torch.float64)
         out[start : start + chunk_size] = chunk.to(torch.float64) + alpha * directions
     return out.reshape(states.shape)

@@ -134,7 +134,7 @@ def build_ood(cfg: DictConfig, states: torch.Tensor, vae: StateVAE, ood_seed: in
     generator = torch.Generator(device=device).manual_seed(ood_seed)
     d_ood = make_ood_buffer(
         states, vae, cfg.ood.alpha, cfg.train.batch_size, generator=generator,
-        chunk_size=cfg.ood.chunk_size, device=device,
+        chunk_size=cfg.ood.chunk_size, device=device, compile=cfg.compile,
     )
     fault_point("ood_build")
     ood_states = d_ood[:].get(("ood", "observation"))

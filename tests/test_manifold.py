@@ -185,3 +185,12 @@ def test_cpu_states_with_a_cuda_vae():
     ood = perturb_states(vae, states, 0.01, generator=torch.Generator(device="cuda").manual_seed(0))
     assert ood.device == states.device
     torch.testing.assert_close((ood - states).norm(dim=-1), torch.full((10,), 0.01))
+
+
+def test_compiled_jacobian_matches_eager():
+    torch.manual_seed(0)
+    vae = StateVAE(9).eval().requires_grad_(False)
+    states = torch.randn(300, 9)  # 2 full chunks of 128 and a padded one
+    torch.testing.assert_close(
+        decoder_jacobian(vae, states, chunk_size=128, compile=True), decoder_jacobian(vae, states, chunk_size=128)
+    )

@@ -81,6 +81,7 @@ def make_ood_buffer(
     generator: torch.Generator | None = None,
     chunk_size: int = 4096,
     device: torch.device | str | None = None,
+    compile: bool = False,
 ) -> TensorDictReplayBuffer:
     """D_ood (Algorithm 1, line 6): one state s + alpha * v(s) per dataset state s (Eq. 2).
 
@@ -89,7 +90,7 @@ def make_ood_buffer(
     row of its source state under ``("ood", "source_index")``.
     """
     _check_batch_size(batch_size, observations.shape[0], "D_ood")
-    ood = perturb_states(vae, observations, alpha, generator=generator, chunk_size=chunk_size)
+    ood = perturb_states(vae, observations, alpha, generator=generator, chunk_size=chunk_size, compile=compile)
     entries = TensorDict(
         {OOD_KEY: ood, ("ood", "source_index"): torch.arange(observations.shape[0])},
         batch_size=[observations.shape[0]],
