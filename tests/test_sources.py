@@ -125,7 +125,7 @@ def test_nothing_found_is_a_clear_error(server):
     assert "no bundled dataset for walker2d-random" in message and "\n" not in message
 
 
-@pytest.mark.parametrize("env, dataset_type", [("halfcheetah", "medium-replay"), ("halfcheetah", "medium"), ("hopper", "medium-replay")])
+@pytest.mark.parametrize("env, dataset_type", [("halfcheetah", "medium-replay"), ("halfcheetah", "medium"), ("hopper", "medium-replay"), ("walker2d", "medium-replay")])
 def test_bundled_files_load_and_match_the_env(env, dataset_type):
     from oscar_torchrl.collect import GYM_IDS
     from oscar_torchrl.data.hdf5 import load_d4rl_metadata
