@@ -41,12 +41,12 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from .data.buffers import TED_KEYS
 from .data.hdf5 import save_d4rl_hdf5
-from .data.scores import D4RL_REF_SCORES, env_family, normalized_score
+from .data.scores import env_family, normalized_score
 from .evaluation import evaluate_policy
 from .models import make_actor, make_critic
 

@@ -2,3 +2,17 @@
 from .buffers import TED_KEYS, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
 from .hdf5 import D4RLFormatError, load_d4rl_hdf5, load_d4rl_metadata, save_d4rl_hdf5
 from .scores import D4RL_REF_SCORES, env_family, normalized_score
+
+__all__ = [
+    "D4RLFormatError",
+    "D4RL_REF_SCORES",
+    "OSCARBatchSampler",
+    "TED_KEYS",
+    "env_family",
+    "load_d4rl_hdf5",
+    "load_d4rl_metadata",
+    "make_dataset_buffer",
+    "make_ood_buffer",
+    "normalized_score",
+    "save_d4rl_hdf5",
+]
