@@ -3,15 +3,9 @@ import h5py
 import numpy as np
 import pytest
 import torch
+from conftest import write_raw
 
 from oscar_torchrl import D4RLFormatError, load_d4rl_hdf5, load_d4rl_metadata, normalized_score, save_d4rl_hdf5
-
-
-def write_raw(path, **arrays):
-    with h5py.File(path, "w") as f:
-        for key, value in arrays.items():
-            f.create_dataset(key, data=value)
-    return path
 
 
 def raw_d4rl(n=10, obs_dim=3, act_dim=2, seed=0):

@@ -1,32 +1,21 @@
 """Reliability: bad inputs get one clear line, kills lose nothing, numerical faults are caught."""
 import hashlib
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 import torch
-from conftest import make_ted
+from conftest import make_ted, write_raw
+from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
 
-ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "env=hopper", "dataset=medium", "vae.steps=40", "train.steps=120", "eval.every=60", "eval.episodes=1",
     "train.log_every=30", "checkpoint.every=60", "train.actor_hidden=[32,32]", "train.critic_hidden=[32,32]",
     "loss.num_random=4", "train.batch_size=64", "num_threads=1", "progress=false",
 ]
-
-
-def train(*overrides, env=None, timeout=300):
-    return subprocess.run(
-        [sys.executable, str(ROOT / "train.py"), *overrides], cwd=ROOT, capture_output=True, text=True,
-        timeout=timeout, env={**os.environ, **(env or {})},
-    )
 
 
 def tree_digest(directory: Path) -> dict[str, str]:
@@ -44,13 +33,6 @@ def raw_hopper(n=400):
         "terminals": np.zeros(n, dtype=bool),
         "timeouts": timeouts,
     }
-
-
-def write_raw(path, **arrays):
-    with h5py.File(path, "w") as f:
-        for key, value in arrays.items():
-            f.create_dataset(key, data=value)
-    return path
 
 
 @pytest.fixture(scope="module")

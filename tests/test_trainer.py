@@ -2,21 +2,19 @@
 import csv
 import math
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 import torch
-from conftest import make_ted
+from conftest import ROOT, make_ted
+from conftest import run_train as train
 from hydra import compose, initialize_config_dir
 
 from oscar_torchrl import save_d4rl_hdf5
 
-ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "env=hopper", "dataset=medium", "vae.steps=50", "train.steps=200", "eval.every=100", "eval.episodes=2",
     "train.log_every=50", "checkpoint.every=100", "train.actor_hidden=[32,32]", "train.critic_hidden=[32,32]",
@@ -28,12 +26,6 @@ TINY = [
 def hopper_file(tmp_path_factory):
     """A small Hopper-shaped D4RL-format file: 11-dim states, 3-dim actions."""
     return save_d4rl_hdf5(make_ted(n=1000, obs_dim=11, act_dim=3, episode_len=200), tmp_path_factory.mktemp("data") / "tiny-hopper.hdf5")
-
-
-def train(*overrides, timeout=300, **popen):
-    return subprocess.run(
-        [sys.executable, str(ROOT / "train.py"), *overrides], cwd=ROOT, capture_output=True, text=True, timeout=timeout, **popen
-    )
 
 
 def read_csv(path):
@@ -187,7 +179,7 @@ def test_quick_preset_composes():
 def test_missing_dataset_says_what_was_tried(tmp_path):
     result = train(
         *TINY, "env=walker2d", "dataset=random", "dataset.d4rl_url=http://127.0.0.1:9", f"hydra.run.dir={tmp_path / 'run'}",
-        env={**os.environ, "OSCAR_DATA_DIR": str(tmp_path / "cache")},
+        env={"OSCAR_DATA_DIR": str(tmp_path / "cache")},
     )
     assert result.returncode == 2
     error = [line for line in result.stderr.splitlines() if line.startswith("error:")]
@@ -219,7 +211,7 @@ def test_multirun_with_the_submitit_local_launcher(tmp_path, hopper_file):
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="the CUDA-graph path needs a GPU")
 def test_cudagraph_step_runs_and_resumes_on_cuda(tmp_path, hopper_file):
     args = [*TINY, f"dataset.path={hopper_file}", "device=cuda", "cudagraphs=true", "train.steps=40", "checkpoint.every=20", f"hydra.run.dir={tmp_path / 'run'}"]
-    result = train(*args, env={**os.environ, "OSCAR_FAULT": "train_step:30"})
+    result = train(*args, env={"OSCAR_FAULT": "train_step:30"})
     assert result.returncode == -9
     resumed = train(*args, "resume=true")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
