@@ -139,13 +139,14 @@ def build_ood(cfg: DictConfig, states: torch.Tensor, vae: StateVAE, ood_seed: in
     fault_point("ood_build")
     ood_states = d_ood[:].get(("ood", "observation"))
     distance = (ood_states - states).norm(dim=-1)
-    with torch.no_grad():
-        recon_data = torch.cat([(s - vae(s)).pow(2).sum(-1) for s in states.split(cfg.ood.chunk_size)])
-        recon_ood = torch.cat([(s - vae(s)).pow(2).sum(-1) for s in ood_states.split(cfg.ood.chunk_size)])
+    def mean_reconstruction_error(x: torch.Tensor) -> float:
+        with torch.no_grad():
+            return torch.cat([(c - vae(c)).pow(2).sum(-1) for c in x.split(cfg.ood.chunk_size)]).mean().item()
+
     stats = {
         "min": distance.min().item(), "mean": distance.mean().item(),
         "median": distance.median().item(), "max": distance.max().item(),
-        "recon_error_data": recon_data.mean().item(), "recon_error_ood": recon_ood.mean().item(),
+        "recon_error_data": mean_reconstruction_error(states), "recon_error_ood": mean_reconstruction_error(ood_states),
     }
     log.info(
         "D_ood: %d states at l2 distance min %.6g / mean %.6g / median %.6g / max %.6g; "
