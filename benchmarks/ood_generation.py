@@ -2,8 +2,8 @@
 
     python benchmarks/ood_generation.py [--states 1000000] [--chunk 4096] [--threads 2]
 
-Compares perturb_states (vmap(jacfwd) Jacobians + a vectorised Gram-Schmidt
-tangent basis, chunked) with a naive reference that handles one state at a time
+Compares perturb_states (closed-form ReLU-MLP Jacobians + a batched Cholesky
+null-space projection, chunked) with a naive reference that handles one state at a time
 (torch.autograd.functional.jacobian, then an SVD), and reports the peak memory
 growth beyond the output tensor.
 """

@@ -20,7 +20,7 @@ __all__ = [
     "vae_loss",
     "fit_state_vae",
     "decoder_jacobian",
-    "tangent_basis",
+    "relu_mlp_jacobian",
     "null_space_directions",
     "perturb_states",
 ]
@@ -168,8 +168,50 @@ def fit_state_vae(
 _COMPILED_JACOBIANS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
+def _is_relu_mlp(module: nn.Module) -> bool:
+    """True for an nn.Sequential of Linear, ReLU, ..., Linear (what :class:`StateVAE` builds)."""
+    if not isinstance(module, nn.Sequential) or len(module) % 2 == 0:
+        return False
+    return all(isinstance(layer, nn.Linear if i % 2 == 0 else nn.ReLU) for i, layer in enumerate(module))
+
+
+def relu_mlp_jacobian(mlp: nn.Sequential, inputs: Tensor) -> Tensor:
+    """dy/dx of a ReLU MLP (Linear, ReLU, ..., Linear) at a batch of inputs, in closed form.
+
+    Forward mode without dual numbers: J = W_L D_{L-1} W_{L-1} ... D_1 W_1 with D_l
+    the diagonal 0/1 ReLU masks, carried as J^T rows (B, in_dim, width) so that each
+    layer is one (B * in_dim, width) x (width, width') matmul. About 2-3x faster
+    than ``vmap(jacfwd)`` on CPU. The derivative of ReLU at 0 is 0, as in autograd.
+
+    Args:
+        inputs: (B, in_dim).
+
+    Returns:
+        (B, out_dim, in_dim).
+    """
+    linears = list(mlp)[::2]
+    batch, in_dim = inputs.shape
+    hidden = inputs
+    rows = None  # J^T of the layers so far, (B, in_dim, width)
+    for i, linear in enumerate(linears):
+        weight_t = linear.weight.t()
+        if rows is None:
+            rows = weight_t.contiguous().unsqueeze(0)  # contiguous, so that the masked rows are too
+        else:
+            rows = (rows.reshape(-1, rows.shape[-1]) @ weight_t).view(batch, in_dim, -1)
+        if i < len(linears) - 1:
+            pre = torch.addmm(linear.bias, hidden, weight_t)
+            mask = (pre > 0).to(pre.dtype).unsqueeze(1)
+            rows = rows * mask if i == 0 else rows.mul_(mask)
+            hidden = pre.clamp_min_(0)
+    return rows.expand(batch, -1, -1).transpose(1, 2)  # expand: a single Linear has no batch yet
+
+
 def _jacobian_function(vae: StateVAE, compile: bool):
-    jac = vmap(jacfwd(vae.decode))
+    if _is_relu_mlp(vae.decoder):
+        jac = lambda latents: relu_mlp_jacobian(vae.decoder, latents)  # noqa: E731
+    else:
+        jac = vmap(jacfwd(vae.decode))
     if not compile:
         return jac
     # one compiled function per VAE, reused by every chunk (the shapes are kept static)
@@ -181,11 +223,12 @@ def _jacobian_function(vae: StateVAE, compile: bool):
 def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096, compile: bool = False) -> Tensor:
     """J(s) = dD(z)/dz at z = mu(E(s)) (Eq. 1), for a batch of states.
 
-    Uses ``vmap(jacfwd(decoder))``: forward mode costs ``latent_dim`` JVPs per
-    state, fewer than ``state_dim`` VJPs. States are processed ``chunk_size`` at a
-    time so that memory is bounded by the chunk, not the dataset. ``compile=True``
-    runs it through torch.compile (a few seconds once, then 2-3x faster on CPU):
-    worth it for large datasets; the last chunk is padded so that no shape recompiles.
+    A ReLU-MLP decoder (StateVAE's) goes through :func:`relu_mlp_jacobian`; any
+    other decoder through ``vmap(jacfwd(decoder))`` (forward mode: ``latent_dim``
+    JVPs per state, fewer than ``state_dim`` VJPs). States are processed
+    ``chunk_size`` at a time so that memory is bounded by the chunk, not the
+    dataset. ``compile=True`` runs it through torch.compile (a few seconds once);
+    the last chunk is padded so that no shape recompiles.
 
     Args:
         states: (B, state_dim).
@@ -207,38 +250,7 @@ def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096, comp
             if compile and n < chunk_size:
                 mu = torch.cat([mu, mu.new_zeros(chunk_size - n, mu.shape[-1])])
             out.append(jac(mu)[:n])
-    return torch.cat(out)
-
-
-def tangent_basis(jacobian: Tensor) -> Tensor:
-    """An orthonormal basis of each J(s)'s column space, the tangent space of Eq. 1, in float64.
-
-    Modified Gram-Schmidt, run twice ("twice is enough" for orthogonality),
-    vectorised over the batch: the only Python loop is over the latent_dim
-    columns. A column whose remainder is negligible (numpy.linalg.matrix_rank's
-    tolerance at float32 precision) is dropped to zero, so a rank-deficient J
-    gives a smaller basis rather than NaN.
-
-    Args:
-        jacobian: (B, state_dim, latent_dim).
-
-    Returns:
-        (B, state_dim, latent_dim) float64; columns orthonormal or zero.
-    """
-    jac = jacobian.to(torch.float64)
-    state_dim, latent_dim = jac.shape[-2:]
-    scale = jac.norm(dim=-2).amax(-1, keepdim=True)  # (B, 1), the largest column norm
-    tol = scale * max(state_dim, latent_dim) * torch.finfo(torch.float32).eps
-    columns: list[Tensor] = []
-    for k in range(latent_dim):
-        v = jac[..., k]
-        for _ in range(2):
-            for q in columns:
-                v = v - (q * v).sum(-1, keepdim=True) * q
-        norm = v.norm(dim=-1, keepdim=True)
-        keep = norm > tol
-        columns.append(torch.where(keep, v / torch.where(keep, norm, torch.ones_like(norm)), torch.zeros_like(v)))
-    return torch.stack(columns, dim=-1)
+    return out[0] if len(out) == 1 else torch.cat(out)
 
 
 def null_space_directions(jacobian: Tensor, generator: torch.Generator | None = None) -> Tensor:
@@ -247,9 +259,13 @@ def null_space_directions(jacobian: Tensor, generator: torch.Generator | None = 
     An isotropic Gaussian projected onto a subspace is isotropic within it, so
     normalising the projection of g ~ N(0, I) onto the orthogonal complement of
     J's column space gives a uniform direction on that subspace's unit sphere.
-    The column space comes from :func:`tangent_basis`, so a rank-deficient J
-    (some decoder directions collapsed) enlarges the null space instead of
-    producing NaN. Computed in float64.
+
+    The projection is g - J c with (J^T J + lambda I) c = J^T g, solved by a batched
+    Cholesky in float64 and applied twice (iterative refinement, as "twice is
+    enough" for Gram-Schmidt). The ridge lambda = (max(d, k) eps_32)^2 ||J||_F^2
+    plays the part of a rank tolerance: tangent directions whose singular value is
+    well below max(d, k) eps_32 ||J||_F (float32's resolution of J) count as null, so
+    a rank-deficient J enlarges the null space instead of producing NaN.
 
     Args:
         jacobian: (B, state_dim, latent_dim) with latent_dim < state_dim.
@@ -262,11 +278,19 @@ def null_space_directions(jacobian: Tensor, generator: torch.Generator | None = 
         raise ValueError(
             f"the null space of J^T is empty unless latent_dim < state_dim, got J of shape {tuple(jacobian.shape)}"
         )
-    basis = tangent_basis(jacobian)
-    gaussian = torch.randn(
-        (batch, state_dim), generator=generator, device=jacobian.device, dtype=torch.float64
+    jac = jacobian.to(torch.float64)
+    jac_t = jac.transpose(1, 2)
+    gram = jac_t @ jac
+    diagonal = gram.diagonal(dim1=1, dim2=2)
+    ridge = diagonal.sum(-1, keepdim=True) * (max(state_dim, latent_dim) * torch.finfo(torch.float32).eps) ** 2
+    diagonal.add_(ridge + torch.finfo(torch.float64).tiny)
+    cholesky, _ = torch.linalg.cholesky_ex(gram)  # positive definite by the ridge
+    residual = torch.randn(
+        (batch, state_dim, 1), generator=generator, device=jacobian.device, dtype=torch.float64
     )
-    residual = gaussian - (basis @ (basis.transpose(1, 2) @ gaussian.unsqueeze(-1))).squeeze(-1)
+    for _ in range(2):
+        residual = residual - jac @ torch.cholesky_solve(jac_t @ residual, cholesky)
+    residual = residual.squeeze(-1)
     norm = residual.norm(dim=-1, keepdim=True)
     return (residual / norm.clamp_min(torch.finfo(torch.float64).tiny)).to(jacobian.dtype)
 

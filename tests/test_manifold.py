@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from oscar_torchrl import StateVAE, decoder_jacobian, fit_state_vae, null_space_directions, perturb_states
-from oscar_torchrl.manifold import vae_loss
+from oscar_torchrl.manifold import relu_mlp_jacobian, vae_loss
 
 STATE_DIM, SUBSPACE_DIM = 8, 3
 
@@ -77,6 +77,40 @@ def test_decoder_jacobian_matches_autograd_per_state():
         z = vae.encode(states[i : i + 1])[0][0]
         expected = torch.autograd.functional.jacobian(vae.decode, z)
         torch.testing.assert_close(jac[i], expected, rtol=1e-5, atol=1e-6)
+
+
+def test_closed_form_relu_jacobian_matches_jacfwd():
+    torch.manual_seed(2)
+    mlp = torch.nn.Sequential(
+        torch.nn.Linear(5, 32), torch.nn.ReLU(), torch.nn.Linear(32, 16), torch.nn.ReLU(), torch.nn.Linear(16, 9)
+    )
+    x = torch.randn(64, 5)
+    expected = torch.func.vmap(torch.func.jacfwd(mlp))(x)
+    torch.testing.assert_close(relu_mlp_jacobian(mlp, x), expected, rtol=1e-5, atol=1e-6)
+    single = torch.nn.Sequential(torch.nn.Linear(5, 9))
+    torch.testing.assert_close(relu_mlp_jacobian(single, x), single[0].weight.expand(64, 9, 5))
+
+
+def test_other_decoders_fall_back_to_jacfwd():
+    torch.manual_seed(3)
+    vae = StateVAE(8, latent_dim=3)
+    vae.decoder = torch.nn.Sequential(torch.nn.Linear(3, 16), torch.nn.Tanh(), torch.nn.Linear(16, 8))
+    states = torch.randn(4, 8)
+    jac = decoder_jacobian(vae, states)
+    for i in range(4):
+        z = vae.encode(states[i : i + 1])[0][0]
+        torch.testing.assert_close(jac[i], torch.autograd.functional.jacobian(vae.decode, z), rtol=1e-5, atol=1e-6)
+
+
+def test_ill_conditioned_jacobian_is_still_projected_out():
+    """Singular values spread over 4 decades: J^T v stays at rounding level."""
+    g = torch.Generator().manual_seed(4)
+    u, _ = torch.linalg.qr(torch.randn(17, 7, generator=g))
+    w, _ = torch.linalg.qr(torch.randn(7, 7, generator=g))
+    jac = (u * torch.logspace(0, -4, 7) @ w.T).expand(256, 17, 7)
+    v = null_space_directions(jac, torch.Generator().manual_seed(5))
+    assert (jac.transpose(1, 2) @ v.unsqueeze(-1)).abs().max().item() < 1e-6
+    assert (u.T @ v.T).abs().max().item() < 1e-3  # the weakest tangent direction too
 
 
 @pytest.mark.parametrize("kind", ["zero_column", "duplicate_columns", "all_zero"])
