@@ -7,7 +7,8 @@ OSCAR's is the trainer's own (make_agent + make_update_step, its default config)
 CQL's and SAC's are TorchRL's losses with a plain Adam, as in TorchRL's recipes.
 After warm-up the three alternate step by step in one process, so machine noise
 hits them alike; the medians and the OSCAR/CQL ratio are printed, with OSCAR's
-achieved GFLOP/s (MLP FLOPs only) against a dense matmul of the step's shapes.
+achieved GFLOP/s (MLP FLOPs only) against the faster of a dense bmm and
+per-critic mm of the step's shapes.
 """
 import argparse
 import statistics
@@ -66,10 +67,6 @@ def make_step(kind, device, compile=False, precision="fp32", cudagraphs=False):
         loss = SACLoss(actor, critic, num_qvalue_nets=3, loss_function="l2")
     loss = loss.to(device)
     loss.make_value_estimator(gamma=0.99)
-    if kind == "oscar":
-        cfg = trainer_config()
-        cfg.cudagraphs = cudagraphs
-        return make_update_step(make_agent(cfg, OBS, spec, device), compile, precision, cudagraphs)
     keys = [k for k in loss.out_keys if k.startswith("loss_")]
     optim, updater = torch.optim.Adam(loss.parameters(), 3e-4), SoftUpdate(loss, tau=0.005)
 
@@ -130,15 +127,19 @@ def oscar_flops():
 
 
 def matmul_gflops(device, rows=BATCH * (2 * N + 1), width=HIDDEN[0], reps=50):
+    """The faster of one bmm over the 3 critics and 3 separate mm, for a (rows, width) x (width, width) layer."""
     a, w = torch.randn(3, rows, width, device=device), torch.randn(3, width, width, device=device)
-    for _ in range(5):
-        torch.bmm(a, w)
-    sync(device)
-    start = time.perf_counter()
-    for _ in range(reps):
-        torch.bmm(a, w)
-    sync(device)
-    return 2 * 3 * rows * width * width * reps / (time.perf_counter() - start) / 1e9
+    best = 0.0
+    for run in (lambda: torch.bmm(a, w), lambda: [torch.mm(a[k], w[k]) for k in range(3)]):
+        for _ in range(5):
+            run()
+        sync(device)
+        start = time.perf_counter()
+        for _ in range(reps):
+            run()
+        sync(device)
+        best = max(best, 2 * 3 * rows * width * width * reps / (time.perf_counter() - start) / 1e9)
+    return best
 
 
 def sync(device):
@@ -189,7 +190,7 @@ def main():
     print(f"  batch assembly (D + D_ood, 1M transitions each): {assembly:.3f} ms = {100 * assembly / (1e3 * oscar):.1f}% of OSCAR's step")
     achieved = oscar_flops() / oscar / 1e9
     dense = matmul_gflops(device)
-    print(f"  OSCAR achieved {achieved:.1f} GFLOP/s (MLP FLOPs {oscar_flops() / 1e9:.2f} G/step); dense bmm of the step's shapes {dense:.1f} GFLOP/s -> {100 * achieved / dense:.0f}%")
+    print(f"  OSCAR achieved {achieved:.1f} GFLOP/s (MLP FLOPs {oscar_flops() / 1e9:.2f} G/step); dense matmul of the step's shapes {dense:.1f} GFLOP/s -> {100 * achieved / dense:.0f}%")
 
 
 if __name__ == "__main__":

@@ -40,9 +40,9 @@ def _stacked_mlp_layers(critic: TensorDictModule, keys) -> list[tuple[str, bool]
     """The Linear layers (name, ReLU follows) of a critic that is a plain ReLU MLP on (s, a).
 
     Such a critic (``make_critic``'s, or any ValueOperator over a torchrl MLP of
-    Linear and ReLU layers) is evaluated for all K stacked parameter sets with one
-    ``baddbmm`` per layer, which fuses the bias into the matmul; any other critic
-    goes through vmap over its functional call.
+    Linear and ReLU layers) is evaluated for all K stacked parameter sets with
+    bias-fused matmuls: one ``addmm`` per critic and layer on CPU, one ``baddbmm``
+    per layer elsewhere; any other critic goes through vmap over its functional call.
     """
     module = getattr(critic, "module", None)
     if (
@@ -62,6 +62,34 @@ def _stacked_mlp_layers(critic: TensorDictModule, keys) -> list[tuple[str, bool]
         elif i == 0 or not isinstance(children[i - 1][1], nn.Linear):
             return None
     return layers if children[-1][1].__class__ is nn.Linear and children[-1][1].out_features == 1 else None
+
+
+def _per_critic_relu_mlp(x: Tensor, layers: list[tuple[Tensor, Tensor, bool]]) -> Tensor:
+    """K stacked ReLU MLPs on one (B, in) batch, one multi-threaded addmm per critic and layer: (K, B).
+
+    The CPU path. CPU bmm hands each thread whole matrices, so K=3 critics on 2
+    threads take as long as 4 and idle a quarter of the time; this is about 25%
+    faster per step at the paper's sizes (benchmarks/README.md).
+    """
+    out = []
+    for k in range(layers[0][0].shape[0]):
+        h = x
+        for weight, bias, relu in layers:
+            h = torch.addmm(bias[k], h, weight[k].t())
+            if relu:
+                h = h.relu_()  # in place: ReLU's backward needs only its output
+        out.append(h.squeeze(-1))
+    return torch.stack(out)
+
+
+def _batched_relu_mlp(x: Tensor, layers: list[tuple[Tensor, Tensor, bool]]) -> Tensor:
+    """The same with one baddbmm per layer over all K critics: fewer, larger kernels for a GPU."""
+    h = x.expand(layers[0][0].shape[0], *x.shape).contiguous()
+    for weight, bias, relu in layers:
+        h = torch.baddbmm(bias.unsqueeze(1), h, weight.transpose(1, 2))
+        if relu:
+            h = h.relu_()
+    return h.squeeze(-1)
 
 
 class OSCARLoss(LossModule):
@@ -101,7 +129,7 @@ class OSCARLoss(LossModule):
         qvalue_network: a critic reading the observation and action keys and
             writing ``"state_action_value"``; copied ``num_qvalue_nets`` times with
             independent initialisations; the stacked parameters are evaluated in
-            one batched call (one ``baddbmm`` per layer for a ReLU MLP on (s, a),
+            one batched call (bias-fused matmuls for a ReLU MLP on (s, a),
             vmap over the functional critic otherwise).
 
     Keyword Args:
@@ -371,14 +399,14 @@ class OSCARLoss(LossModule):
     def _qvalues(self, observation: Tensor, action: Tensor, params: TensorDictBase) -> Tensor:
         """Q_k(s, a) for every critic k in one batched call: (K, *batch)."""
         if self._mlp_layers is not None:
+            layers = [
+                (params.get(("module", name, "weight")), params.get(("module", name, "bias")), relu)
+                for name, relu in self._mlp_layers
+            ]
             x = torch.cat([observation, action], -1)
-            x = x.expand(self.num_qvalue_nets, *x.shape).contiguous()
-            for name, relu in self._mlp_layers:
-                weight, bias = params.get(("module", name, "weight")), params.get(("module", name, "bias"))
-                x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
-                if relu:
-                    x = x.relu_()  # in place: ReLU's backward needs only its output
-            return x.squeeze(-1)
+            if x.device.type == "cpu":
+                return _per_critic_relu_mlp(x, layers)
+            return _batched_relu_mlp(x, layers)
         td = TensorDict(
             {self.tensor_keys.observation: observation, self.tensor_keys.action: action},
             observation.shape[:-1],

@@ -259,16 +259,23 @@ def test_users_own_modules_plug_in():
     assert torch.isfinite(total(out))
 
 
-def test_stacked_mlp_fast_path_matches_vmap_over_the_functional_critic():
+@pytest.mark.parametrize("path", ["per_critic", "batched"])
+def test_stacked_mlp_fast_paths_match_vmap_over_the_functional_critic(path):
+    from oscar_torchrl import objectives
+
     loss = make_loss()
     assert loss._mlp_layers == [("0", True), ("2", True), ("4", False)]
     obs, act = torch.randn(7, OBS), torch.rand(7, ACT) * 2 - 1
-    fast = loss._qvalues(obs, act, loss.qvalue_network_params)
+    params = loss.qvalue_network_params
+    layers = [(params["module", name, "weight"], params["module", name, "bias"], relu) for name, relu in loss._mlp_layers]
+    fast_path = {"per_critic": objectives._per_critic_relu_mlp, "batched": objectives._batched_relu_mlp}[path]
+    fast = fast_path(torch.cat([obs, act], -1), layers)
     loss._mlp_layers = None
-    slow = loss._qvalues(obs, act, loss.qvalue_network_params)
+    slow = loss._qvalues(obs, act, params)
     torch.testing.assert_close(fast, slow)
-    grads = [torch.autograd.grad(q.sum(), loss.qvalue_network_params["module", "0", "weight"])[0] for q in (fast, slow)]
-    torch.testing.assert_close(*grads)
+    for name in ("0", "4"):
+        grads = [torch.autograd.grad(q.sum(), params["module", name, "weight"], retain_graph=True)[0] for q in (fast, slow)]
+        torch.testing.assert_close(*grads)
 
 
 def test_only_the_one_step_target_is_offered():
