@@ -208,10 +208,14 @@ def relu_mlp_jacobian(mlp: nn.Sequential, inputs: Tensor) -> Tensor:
 
 
 def _jacobian_function(vae: StateVAE, compile: bool):
+    """The closed form for a ReLU-MLP decoder, else vmap(jacfwd), compiled if asked.
+
+    Only the vmap(jacfwd) fallback is compiled: it gains 2-3x on CPU, while the closed
+    form gains nothing (179k against 184k states/s, benchmarks/README.md).
+    """
     if _is_relu_mlp(vae.decoder):
-        jac = lambda latents: relu_mlp_jacobian(vae.decoder, latents)  # noqa: E731
-    else:
-        jac = vmap(jacfwd(vae.decode))
+        return lambda latents: relu_mlp_jacobian(vae.decoder, latents)
+    jac = vmap(jacfwd(vae.decode))
     if not compile:
         return jac
     # one compiled function per VAE, reused by every chunk (the shapes are kept static)
@@ -225,10 +229,10 @@ def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096, comp
 
     A ReLU-MLP decoder (StateVAE's) goes through :func:`relu_mlp_jacobian`; any
     other decoder through ``vmap(jacfwd(decoder))`` (forward mode: ``latent_dim``
-    JVPs per state, fewer than ``state_dim`` VJPs). States are processed
-    ``chunk_size`` at a time so that memory is bounded by the chunk, not the
-    dataset. ``compile=True`` runs it through torch.compile (a few seconds once);
-    the last chunk is padded so that no shape recompiles.
+    JVPs per state, fewer than ``state_dim`` VJPs), which ``compile=True`` runs
+    through torch.compile (a few seconds once; the last chunk is padded so that no
+    shape recompiles). States are processed ``chunk_size`` at a time so that
+    memory is bounded by the chunk, not the dataset.
 
     Args:
         states: (B, state_dim).
@@ -241,13 +245,14 @@ def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096, comp
     if states.shape[0] == 0:
         return states.new_zeros(0, vae.state_dim, vae.latent_dim)
     jac = _jacobian_function(vae, compile)
+    pad = compile and not _is_relu_mlp(vae.decoder)
     out = []
     with torch.no_grad():
         for chunk in states.split(chunk_size):
             n = chunk.shape[0]
             # contiguous: torch.compile of vmap(jacfwd) mis-traces a strided input (torch 2.13)
             mu = vae.encode(chunk)[0].contiguous()
-            if compile and n < chunk_size:
+            if pad and n < chunk_size:
                 mu = torch.cat([mu, mu.new_zeros(chunk_size - n, mu.shape[-1])])
             out.append(jac(mu)[:n])
     return out[0] if len(out) == 1 else torch.cat(out)

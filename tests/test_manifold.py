@@ -224,6 +224,7 @@ def test_cpu_states_with_a_cuda_vae():
 def test_compiled_jacobian_matches_eager():
     torch.manual_seed(0)
     vae = StateVAE(9).eval().requires_grad_(False)
+    vae.decoder = torch.nn.Sequential(torch.nn.Linear(3, 16), torch.nn.Tanh(), torch.nn.Linear(16, 9))  # compiled path
     states = torch.randn(300, 9)  # 2 full chunks of 128 and a padded one
     torch.testing.assert_close(
         decoder_jacobian(vae, states, chunk_size=128, compile=True), decoder_jacobian(vae, states, chunk_size=128)
