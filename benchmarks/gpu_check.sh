@@ -7,7 +7,7 @@ cd "$(dirname "$0")/.."
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 python benchmarks/step_time.py --device cuda --steps 200 --warmup 20
 python benchmarks/step_time.py --device cuda --steps 200 --warmup 20 --cudagraphs
-python benchmarks/ood_generation.py --naive-states 500
+python benchmarks/ood_generation.py --naive-states 500 --device cuda --chunk 65536
 run_dir=$(mktemp -d)/run
 start=$(date +%s)
 python train.py env=halfcheetah dataset=medium-replay dataset.source=bundled device=cuda cudagraphs=true \

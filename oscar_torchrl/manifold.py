@@ -169,10 +169,20 @@ _COMPILED_JACOBIANS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _is_relu_mlp(module: nn.Module) -> bool:
-    """True for an nn.Sequential of Linear, ReLU, ..., Linear (what :class:`StateVAE` builds)."""
-    if not isinstance(module, nn.Sequential) or len(module) % 2 == 0:
+    """True for exactly an nn.Sequential of Linear (with bias), ReLU, ..., Linear, as :class:`StateVAE` builds.
+
+    Exact types: a subclass may override ``forward``, and then only autograd knows its Jacobian.
+    """
+    if type(module) is not nn.Sequential or len(module) % 2 == 0:
         return False
-    return all(isinstance(layer, nn.Linear if i % 2 == 0 else nn.ReLU) for i, layer in enumerate(module))
+    return all(
+        type(layer) is nn.ReLU if i % 2 else (type(layer) is nn.Linear and layer.bias is not None)
+        for i, layer in enumerate(module)
+    )
+
+
+def _has_closed_form_jacobian(vae: StateVAE) -> bool:
+    return type(vae).decode is StateVAE.decode and _is_relu_mlp(vae.decoder)
 
 
 def relu_mlp_jacobian(mlp: nn.Sequential, inputs: Tensor) -> Tensor:
@@ -184,10 +194,11 @@ def relu_mlp_jacobian(mlp: nn.Sequential, inputs: Tensor) -> Tensor:
     than ``vmap(jacfwd)`` on CPU. The derivative of ReLU at 0 is 0, as in autograd.
 
     Args:
+        mlp: an nn.Sequential of Linear, ReLU, ..., Linear.
         inputs: (B, in_dim).
 
     Returns:
-        (B, out_dim, in_dim).
+        (B, out_dim, in_dim), contiguous.
     """
     linears = list(mlp)[::2]
     batch, in_dim = inputs.shape
@@ -198,13 +209,13 @@ def relu_mlp_jacobian(mlp: nn.Sequential, inputs: Tensor) -> Tensor:
         if rows is None:
             rows = weight_t.contiguous().unsqueeze(0)  # contiguous, so that the masked rows are too
         else:
-            rows = (rows.reshape(-1, rows.shape[-1]) @ weight_t).view(batch, in_dim, -1)
+            rows = (rows.reshape(-1, rows.shape[-1]) @ weight_t).view(batch, in_dim, linear.out_features)
         if i < len(linears) - 1:
             pre = torch.addmm(linear.bias, hidden, weight_t)
             mask = (pre > 0).to(pre.dtype).unsqueeze(1)
             rows = rows * mask if i == 0 else rows.mul_(mask)
             hidden = pre.clamp_min_(0)
-    return rows.expand(batch, -1, -1).transpose(1, 2)  # expand: a single Linear has no batch yet
+    return rows.expand(batch, -1, -1).transpose(1, 2).contiguous()  # expand: a single Linear has no batch yet
 
 
 def _jacobian_function(vae: StateVAE, compile: bool):
@@ -213,7 +224,7 @@ def _jacobian_function(vae: StateVAE, compile: bool):
     Only the vmap(jacfwd) fallback is compiled: it gains 2-3x on CPU, while the closed
     form gains nothing (179k against 184k states/s, benchmarks/README.md).
     """
-    if _is_relu_mlp(vae.decoder):
+    if _has_closed_form_jacobian(vae):
         return lambda latents: relu_mlp_jacobian(vae.decoder, latents)
     jac = vmap(jacfwd(vae.decode))
     if not compile:
@@ -245,7 +256,7 @@ def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096, comp
     if states.shape[0] == 0:
         return states.new_zeros(0, vae.state_dim, vae.latent_dim)
     jac = _jacobian_function(vae, compile)
-    pad = compile and not _is_relu_mlp(vae.decoder)
+    pad = compile and not _has_closed_form_jacobian(vae)
     out = []
     with torch.no_grad():
         for chunk in states.split(chunk_size):

@@ -38,7 +38,7 @@ class OODStateTransform(Transform):
         in_keys: the states to perturb.
         out_keys: where to write the perturbed states; equal to ``in_keys`` to
             replace the states in place.
-        chunk_size: states per Jacobian and tangent-basis chunk; bounds the memory used.
+        chunk_size: states per Jacobian and null-space projection chunk; bounds the memory used.
         generator: a ``torch.Generator`` on the VAE's device, or None.
 
     Examples:

@@ -259,7 +259,7 @@ def test_users_own_modules_plug_in():
     assert torch.isfinite(total(out))
 
 
-@pytest.mark.parametrize("path", ["per_critic", "batched"])
+@pytest.mark.parametrize("path", ["qvalues", "per_critic", "batched"])
 def test_stacked_mlp_fast_paths_match_vmap_over_the_functional_critic(path):
     from oscar_torchrl import objectives
 
@@ -268,8 +268,11 @@ def test_stacked_mlp_fast_paths_match_vmap_over_the_functional_critic(path):
     obs, act = torch.randn(7, OBS), torch.rand(7, ACT) * 2 - 1
     params = loss.qvalue_network_params
     layers = [(params["module", name, "weight"], params["module", name, "bias"], relu) for name, relu in loss._mlp_layers]
-    fast_path = {"per_critic": objectives._per_critic_relu_mlp, "batched": objectives._batched_relu_mlp}[path]
-    fast = fast_path(torch.cat([obs, act], -1), layers)
+    if path == "qvalues":  # the dispatch itself: the input layout and the choice of path
+        fast = loss._qvalues(obs, act, params)
+    else:
+        fast_path = {"per_critic": objectives._per_critic_relu_mlp, "batched": objectives._batched_relu_mlp}[path]
+        fast = fast_path(torch.cat([obs, act], -1), layers)
     loss._mlp_layers = None
     slow = loss._qvalues(obs, act, params)
     torch.testing.assert_close(fast, slow)

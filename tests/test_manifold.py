@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from oscar_torchrl import StateVAE, decoder_jacobian, fit_state_vae, null_space_directions, perturb_states
-from oscar_torchrl.manifold import relu_mlp_jacobian, vae_loss
+from oscar_torchrl.manifold import _has_closed_form_jacobian, relu_mlp_jacobian, vae_loss
 
 STATE_DIM, SUBSPACE_DIM = 8, 3
 
@@ -88,13 +88,38 @@ def test_closed_form_relu_jacobian_matches_jacfwd():
     expected = torch.func.vmap(torch.func.jacfwd(mlp))(x)
     torch.testing.assert_close(relu_mlp_jacobian(mlp, x), expected, rtol=1e-5, atol=1e-6)
     single = torch.nn.Sequential(torch.nn.Linear(5, 9))
-    torch.testing.assert_close(relu_mlp_jacobian(single, x), single[0].weight.expand(64, 9, 5))
+    jac = relu_mlp_jacobian(single, x)
+    torch.testing.assert_close(jac, single[0].weight.expand(64, 9, 5))
+    assert jac.is_contiguous() and jac.data_ptr() != single[0].weight.data_ptr()  # a copy, safe to write
 
 
-def test_other_decoders_fall_back_to_jacfwd():
-    torch.manual_seed(3)
+def test_state_vae_takes_the_closed_form():
+    assert _has_closed_form_jacobian(StateVAE(11))
+    assert _has_closed_form_jacobian(StateVAE(11, hidden=()))
+
+
+class ScaledDecodeVAE(StateVAE):
+    def decode(self, latents):
+        return 3.0 * torch.tanh(super().decode(latents))
+
+
+def _tanh_decoder_vae():
     vae = StateVAE(8, latent_dim=3)
     vae.decoder = torch.nn.Sequential(torch.nn.Linear(3, 16), torch.nn.Tanh(), torch.nn.Linear(16, 8))
+    return vae
+
+
+def _bias_free_vae():
+    vae = StateVAE(8, latent_dim=3)
+    vae.decoder = torch.nn.Sequential(torch.nn.Linear(3, 16, bias=False), torch.nn.ReLU(), torch.nn.Linear(16, 8))
+    return vae
+
+
+@pytest.mark.parametrize("make_vae", [_tanh_decoder_vae, _bias_free_vae, lambda: ScaledDecodeVAE(8, latent_dim=3)])
+def test_other_decoders_fall_back_to_jacfwd(make_vae):
+    torch.manual_seed(3)
+    vae = make_vae()
+    assert not _has_closed_form_jacobian(vae)
     states = torch.randn(4, 8)
     jac = decoder_jacobian(vae, states)
     for i in range(4):
