@@ -71,11 +71,13 @@ def _per_critic_relu_mlp(x: Tensor, layers: list[tuple[Tensor, Tensor, bool]]) -
     threads take as long as 4 and idle a quarter of the time; this is about 25%
     faster per step at the paper's sizes (benchmarks/README.md).
     """
+    # unbind: one stacked gradient per parameter, not a zero-filled one per critic and layer
+    per_critic = zip(*[zip(weight.unbind(0), bias.unbind(0), [relu] * weight.shape[0]) for weight, bias, relu in layers])
     out = []
-    for k in range(layers[0][0].shape[0]):
+    for critic_layers in per_critic:
         h = x
-        for weight, bias, relu in layers:
-            h = torch.addmm(bias[k], h, weight[k].t())
+        for weight, bias, relu in critic_layers:
+            h = torch.addmm(bias, h, weight.t())
             if relu:
                 h = h.relu_()  # in place: ReLU's backward needs only its output
         out.append(h.squeeze(-1))
