@@ -218,14 +218,12 @@ def relu_mlp_jacobian(mlp: nn.Sequential, inputs: Tensor) -> Tensor:
     return rows.expand(batch, -1, -1).transpose(1, 2).contiguous()  # expand: a single Linear has no batch yet
 
 
-def _jacobian_function(vae: StateVAE, compile: bool):
-    """The closed form for a ReLU-MLP decoder, else vmap(jacfwd), compiled if asked.
+def _jacfwd_function(vae: StateVAE, compile: bool):
+    """vmap(jacfwd) of any decoder, compiled if asked (2-3x on CPU).
 
-    Only the vmap(jacfwd) fallback is compiled: it gains 2-3x on CPU, while the closed
-    form gains nothing (179k against 184k states/s, benchmarks/README.md).
+    The closed form of a ReLU-MLP decoder is never compiled: it gains nothing
+    (179k against 184k states/s, benchmarks/README.md).
     """
-    if _has_closed_form_jacobian(vae):
-        return lambda latents: relu_mlp_jacobian(vae.decoder, latents)
     jac = vmap(jacfwd(vae.decode))
     if not compile:
         return jac
@@ -255,8 +253,10 @@ def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096, comp
         raise ValueError(f"states must be (B, state_dim), got shape {tuple(states.shape)}")
     if states.shape[0] == 0:
         return states.new_zeros(0, vae.state_dim, vae.latent_dim)
-    jac = _jacobian_function(vae, compile)
-    pad = compile and not _has_closed_form_jacobian(vae)
+    if _has_closed_form_jacobian(vae):
+        jac, pad = (lambda latents: relu_mlp_jacobian(vae.decoder, latents)), False
+    else:
+        jac, pad = _jacfwd_function(vae, compile), compile
     out = []
     with torch.no_grad():
         for chunk in states.split(chunk_size):

@@ -103,9 +103,9 @@ class ScaledDecodeVAE(StateVAE):
         return 3.0 * torch.tanh(super().decode(latents))
 
 
-def _tanh_decoder_vae():
-    vae = StateVAE(8, latent_dim=3)
-    vae.decoder = torch.nn.Sequential(torch.nn.Linear(3, 16), torch.nn.Tanh(), torch.nn.Linear(16, 8))
+def _tanh_decoder_vae(state_dim=8):
+    vae = StateVAE(state_dim, latent_dim=3)
+    vae.decoder = torch.nn.Sequential(torch.nn.Linear(3, 16), torch.nn.Tanh(), torch.nn.Linear(16, state_dim))
     return vae
 
 
@@ -248,8 +248,7 @@ def test_cpu_states_with_a_cuda_vae():
 
 def test_compiled_jacobian_matches_eager():
     torch.manual_seed(0)
-    vae = StateVAE(9).eval().requires_grad_(False)
-    vae.decoder = torch.nn.Sequential(torch.nn.Linear(3, 16), torch.nn.Tanh(), torch.nn.Linear(16, 9))  # compiled path
+    vae = _tanh_decoder_vae(9).eval().requires_grad_(False)  # the fallback, the only path that compiles
     states = torch.randn(300, 9)  # 2 full chunks of 128 and a padded one
     torch.testing.assert_close(
         decoder_jacobian(vae, states, chunk_size=128, compile=True), decoder_jacobian(vae, states, chunk_size=128)
