@@ -58,8 +58,9 @@ def make_step(kind, device, compile=False, precision="fp32", cudagraphs=False):
     if kind == "oscar":
         # exactly the trainer's step: make_agent (OSCARLoss, fused Adam, SoftUpdate) + make_update_step
         cfg = trainer_config()
-        cfg.cudagraphs = cudagraphs
-        return make_update_step(make_agent(cfg, OBS, spec, device), compile, precision, cudagraphs)
+        cfg.cudagraphs, cfg.compile, cfg.train.precision = cudagraphs, compile, precision
+        update = make_update_step(make_agent(cfg, OBS, spec, device), cfg)
+        return lambda data: update(data, 1)
     actor, critic = make_actor(OBS, spec, HIDDEN), make_critic(OBS, ACT, HIDDEN)
     if kind == "cql":
         loss = CQLLoss(actor, critic, num_random=N, loss_function="l2")

@@ -3,11 +3,13 @@ defaults:
   - base_config
   - env: halfcheetah
   - dataset: medium-replay
+  # after dataset: an algorithm's own loss.beta (cql, sac-n) wins over the dataset's preset
+  - algo: oscar
   - _self_
 
 hydra:
   run:
-    dir: outputs/${env.name}-${dataset.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/${algo.name}-${env.name}-${dataset.name}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}

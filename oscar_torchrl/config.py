@@ -67,6 +67,33 @@ class LossConfig:
 
 
 @dataclass
+class AlgoConfig:
+    name: str = "oscar"  # oscar | cql | sac-n | td3bc | iql (set by the algo group, conf/algo/)
+
+
+@dataclass
+class CQLConfig:
+    # also draw N current-policy actions at the next states (reference CQL, d3rlpy, CORL)
+    next_state_actions: bool = False
+
+
+@dataclass
+class TD3BCConfig:
+    alpha: float = 2.5  # lambda = alpha / mean |Q|
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_delay: int = 2
+
+
+@dataclass
+class IQLConfig:
+    expectile: float = 0.7
+    temperature: float = 3.0  # the inverse temperature of advantage-weighted regression
+    value_lr: float = 3e-4
+    scale_rewards: bool = True  # rewards x 1000 / (max - min episode return), training data only
+
+
+@dataclass
 class TrainConfig:
     steps: int = 1_000_000
     batch_size: int = 256
@@ -93,6 +120,7 @@ class CheckpointConfig:
 
 @dataclass
 class Config:
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
     vae: VAEConfig = field(default_factory=VAEConfig)
@@ -101,6 +129,9 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    cql: CQLConfig = field(default_factory=CQLConfig)
+    td3bc: TD3BCConfig = field(default_factory=TD3BCConfig)
+    iql: IQLConfig = field(default_factory=IQLConfig)
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
     num_threads: Optional[int] = None  # torch CPU threads; None: torch's default. Use 1 per parallel sweep job.
@@ -118,7 +149,14 @@ def register_configs() -> None:
 
 def check_config(cfg) -> None:
     """Out-of-range values, caught before any work starts (one line each)."""
+    from .algorithms import ALGORITHMS
+
     checks = [
+        (cfg.algo.name in ALGORITHMS, f"algo.name must be one of {', '.join(ALGORITHMS)}, got {cfg.algo.name!r}"),
+        (cfg.td3bc.policy_delay >= 1, f"td3bc.policy_delay must be >= 1, got {cfg.td3bc.policy_delay}"),
+        (cfg.td3bc.noise_clip >= 0, f"td3bc.noise_clip must be >= 0, got {cfg.td3bc.noise_clip}"),
+        (0 < cfg.iql.expectile < 1, f"iql.expectile must be in (0, 1), got {cfg.iql.expectile}"),
+        (cfg.iql.temperature > 0, f"iql.temperature must be > 0, got {cfg.iql.temperature}"),
         (cfg.ood.alpha > 0, f"ood.alpha must be > 0, got {cfg.ood.alpha}"),
         (cfg.loss.beta >= 0, f"loss.beta must be >= 0, got {cfg.loss.beta}"),
         (cfg.loss.num_random >= 1, f"loss.num_random must be >= 1, got {cfg.loss.num_random}"),

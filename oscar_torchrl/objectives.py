@@ -28,7 +28,7 @@ from torchrl.objectives.utils import (
     distance_loss,
 )
 
-__all__ = ["OSCARLoss"]
+__all__ = ["CQLHLoss", "OSCARLoss"]
 
 
 def _rsample_and_log_prob(dist, sample_shape=()) -> tuple[Tensor, Tensor]:
@@ -441,6 +441,38 @@ class OSCARLoss(LossModule):
         )
         return uniform_action, policy_action, policy_log_prob
 
+    def conservative_states(self, tensordict: TensorDictBase) -> Tensor | None:
+        """The states at which Eq. 8 pushes Q down: D_ood's, under ``ood_observation``."""
+        return tensordict.get(self.tensor_keys.ood_observation, None)
+
+    def conservative_action_samples(
+        self, states: Tensor, tensordict: TensorDictBase
+    ) -> tuple[Tensor, Tensor]:
+        """Eq. 8's importance-weighted samples at ``states``: actions (M, B, A) and log w (M, B).
+
+        The first N rows are the uniform actions (w = U(a)), the next N the
+        current-policy actions (w = pi(a|s), detached); M = 2N.
+        """
+        uniform_action, policy_action, policy_log_prob = self.sample_ood_actions(states)
+        log_weight = torch.cat([self.uniform_log_prob.expand_as(policy_log_prob), policy_log_prob.detach()])
+        return torch.cat([uniform_action, policy_action]), log_weight
+
+    @staticmethod
+    def weighted_logsumexp_penalty(q_data: Tensor, q_samples: Tensor, log_weight: Tensor) -> Tensor:
+        """mean_s [log (1/M) sum_j exp(Q_k(s, a_j) - log w_j)] - mean_D Q_k(s, a), per critic k.
+
+        Args:
+            q_data: (K, B) Q on the dataset pairs.
+            q_samples: (K, M, B_s) Q on the M samples of each conservative state.
+            log_weight: (M, B_s) the samples' log importance weights.
+
+        Returns:
+            (K,) the penalty per critic.
+        """
+        m = q_samples.shape[1]
+        conservative = (torch.logsumexp(q_samples - log_weight, dim=1) - math.log(m)).mean(-1)
+        return conservative - q_data.mean(-1)
+
     def conservative_penalty(
         self, q_data: Tensor, q_uniform: Tensor, q_policy: Tensor, policy_log_prob: Tensor
     ) -> Tensor:
@@ -460,16 +492,28 @@ class OSCARLoss(LossModule):
         Returns:
             (K,) Eq. 8 per critic.
         """
-        n = q_uniform.shape[1]
         log_weight = torch.cat([self.uniform_log_prob.expand_as(policy_log_prob), policy_log_prob.detach()])
-        weighted = torch.cat([q_uniform, q_policy], dim=1) - log_weight  # (K, 2N, B_ood)
-        ood_term = (torch.logsumexp(weighted, dim=1) - math.log(2 * n)).mean(-1)
-        return ood_term - q_data.mean(-1)
+        return self.weighted_logsumexp_penalty(q_data, torch.cat([q_uniform, q_policy], dim=1), log_weight)
+
+    def _data_and_sample_values(
+        self, observation: Tensor, action: Tensor, states: Tensor, actions: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Q on the B dataset pairs and on the (M, B_s) samples, in one evaluation of the ensemble.
+
+        Returns:
+            q_data (K, B) and q_samples (K, M, B_s).
+        """
+        m, b_s = actions.shape[:2]
+        all_states = torch.cat([observation, states.expand(m, b_s, states.shape[-1]).flatten(0, 1)])
+        all_actions = torch.cat([action, actions.flatten(0, 1)])
+        q = self._qvalues(all_states, all_actions, self.qvalue_network_params)
+        batch = observation.shape[0]
+        return q[:, :batch], q[:, batch:].unflatten(1, (m, b_s))
 
     def critic_values(
         self, observation: Tensor, action: Tensor, ood_observation: Tensor | None
     ) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
-        """All Q evaluations of the critic loss in one batched call over the ensemble.
+        """All Q evaluations of OSCAR's critic loss in one evaluation of the ensemble.
 
         The rows are the B dataset pairs followed, when ``ood_observation`` is
         given, by the N uniform and N policy actions of each OOD state.
@@ -481,15 +525,11 @@ class OSCARLoss(LossModule):
         if ood_observation is None:
             return self._qvalues(observation, action, self.qvalue_network_params), None, None, None
         uniform_action, policy_action, policy_log_prob = self.sample_ood_actions(ood_observation)
-        n, b_ood = policy_action.shape[:2]
-        states = torch.cat(
-            [observation, ood_observation.expand(2 * n, b_ood, ood_observation.shape[-1]).flatten(0, 1)]
+        q_data, q_samples = self._data_and_sample_values(
+            observation, action, ood_observation, torch.cat([uniform_action, policy_action])
         )
-        actions = torch.cat([action, uniform_action.flatten(0, 1), policy_action.flatten(0, 1)])
-        q = self._qvalues(states, actions, self.qvalue_network_params)
-        batch = observation.shape[0]
-        q_data, q_ood = q[:, :batch], q[:, batch:].unflatten(1, (2, n, b_ood))
-        return q_data, q_ood[:, 0], q_ood[:, 1], policy_log_prob
+        n = self.num_random
+        return q_data, q_samples[:, :n], q_samples[:, n : 2 * n], policy_log_prob
 
     def _ood_policy_q(self, ood_observation: Tensor) -> Tensor:
         """Q on OOD states with one policy action, for the diagnostics when beta = 0."""
@@ -504,22 +544,25 @@ class OSCARLoss(LossModule):
         keys = self.tensor_keys
         weights = self._maybe_get_priority_weight(tensordict)
         observation, action = tensordict.get(keys.observation), tensordict.get(keys.action)
-        ood_observation = tensordict.get(keys.ood_observation, None)
-        if self.beta > 0 and ood_observation is None:
+        conservative_states = self.conservative_states(tensordict)
+        if self.beta > 0 and conservative_states is None:
             raise KeyError(
-                f"OSCARLoss with beta={self.beta} needs OOD states under {keys.ood_observation!r}"
+                f"{type(self).__name__} with beta={self.beta} needs OOD states under {keys.ood_observation!r}"
             )
+        if conservative_states is not None:
+            conservative_states = conservative_states.reshape(-1, observation.shape[-1])
 
         # Critic: TD (Eq. 3) + beta * Eq. 8
         target = self.td_target(tensordict)
         if self.beta > 0:
-            ood_observation = ood_observation.reshape(-1, observation.shape[-1])
-            q_data, q_uniform, q_ood, policy_log_prob = self.critic_values(observation, action, ood_observation)
-            loss_conservative = self.beta * self.conservative_penalty(
-                q_data, q_uniform, q_ood, policy_log_prob
-            ).sum()
+            sample_actions, log_weight = self.conservative_action_samples(conservative_states, tensordict)
+            q_data, q_samples = self._data_and_sample_values(
+                observation, action, conservative_states, sample_actions
+            )
+            loss_conservative = self.beta * self.weighted_logsumexp_penalty(q_data, q_samples, log_weight).sum()
+            q_ood = q_samples[:, self.num_random : 2 * self.num_random]  # the current-policy samples
         else:
-            q_data = self.critic_values(observation, action, None)[0]
+            q_data = self._qvalues(observation, action, self.qvalue_network_params)
             loss_conservative = q_data.new_zeros(())
         loss_qvalue = distance_loss(
             q_data, target.expand_as(q_data), loss_function=self.loss_function
@@ -546,9 +589,58 @@ class OSCARLoss(LossModule):
             "q_data": q_data.detach().mean(),
             "td_error": td_error.mean(),
         }
-        if self.beta == 0 and ood_observation is not None:
-            q_ood = self._ood_policy_q(ood_observation.reshape(-1, observation.shape[-1]))
-        if ood_observation is not None:
+        if self.beta == 0 and conservative_states is not None:
+            q_ood = self._ood_policy_q(conservative_states)
+        if conservative_states is not None:
             out["q_ood"] = q_ood.detach().mean()
             out["conservative_gap"] = out["q_data"] - out["q_ood"]
         return TensorDict(out, batch_size=[])
+
+
+class CQLHLoss(OSCARLoss):
+    r"""CQL(H) on OSCARLoss's machinery: Eq. 8 taken at the dataset's states instead of D_ood's.
+
+    For each critic k the conservative term is
+
+    .. math::
+
+        \mathbb{E}_{s\sim D}\Big[\log \tfrac{1}{M}\sum_{j=1}^{M} e^{Q_k(s,a_j) - \log w(a_j|s)}\Big]
+        - \mathbb{E}_{D} Q_k(s,a),
+
+    with the same M = 2N importance-weighted samples as OSCAR (N uniform, N
+    current-policy actions at s), the same critics, TD target, actor and
+    temperature. Only the states differ, which isolates what OSCAR changes.
+    ``beta`` is CQL's conservative weight (d3rlpy's and CORL's locomotion setting: 5).
+
+    With ``next_state_actions=True`` the logsumexp also runs over N current-policy
+    actions drawn at the next state s', evaluated at s and weighted by
+    pi(a'|s') (detached), as in reference CQL, d3rlpy and CORL; M is then 3N.
+    Those implementations leave out the constant log M, which changes the
+    reported value but no gradient.
+
+    Keyword Args:
+        next_state_actions: add the N next-state policy samples (default False).
+        All other arguments are OSCARLoss's; ``ood_observation`` is not read.
+    """
+
+    def __init__(self, actor_network, qvalue_network, *, next_state_actions: bool = False, **kwargs) -> None:
+        self.next_state_actions = bool(next_state_actions)
+        super().__init__(actor_network, qvalue_network, **kwargs)
+
+    def _set_in_keys(self):
+        super()._set_in_keys()
+        self._in_keys = [key for key in self._in_keys if key != self.tensor_keys.ood_observation]
+
+    def conservative_states(self, tensordict: TensorDictBase) -> Tensor:
+        return tensordict.get(self.tensor_keys.observation)
+
+    def conservative_action_samples(
+        self, states: Tensor, tensordict: TensorDictBase
+    ) -> tuple[Tensor, Tensor]:
+        actions, log_weight = super().conservative_action_samples(states, tensordict)
+        if not self.next_state_actions:
+            return actions, log_weight
+        next_states = tensordict.get(("next", self.tensor_keys.observation)).reshape(states.shape)
+        with torch.no_grad():
+            next_action, next_log_prob = self._policy(next_states, (self.num_random,))
+        return torch.cat([actions, next_action]), torch.cat([log_weight, next_log_prob])

@@ -6,15 +6,16 @@ import math
 from collections.abc import Mapping
 from pathlib import Path
 
+from .algorithms import train_metric_names
 from .atomic import atomic_path
 from .config import ConfigError
 
 __all__ = ["METRIC_FIELDS", "MetricsRecorder", "make_torchrl_logger"]
 
+# every algorithm's training metrics (the algorithms declare them), so all runs share one header
 METRIC_FIELDS = [
     "step", "kind",
-    "loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha",
-    "alpha", "entropy", "q_data", "q_ood", "conservative_gap", "td_error",
+    *train_metric_names(),
     "ood_alpha", "beta",
     "return", "return_std", "normalized_score", "steps_per_s",
     "vae_loss", "vae_reconstruction", "vae_kl",

@@ -9,6 +9,10 @@
                           ``eval.every`` steps and checkpointing every
                           ``checkpoint.every`` steps.
 
+``algo=`` picks the algorithm (oscar_torchrl.algorithms): the baselines (cql,
+sac-n, td3bc, iql) build their own loss and update step in phase 4 and skip
+phases 2 and 3; the rest of the run is the same for all of them.
+
 Checkpoints hold everything a resume needs (networks, targets, optimiser, VAE,
 D_ood's generator seed, RNG state, step, the logging accumulators), so a resumed
 run on CPU ends with the same metrics as an uninterrupted one.
@@ -27,7 +31,6 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
-from torchrl.objectives import SoftUpdate
 from tqdm.auto import tqdm
 
 from .checkpoint import CheckpointDir
@@ -36,18 +39,15 @@ from .data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_
 from .data.scores import normalize_return
 from .data.sources import DatasetNotFound, resolve_dataset
 from .evaluation import evaluate_policy, make_eval_env
+from .algorithms import Agent, Algorithm, get_algorithm, train_metric_names
 from .faults import fault_point
 from .manifold import StateVAE, fit_state_vae
-from .models import make_actor, make_critic
-from .objectives import OSCARLoss
 from .recording import MetricsRecorder, make_torchrl_logger
 
-__all__ = ["run", "hydra_entry", "load_dataset", "fit_vae", "build_ood", "make_agent", "train"]
+__all__ = ["run", "hydra_entry", "load_dataset", "fit_vae", "build_ood", "make_agent", "make_update_step", "train"]
 
 log = logging.getLogger("oscar_torchrl")
 
-LOSS_KEYS = ("loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha")
-TRAIN_METRICS = LOSS_KEYS + ("alpha", "entropy", "q_data", "q_ood", "conservative_gap", "td_error")
 STATE_STD_EPS = 1e-3
 USER_ERRORS = (ConfigError, D4RLFormatError, DatasetNotFound)
 
@@ -64,13 +64,6 @@ class Dataset:
     ref_max_score: float
     state_mean: torch.Tensor | None = None
     state_std: torch.Tensor | None = None
-
-
-@dataclass
-class Agent:
-    loss: OSCARLoss
-    optimizer: torch.optim.Optimizer
-    target_update: SoftUpdate
 
 
 # ---- phase 1: D ---------------------------------------------------------------------------
@@ -161,57 +154,21 @@ def build_ood(cfg: DictConfig, states: torch.Tensor, vae: StateVAE, ood_seed: in
 
 
 def make_agent(cfg: DictConfig, obs_dim: int, action_spec, device) -> Agent:
-    act_dim = action_spec.shape[-1]
-    loss = OSCARLoss(
-        make_actor(obs_dim, action_spec, tuple(cfg.train.actor_hidden)),
-        make_critic(obs_dim, act_dim, tuple(cfg.train.critic_hidden)),
-        num_qvalue_nets=cfg.loss.num_qvalue_nets, beta=cfg.loss.beta, num_random=cfg.loss.num_random,
-        alpha_init=cfg.loss.alpha_init, fixed_alpha=cfg.loss.fixed_alpha,
-        target_entropy="auto" if cfg.loss.target_entropy is None else cfg.loss.target_entropy,
-        deterministic_backup=cfg.loss.deterministic_backup, loss_function=cfg.loss.loss_function,
-    ).to(device)
-    loss.make_value_estimator(gamma=cfg.loss.gamma)
-    groups = [
-        {"params": list(loss.actor_network_params.values(True, True)), "lr": cfg.train.actor_lr},
-        {"params": list(loss.qvalue_network_params.values(True, True)), "lr": cfg.train.critic_lr},
-    ]
-    if not cfg.loss.fixed_alpha:
-        groups.append({"params": [loss.log_alpha], "lr": cfg.train.alpha_lr})
-    # the fused Adam kernel is several times faster than the per-tensor loop on CPU too;
-    # a CUDA graph needs its state on the GPU (capturable)
-    optimizer = torch.optim.Adam(groups, fused=True, capturable=bool(cfg.cudagraphs))
-    return Agent(loss, optimizer, SoftUpdate(loss, tau=cfg.loss.tau))
+    """``algo``'s loss (OSCARLoss for OSCAR: SAC with N critics), one Adam, SoftUpdate."""
+    return get_algorithm(cfg.algo.name).make_agent(cfg, obs_dim, action_spec, device)
 
 
-def make_update_step(agent: Agent, compile: bool = False, precision: str = "fp32", cudagraphs: bool = False):
-    """One gradient step: the loss forward and backward, the Adam step and the target update.
+def make_update_step(agent: Agent, cfg: DictConfig):
+    """One gradient step, ``update(batch, step)``: the loss forward and backward, Adam and the target update.
 
-    ``compile`` wraps the loss in torch.compile; ``cudagraphs`` captures the whole
+    ``compile`` wraps the loss in torch.compile; ``cudagraphs`` captures OSCAR's
     step in a CUDA graph (tensordict's CudaGraphModule, CUDA only), which removes
     the per-kernel launch cost that dominates a step of this size on a GPU.
-    ``precision="bf16"`` runs the loss forward under bfloat16 autocast (matmuls in
-    bf16 with fp32 accumulation; on CPUs with AMX about 3x faster): an opt-in that
-    departs from the paper's fp32 numerics.
+    ``train.precision=bf16`` runs the loss forward under bfloat16 autocast (matmuls
+    in bf16 with fp32 accumulation; on CPUs with AMX about 3x faster): an opt-in
+    that departs from the paper's fp32 numerics.
     """
-    loss_module = torch.compile(agent.loss) if compile else agent.loss
-    device_type = next(agent.loss.parameters()).device.type
-    autocast = precision == "bf16"
-
-    def update(batch: TensorDict) -> TensorDict:
-        with torch.autocast(device_type, dtype=torch.bfloat16, enabled=autocast):
-            out = loss_module(batch)
-        total = sum(out[key] for key in LOSS_KEYS)
-        agent.optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        agent.optimizer.step()
-        agent.target_update.step()
-        return out.detach()
-
-    if cudagraphs:
-        from tensordict.nn import CudaGraphModule
-
-        return CudaGraphModule(update, in_keys=[], out_keys=[], warmup=5)
-    return update
+    return get_algorithm(cfg.algo.name).make_update_step(agent, cfg)
 
 
 # ---- phase 5: training (Alg. 1, lines 7-12) with evaluation and checkpoints ---------------------
@@ -227,26 +184,32 @@ def train(
     state: dict,
 ) -> dict:
     """Runs the gradient steps from ``state["step"]`` to ``train.steps``; returns the final state."""
-    update = make_update_step(agent, cfg.compile, cfg.train.precision, cfg.cudagraphs)
-    sums = state.setdefault("sums", {})
-    bar = tqdm(total=cfg.train.steps, initial=state["step"], desc="OSCAR", disable=not cfg.progress, dynamic_ncols=True)
+    algorithm = get_algorithm(cfg.algo.name)
+    update = make_update_step(agent, cfg)
+    hyperparameters = {
+        name: value for name, value in zip(("ood_alpha", "beta"), algorithm.summary_hyperparameters(cfg).values())
+        if value is not None
+    }
+    sums, counts = state.setdefault("sums", {}), state.setdefault("counts", {})
+    bar = tqdm(total=cfg.train.steps, initial=state["step"], desc=algorithm.name, disable=not cfg.progress, dynamic_ncols=True)
     interval_start, interval_steps = time.perf_counter(), 0
     step = state["step"]
     if step == cfg.train.steps == 0:
         evaluate(cfg, agent, env, recorder, state)
     while step < cfg.train.steps:
         step += 1
-        out = update(sampler.sample())
+        out = update(sampler.sample(), step)
         fault_point(f"train_step:{step}")
-        for key in TRAIN_METRICS:
+        for key in algorithm.train_metrics:
             if key in out.keys():
                 sums[key] = sums.get(key, 0.0) + out[key]
+                counts[key] = counts.get(key, 0) + 1
         interval_steps += 1
         bar.update(1)
         if step % cfg.train.log_every == 0 or step == cfg.train.steps:
-            count = step - state.get("last_log_step", 0)
-            means = {key: float(value) / count for key, value in sums.items()}
-            bad = [key for key in LOSS_KEYS if not math.isfinite(means.get(key, 0.0))]
+            # a delayed term (TD3+BC's actor) is averaged over the steps that computed it
+            means = {key: float(value) / counts[key] for key, value in sums.items()}
+            bad = [key for key in algorithm.loss_keys if not math.isfinite(means.get(key, 0.0))]
             if bad:
                 diagnostics = recorder.path.parent / "diverged.json"
                 diagnostics.write_text(json.dumps({"step": step, "means_since_last_log": means}, indent=2))
@@ -255,9 +218,10 @@ def train(
                     f"stopped (diagnostics in {diagnostics}; the last good checkpoint is kept)"
                 )
             elapsed = time.perf_counter() - interval_start
-            means.update(ood_alpha=cfg.ood.alpha, beta=cfg.loss.beta, steps_per_s=interval_steps / max(elapsed, 1e-9))
+            means.update(hyperparameters, steps_per_s=interval_steps / max(elapsed, 1e-9))
             recorder.record(step, "train", means)
             sums.clear()
+            counts.clear()
             state["last_log_step"] = step
             interval_start, interval_steps = time.perf_counter(), 0
         state["step"] = step
@@ -274,7 +238,7 @@ def evaluate(cfg: DictConfig, agent: Agent, env, recorder: MetricsRecorder, stat
     fault_point("eval")
     returns = torch.tensor(
         evaluate_policy(
-            agent.loss.actor_network, env, cfg.eval.episodes,
+            agent.policy, env, cfg.eval.episodes,
             max_steps=cfg.env.max_episode_steps, seed=cfg.seed + state["step"],
         )
     )
@@ -296,17 +260,19 @@ def save_checkpoint(checkpoints: CheckpointDir, agent: Agent, state: dict) -> No
     for name, tensor in agent.loss.state_dict().items():
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
             raise TrainingDiverged(f"{name} is NaN or inf at step {state['step']}; stopped, the last good checkpoint is kept")
+    vae = state["vae"]
     payload = {
         "step": state["step"],
         "loss": agent.loss.state_dict(),
         "optimizer": agent.optimizer.state_dict(),
-        "vae": state["vae"].state_dict(),
-        "vae_config": {"state_dim": state["vae"].state_dim, "latent_dim": state["vae"].latent_dim, "hidden": list(state["vae"].hidden)},
+        "vae": vae.state_dict() if vae is not None else None,
+        "vae_config": {"state_dim": vae.state_dim, "latent_dim": vae.latent_dim, "hidden": list(vae.hidden)} if vae is not None else None,
         "ood_seed": state["ood_seed"],
         "rng_torch": torch.get_rng_state(),
         "rng_cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
         "scalars": {key: state[key] for key in ("last_return", "last_score", "best_score", "last_log_step") if key in state},
         "sums": {key: float(value) for key, value in state.get("sums", {}).items()},
+        "counts": dict(state.get("counts", {})),
         "elapsed_s": state["wall_time_base"] + time.time() - state["start_time"],
     }
     checkpoints.save(payload, state["step"])
@@ -346,6 +312,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         log.info("resume=true but %s holds no usable checkpoint: starting from the beginning", checkpoints.directory)
 
     # 1. D
+    algorithm = get_algorithm(cfg.algo.name)
     dataset = load_dataset(cfg)
     states = dataset.data.get("observation")
     env = make_eval_env(cfg.env.gym_id, state_mean=dataset.state_mean, state_std=dataset.state_std)
@@ -356,7 +323,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
             f"do not match {cfg.env.gym_id} ({env_obs_dim} and {env.action_spec.shape[-1]})"
         )
     check_against_data(cfg, states.shape[-1], states.shape[0])
-    logger = make_torchrl_logger(cfg.logger, run_dir, f"{cfg.env.name}-{cfg.dataset.name}")
+    logger = make_torchrl_logger(cfg.logger, run_dir, f"{algorithm.name}-{cfg.env.name}-{cfg.dataset.name}")
     # every input is checked: from here on the run writes
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     recorder = MetricsRecorder(run_dir / "metrics.csv", logger)
@@ -364,20 +331,26 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         recorder.truncate_after(resumed["step"])
     else:
         recorder.clear()  # rows of an attempt killed before its first checkpoint
+    note = algorithm.prepare_dataset(cfg, dataset.data)  # on the training copy only: evaluation stays raw
+    if note:
+        log.info(note)
     torch.manual_seed(cfg.seed)
 
-    # 2. the VAE
-    if resumed is not None:
-        vae = StateVAE(**resumed["vae_config"]).to(device)
-        vae.load_state_dict(resumed["vae"])
-        vae.eval()
-        log.info("resuming from step %d (%s)", resumed["step"], checkpoints.paths()[-1].name)
-    else:
-        vae = fit_vae(cfg, states, recorder, device, cfg.progress)
+    vae, ood_seed, ood_stats, d_ood = None, cfg.seed + 10_007, None, None
+    if algorithm.uses_ood_states:
+        # 2. the VAE
+        if resumed is not None:
+            vae = StateVAE(**resumed["vae_config"]).to(device)
+            vae.load_state_dict(resumed["vae"])
+            vae.eval()
+        else:
+            vae = fit_vae(cfg, states, recorder, device, cfg.progress)
 
-    # 3. D_ood, rebuilt bit for bit from its seed on resume
-    ood_seed = resumed["ood_seed"] if resumed is not None else cfg.seed + 10_007
-    d_ood, ood_stats = build_ood(cfg, states.to(device), vae, ood_seed, device)
+        # 3. D_ood, rebuilt bit for bit from its seed on resume
+        ood_seed = resumed["ood_seed"] if resumed is not None else ood_seed
+        d_ood, ood_stats = build_ood(cfg, states.to(device), vae, ood_seed, device)
+    if resumed is not None:
+        log.info("resuming from step %d (%s)", resumed["step"], checkpoints.paths()[-1].name)
     sampler = OSCARBatchSampler(make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device), d_ood)
 
     # 4. the agent
@@ -393,7 +366,13 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         torch.set_rng_state(resumed["rng_torch"].cpu())
         if resumed["rng_cuda"] is not None and torch.cuda.is_available():
             torch.cuda.set_rng_state_all([state.cpu() for state in resumed["rng_cuda"]])
-        state.update(resumed["scalars"], step=resumed["step"], sums=dict(resumed["sums"]), wall_time_base=resumed["elapsed_s"])
+        # checkpoints without "counts" predate per-metric counts: every metric was logged every step
+        since_log = resumed["step"] - resumed["scalars"].get("last_log_step", 0)
+        counts = resumed.get("counts", {key: since_log for key in resumed["sums"]})
+        state.update(
+            resumed["scalars"], step=resumed["step"], sums=dict(resumed["sums"]), counts=dict(counts),
+            wall_time_base=resumed["elapsed_s"],
+        )
     else:
         save_checkpoint(checkpoints, agent, state)
 
@@ -402,16 +381,18 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     env.close()
 
     summary = {
+        "algo": algorithm.name,
         "final_return": state["last_return"],
         "final_normalized_score": state["last_score"],
         "best_normalized_score": state["best_score"],
         "steps": state["step"],
-        "ood_distance": {key: ood_stats[key] for key in ("min", "mean", "median", "max")},
-        "ood_reconstruction_error": {"data": ood_stats["recon_error_data"], "ood": ood_stats["recon_error_ood"]},
+        "ood_distance": {key: ood_stats[key] for key in ("min", "mean", "median", "max")} if ood_stats else None,
+        "ood_reconstruction_error": (
+            {"data": ood_stats["recon_error_data"], "ood": ood_stats["recon_error_ood"]} if ood_stats else None
+        ),
         "dataset": dataset.description,
         "normalize_states": bool(cfg.dataset.normalize_states),
-        "alpha": cfg.ood.alpha,
-        "beta": cfg.loss.beta,
+        **algorithm.summary_hyperparameters(cfg),
         "seed": cfg.seed,
         "wall_time_s": state["wall_time_base"] + time.time() - start_time,
     }

@@ -1,0 +1,196 @@
+"""The baselines behind algo=: CQL(H) against a slow reference, SAC-N against SACLoss, and
+TD3+BC's and IQL's settings reaching TorchRL's losses."""
+import math
+
+import pytest
+import torch
+from conftest import ROOT, make_ted
+from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
+from torchrl.data import Bounded
+from torchrl.objectives import SACLoss
+
+from oscar_torchrl.algorithms import ALGORITHMS, episode_returns, get_algorithm
+from oscar_torchrl.config import register_configs
+from oscar_torchrl.models import make_actor, make_critic
+from oscar_torchrl.objectives import CQLHLoss
+
+OBS, ACT, B, N = 4, 2, 10, 3
+SPEC = Bounded(-1.0, 1.0, (ACT,))
+
+
+def compose_cfg(*overrides):
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def make_batch(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    terminated = torch.zeros(B, 1, dtype=torch.bool)
+    terminated[::4] = True
+    return TensorDict(
+        {
+            "observation": torch.randn(B, OBS, generator=g),
+            "action": torch.rand(B, ACT, generator=g) * 2 - 1,
+            "next": {
+                "observation": torch.randn(B, OBS, generator=g),
+                "reward": torch.randn(B, 1, generator=g),
+                "done": terminated.clone(),
+                "terminated": terminated,
+            },
+        },
+        [B],
+    )
+
+
+def slow_cql_h(loss, data, uniform_action, policy_action, policy_log_prob, next_action=None, next_log_prob=None):
+    """CQL(H) per critic on D's states, one state and one sample at a time, in float64:
+
+    mean_s log (1/M) sum_j exp(Q(s, a_j) - log w_j) - mean_D Q(s, a), with M = 2N (or 3N with the
+    next-state samples, which are drawn at s' but evaluated at s)."""
+    log_u = -ACT * math.log(2.0)  # U(a) = 1/2^|A| on [-1, 1]^|A|
+    obs = data["observation"]
+    result = []
+    for k in range(loss.num_qvalue_nets):
+        critic = loss.qvalue_network
+
+        def q(s, a):
+            with loss.qvalue_network_params[k].to_module(critic):
+                return critic(TensorDict({"observation": s[None], "action": a[None]}, [1]))["state_action_value"].double().item()
+
+        per_state = []
+        for i in range(obs.shape[0]):
+            terms = [math.exp(q(obs[i], uniform_action[j, i]) - log_u) for j in range(N)]
+            terms += [math.exp(q(obs[i], policy_action[j, i]) - policy_log_prob[j, i].item()) for j in range(N)]
+            if next_action is not None:
+                terms += [math.exp(q(obs[i], next_action[j, i]) - next_log_prob[j, i].item()) for j in range(N)]
+            per_state.append(math.log(sum(terms) / len(terms)))
+        q_data = sum(q(obs[i], data["action"][i]) for i in range(obs.shape[0])) / obs.shape[0]
+        result.append(sum(per_state) / len(per_state) - q_data)
+    return torch.tensor(result, dtype=torch.float64)
+
+
+@pytest.mark.parametrize("next_state_actions", [False, True])
+def test_cql_conservative_term_matches_a_slow_reference_on_the_datasets_states(next_state_actions):
+    torch.manual_seed(0)
+    loss = CQLHLoss(
+        make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), beta=5.0, num_random=N,
+        next_state_actions=next_state_actions,
+    )
+    loss.make_value_estimator(gamma=0.9)
+    data = make_batch(seed=3)
+    assert ("ood", "observation") not in data.keys(True) and ("ood", "observation") not in loss.in_keys
+    torch.manual_seed(11)
+    out = loss(data.clone())
+    # replay the forward's draws: the TD target's next actions, Eq. 8's samples at s, then those at s'
+    torch.manual_seed(11)
+    loss.td_target(data.clone())
+    samples = loss.sample_ood_actions(data["observation"])
+    extra = ()
+    if next_state_actions:
+        with torch.no_grad():
+            extra = loss._policy(data["next", "observation"], (N,))
+    reference = slow_cql_h(loss, data, *samples, *extra)
+    torch.testing.assert_close(out["loss_conservative"].double(), 5.0 * reference.sum(), rtol=1e-5, atol=1e-5)
+
+
+def test_cql_with_and_without_next_state_actions_differ_and_push_down_policy_actions():
+    data = make_batch(seed=5)
+    values = {}
+    for flag in (False, True):
+        torch.manual_seed(0)
+        loss = CQLHLoss(make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), beta=1.0, num_random=N, next_state_actions=flag)
+        loss.make_value_estimator(gamma=0.9)
+        torch.manual_seed(1)
+        values[flag] = loss(data.clone())["loss_conservative"]
+    assert not torch.allclose(values[False], values[True])
+
+
+def test_sac_n_is_sacloss_with_n_critics():
+    cfg = compose_cfg("algo=sac-n", "train.actor_hidden=[16,16]", "train.critic_hidden=[16,16]")
+    assert cfg.loss.beta == 0 and cfg.loss.num_qvalue_nets == 3 and not get_algorithm("sac-n").uses_ood_states
+    torch.manual_seed(0)
+    agent = get_algorithm("sac-n").make_agent(cfg, OBS, SPEC, "cpu")
+    sac = SACLoss(make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), num_qvalue_nets=3, loss_function="l2")
+    sac.make_value_estimator(gamma=cfg.loss.gamma)
+    for name in ("actor_network_params", "qvalue_network_params", "target_qvalue_network_params"):
+        getattr(sac, name).data.copy_(getattr(agent.loss, name).data)
+    batch = make_batch()
+    torch.manual_seed(7)
+    out = agent.loss(batch.clone())
+    torch.manual_seed(7)
+    ref = sac(batch.clone())
+    assert out["loss_conservative"] == 0
+    for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy", "alpha"):
+        torch.testing.assert_close(out[key], ref[key], msg=key)
+
+
+def test_cql_defaults_and_the_command_line():
+    cfg = compose_cfg("algo=cql", "dataset=medium-replay")
+    assert cfg.loss.beta == 5.0 and cfg.loss.num_random == 10 and cfg.loss.num_qvalue_nets == 3
+    assert cfg.cql.next_state_actions is False
+    cfg = compose_cfg("algo=cql", "loss.num_qvalue_nets=2", "cql.next_state_actions=true", "loss.beta=1")
+    agent = get_algorithm("cql").make_agent(cfg, OBS, SPEC, "cpu")
+    assert isinstance(agent.loss, CQLHLoss) and agent.loss.num_qvalue_nets == 2
+    assert agent.loss.next_state_actions and agent.loss.beta == 1.0
+    # the default algorithm and its dataset presets are unchanged
+    cfg = compose_cfg("dataset=medium-expert")
+    assert cfg.algo.name == "oscar" and cfg.loss.beta == 5.0 and cfg.ood.alpha == 0.005
+
+
+def test_td3bc_settings_reach_torchrls_loss():
+    cfg = compose_cfg("algo=td3bc")
+    assert cfg.dataset.normalize_states is True and cfg.loss.num_qvalue_nets == 2
+    agent = get_algorithm("td3bc").make_agent(cfg, OBS, SPEC, "cpu")
+    assert (agent.loss.alpha, agent.loss.policy_noise, agent.loss.noise_clip) == (2.5, 0.2, 0.5)
+    assert agent.loss.num_qvalue_nets == 2 and agent.loss.loss_function == "l2"
+    cfg = compose_cfg("algo=td3bc", "td3bc.alpha=1.5", "td3bc.policy_noise=0.1", "td3bc.noise_clip=0.3")
+    agent = get_algorithm("td3bc").make_agent(cfg, OBS, SPEC, "cpu")
+    assert (agent.loss.alpha, agent.loss.policy_noise, agent.loss.noise_clip) == (1.5, 0.1, 0.3)
+
+
+def test_td3bc_updates_the_actor_and_targets_every_policy_delay_steps():
+    cfg = compose_cfg("algo=td3bc", "td3bc.policy_delay=3", "train.actor_hidden=[16]", "train.critic_hidden=[16]")
+    algo = get_algorithm("td3bc")
+    agent = algo.make_agent(cfg, OBS, SPEC, "cpu")
+    update = algo.make_update_step(agent, cfg)
+    actor = agent.loss.actor_network_params.clone()
+    target_q = agent.loss.target_qvalue_network_params.clone()
+    critic = agent.loss.qvalue_network_params.clone()
+    for step in (1, 2):
+        out = update(make_batch(step), step)
+        assert "loss_actor" not in out.keys()
+    assert (agent.loss.actor_network_params == actor).all() and (agent.loss.target_qvalue_network_params == target_q).all()
+    assert not (agent.loss.qvalue_network_params == critic).all()
+    out = update(make_batch(3), 3)
+    assert "loss_actor" in out.keys() and "lmbd" in out.keys()
+    assert not (agent.loss.actor_network_params == actor).all()
+    assert not (agent.loss.target_qvalue_network_params == target_q).all()
+
+
+def test_iql_settings_reach_torchrls_loss():
+    cfg = compose_cfg("algo=iql")
+    agent = get_algorithm("iql").make_agent(cfg, OBS, SPEC, "cpu")
+    assert (agent.loss.expectile, agent.loss.temperature) == (0.7, 3.0)
+    assert agent.loss.num_qvalue_nets == 2 and agent.loss.loss_function == "l2"
+    assert cfg.iql.scale_rewards is True
+    cfg = compose_cfg("algo=iql", "iql.expectile=0.9", "iql.temperature=10")
+    agent = get_algorithm("iql").make_agent(cfg, OBS, SPEC, "cpu")
+    assert (agent.loss.expectile, agent.loss.temperature) == (0.9, 10.0)
+
+
+def test_iql_scales_rewards_by_1000_over_the_spread_of_episode_returns():
+    data = make_ted(n=48, episode_len=16)  # three episodes
+    raw = data.get(("next", "reward")).clone()
+    returns = torch.stack([raw[i : i + 16].double().sum() for i in (0, 16, 32)])
+    torch.testing.assert_close(episode_returns(data), returns)
+    cfg = compose_cfg("algo=iql")
+    get_algorithm("iql").prepare_dataset(cfg, data)
+    scale = 1000.0 / (returns.max() - returns.min())
+    torch.testing.assert_close(data.get(("next", "reward")).double(), raw.double() * scale)
+    # the other algorithms leave D as it is
+    for name in ALGORITHMS.keys() - {"iql"}:
+        other = make_ted(n=48, episode_len=16)
+        assert get_algorithm(name).prepare_dataset(compose_cfg(f"algo={name}"), other) is None
+        torch.testing.assert_close(other.get(("next", "reward")), raw)
