@@ -1,33 +1,62 @@
-"""Summarise a Hydra multirun directory like the paper's Table 3.
+"""Summarise Hydra multirun directories: which algorithm is better, and how sure we are.
 
-    python -m oscar_torchrl.sweep_report multirun/2026-12-14_10-00-00 [--out DIR]
+    python -m oscar_torchrl.sweep_report multirun/2026-12-14_10-00-00 [more dirs] [--out DIR]
 
-Prints the final normalized score, mean ± std over seeds, for each (alpha, beta),
-marks failed jobs with their error line, and writes two PNG plots: the score
-against beta (one line per alpha) and the learning curves.
+Jobs are grouped by (env, dataset, algo, and any swept key such as ood.alpha or
+loss.beta). Per group it prints the **last** evaluation's normalized score (mean
+over seeds, 95% percentile-bootstrap CI), the best evaluation's score (mean
+over seeds; higher than the last, and not what the field reports as the
+result), the number of seeds and the failed jobs. Then, per algorithm across
+all tasks, the interquartile mean (IQM) of the last scores with a 95%
+stratified-bootstrap CI, and the probability that OSCAR improves on each
+baseline, computed as rliable computes them (Agarwal et al., 2021):
+
+- IQM: the 25% trimmed mean of all runs of all tasks (``scipy.stats.trim_mean``);
+- stratified bootstrap: the runs of each task (and of each algorithm) are
+  resampled with replacement within that task (``scipy.stats.bootstrap`` with one
+  independent sample per task), percentile intervals;
+- P(X > Y): per task, the share of run pairs (x, y) with x > y (ties count
+  half), averaged over the tasks both algorithms ran.
+
+Where OSCAR's D_ood was built, its Table 2 statistics (l2 distance to D, the
+VAE's reconstruction error on D and D_ood) are printed too. The plots, as PNGs
+in ``--out`` (default: the first directory): learning_curves.png (one panel per
+task, one line per algorithm, a 95% CI band), aggregate_iqm.png (IQM per
+algorithm with its CI) and, when beta varies, score_vs_beta.png.
 """
 from __future__ import annotations
 
 import argparse
 import csv
 import json
-import statistics
+import math
 import sys
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 from omegaconf import OmegaConf
+from scipy import stats
 
-__all__ = ["Job", "collect_jobs", "format_table", "plot_sweep", "main"]
+__all__ = [
+    "Job", "collect_jobs", "group_jobs", "bootstrap_ci", "iqm", "probability_of_improvement",
+    "aggregate", "format_table", "plot_report", "main",
+]
+
+CONFIDENCE = 0.95
+DEFAULT_RESAMPLES = 10_000
+REFERENCE_ALGO = "oscar"
+# overrides that name the task, the algorithm or the seed, or only steer Hydra: never a "swept key"
+_NOT_SWEPT = ("seed", "algo", "env", "dataset", "task", "hydra", "num_threads", "progress", "device")
 
 
 @dataclass
 class Job:
     directory: Path
-    alpha: float
-    beta: float
-    seed: int
+    config: dict
+    overrides: dict[str, str]
     summary: dict | None = None
     error: str | None = None
     curve: list[tuple[int, float]] = field(default_factory=list)
@@ -35,6 +64,34 @@ class Job:
     @property
     def failed(self) -> bool:
         return self.summary is None
+
+    @property
+    def algo(self) -> str:
+        return self.config.get("algo", {}).get("name", "oscar")
+
+    @property
+    def task(self) -> str:
+        return f"{self.config['env']['name']}-{self.config['dataset']['name']}"
+
+    @property
+    def seed(self) -> int:
+        return int(self.config["seed"])
+
+    @property
+    def alpha(self) -> float:
+        return float(self.config["ood"]["alpha"])
+
+    @property
+    def beta(self) -> float:
+        return float(self.config["loss"]["beta"])
+
+    @property
+    def last_score(self) -> float:
+        return float(self.summary["final_normalized_score"])
+
+    @property
+    def best_score(self) -> float:
+        return float(self.summary["best_normalized_score"])
 
 
 def _read_curve(path: Path) -> list[tuple[int, float]]:
@@ -44,120 +101,315 @@ def _read_curve(path: Path) -> list[tuple[int, float]]:
         return [(int(r["step"]), float(r["normalized_score"])) for r in csv.DictReader(handle) if r["kind"] == "eval"]
 
 
-def collect_jobs(multirun_dir: Path) -> list[Job]:
-    """Every job directory (one holding .hydra/config.yaml) under ``multirun_dir``."""
+def _read_overrides(path: Path) -> dict[str, str]:
+    if not path.exists():
+        return {}
+    pairs = (item.split("=", 1) for item in OmegaConf.to_container(OmegaConf.load(path)) if "=" in item)
+    return {key.lstrip("+~"): value for key, value in pairs}
+
+
+def collect_jobs(*directories: Path) -> list[Job]:
+    """Every job directory (one holding .hydra/config.yaml) under ``directories``."""
     jobs = []
-    for config_path in sorted(multirun_dir.glob("**/.hydra/config.yaml")):
-        directory = config_path.parent.parent
-        config = OmegaConf.to_container(OmegaConf.load(config_path))
-        summary_path, error_path = directory / "summary.json", directory / "error.txt"
-        summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
-        if summary is not None:
-            error = None
-        elif error_path.exists():
-            error = error_path.read_text().strip().splitlines()[0]
-        else:
-            error = "no summary.json (the job did not finish)"
-        jobs.append(
-            Job(
-                directory=directory,
-                alpha=float(config["ood"]["alpha"]),
-                beta=float(config["loss"]["beta"]),
-                seed=int(config["seed"]),
-                summary=summary,
-                error=error,
-                curve=_read_curve(directory / "metrics.csv"),
+    for directory in directories:
+        for config_path in sorted(Path(directory).glob("**/.hydra/config.yaml")):
+            job_dir = config_path.parent.parent
+            summary_path, error_path = job_dir / "summary.json", job_dir / "error.txt"
+            summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
+            if summary is not None:
+                error = None
+            elif error_path.exists():
+                error = error_path.read_text().strip().splitlines()[0]
+            else:
+                error = "no summary.json (the job did not finish)"
+            jobs.append(
+                Job(
+                    directory=job_dir,
+                    config=OmegaConf.to_container(OmegaConf.load(config_path)),
+                    overrides=_read_overrides(config_path.parent / "overrides.yaml"),
+                    summary=summary,
+                    error=error,
+                    curve=_read_curve(job_dir / "metrics.csv"),
+                )
             )
-        )
     return jobs
 
 
-def _groups(jobs: list[Job]) -> dict[tuple[float, float], list[Job]]:
-    groups: dict[tuple[float, float], list[Job]] = defaultdict(list)
+def swept_keys(jobs: Sequence[Job]) -> list[str]:
+    """Overridden keys whose value differs between jobs (or that only some jobs override)."""
+    keys = sorted({key for job in jobs for key in job.overrides if key.split(".")[0].split("/")[0] not in _NOT_SWEPT})
+    return [key for key in keys if len({job.overrides.get(key) for job in jobs}) > 1]
+
+
+def label(job: Job, keys: Sequence[str]) -> str:
+    """The algorithm and the job's values of the swept keys: 'oscar', 'oscar loss.beta=5'."""
+    return " ".join([job.algo] + [f"{key}={job.overrides[key]}" for key in keys if key in job.overrides])
+
+
+def group_jobs(jobs: Sequence[Job]) -> dict[tuple[str, str], list[Job]]:
+    """(task, label) -> jobs, sorted by task then label."""
+    keys = swept_keys(jobs)
+    groups: dict[tuple[str, str], list[Job]] = defaultdict(list)
     for job in jobs:
-        groups[(job.alpha, job.beta)].append(job)
+        groups[(job.task, label(job, keys))].append(job)
     return dict(sorted(groups.items()))
 
 
-def format_table(jobs: list[Job]) -> str:
-    lines = [f"{'alpha':>8} {'beta':>6}  {'final normalized score':>24}  {'seeds':>5}  failed"]
-    for (alpha, beta), group in _groups(jobs).items():
-        scores = [job.summary["final_normalized_score"] for job in group if not job.failed]
-        if scores:
-            std = statistics.stdev(scores) if len(scores) > 1 else 0.0
-            cell = f"{statistics.mean(scores):.1f} ± {std:.1f}"
+# ---- statistics (rliable's, through scipy.stats) -----------------------------------------------
+
+
+def iqm(scores, axis=-1):
+    """The interquartile mean: the mean of the middle 50% of ``scores`` (a 25% trimmed mean)."""
+    return stats.trim_mean(scores, 0.25, axis=axis)
+
+
+def bootstrap_ci(samples: Sequence[Sequence[float]], statistic, *, resamples=DEFAULT_RESAMPLES, seed=0):
+    """A 95% percentile-bootstrap interval of ``statistic(*samples, axis=-1)``.
+
+    Each sample is resampled with replacement on its own: with one sample per
+    task this is rliable's stratified bootstrap. (nan, nan) when a sample has
+    fewer than two values, where no interval can be drawn.
+    """
+    arrays = [np.asarray(s, dtype=np.float64) for s in samples]
+    if not arrays or any(a.size < 2 for a in arrays):
+        return math.nan, math.nan
+    if all(np.all(a == a[0]) for a in arrays):
+        point = float(statistic(*arrays, axis=-1))
+        return point, point
+    result = stats.bootstrap(
+        arrays, statistic, n_resamples=resamples, confidence_level=CONFIDENCE, method="percentile",
+        vectorized=True, paired=False, random_state=np.random.default_rng(seed),
+    )
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def _mean(*samples, axis=-1):
+    return np.mean(samples[0], axis=axis)
+
+
+def _pooled_iqm(*samples, axis=-1):
+    return iqm(np.concatenate(samples, axis=axis), axis=axis)
+
+
+def _probability_of_improvement(*samples, axis=-1):
+    """samples = (x_task1, y_task1, x_task2, y_task2, ...): the mean over tasks of P(x > y)."""
+    per_task = []
+    for x, y in zip(samples[0::2], samples[1::2]):
+        x, y = np.moveaxis(x, axis, -1), np.moveaxis(y, axis, -1)
+        wins = (x[..., :, None] > y[..., None, :]).mean((-2, -1))
+        ties = (x[..., :, None] == y[..., None, :]).mean((-2, -1))
+        per_task.append(wins + 0.5 * ties)
+    return np.mean(per_task, axis=0)
+
+
+def probability_of_improvement(x_by_task: Sequence[Sequence[float]], y_by_task: Sequence[Sequence[float]]) -> float:
+    """P(X > Y): per task the share of run pairs with x > y (ties half), averaged over tasks."""
+    interleaved = [np.asarray(s, dtype=np.float64) for pair in zip(x_by_task, y_by_task) for s in pair]
+    return float(_probability_of_improvement(*interleaved))
+
+
+@dataclass
+class Aggregate:
+    label: str
+    tasks: list[str]
+    runs: int
+    iqm: float
+    iqm_ci: tuple[float, float]
+    improvement: float | None = None  # P(OSCAR > this), over the tasks both ran
+    improvement_ci: tuple[float, float] | None = None
+
+
+def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> list[Aggregate]:
+    """Per algorithm label: IQM of the last scores over all its tasks, and P(OSCAR > it)."""
+    scores: dict[str, dict[str, list[float]]] = defaultdict(dict)
+    for (task, name), group in group_jobs(jobs).items():
+        done = [job.last_score for job in group if not job.failed]
+        if done:
+            scores[name][task] = done
+    results = []
+    for name, by_task in scores.items():
+        samples = list(by_task.values())
+        results.append(
+            Aggregate(
+                name, sorted(by_task), sum(map(len, samples)), float(iqm(np.concatenate(samples))),
+                bootstrap_ci(samples, _pooled_iqm, resamples=resamples, seed=seed),
+            )
+        )
+    reference = scores.get(REFERENCE_ALGO)
+    if reference:
+        for result in results:
+            common = sorted(set(reference) & set(scores[result.label]))
+            if result.label == REFERENCE_ALGO or not common:
+                continue
+            x, y = [reference[t] for t in common], [scores[result.label][t] for t in common]
+            result.improvement = probability_of_improvement(x, y)
+            interleaved = [s for pair in zip(x, y) for s in pair]
+            result.improvement_ci = bootstrap_ci(interleaved, _probability_of_improvement, resamples=resamples, seed=seed)
+    return sorted(results, key=lambda r: -r.iqm)
+
+
+# ---- the printed report ------------------------------------------------------------------------------
+
+
+def _interval(low: float, high: float) -> str:
+    return "[   n/a   ]" if math.isnan(low) else f"[{low:5.1f}, {high:5.1f}]"
+
+
+def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> str:
+    """The per-group table, the aggregate and, where D_ood was built, its Table 2 statistics."""
+    groups = group_jobs(jobs)
+    width = max([len(name) for _, name in groups] + [4])
+    task_width = max([len(task) for task, _ in groups] + [4])
+    lines = [
+        f"{'task':<{task_width}}  {'algo':<{width}}  {'last score (mean [95% CI])':>27}  {'best score':>10}  {'seeds':>5}  failed"
+    ]
+    for (task, name), group in groups.items():
+        done = [job for job in group if not job.failed]
+        failed = len(group) - len(done)
+        if done:
+            last = [job.last_score for job in done]
+            low, high = bootstrap_ci([last], _mean, resamples=resamples, seed=seed)
+            cell = f"{np.mean(last):6.1f} {_interval(low, high)}"
+            best = f"{np.mean([job.best_score for job in done]):10.1f}"
         else:
-            cell = "FAILED"
-        failed = sum(job.failed for job in group)
-        lines.append(f"{alpha:>8g} {beta:>6g}  {cell:>24}  {len(scores):>5}  {failed or ''}")
+            cell, best = "FAILED", ""
+        lines.append(f"{task:<{task_width}}  {name:<{width}}  {cell:>27}  {best:>10}  {len(done):>5}  {failed or ''}")
+
+    results = aggregate(jobs, resamples=resamples, seed=seed)
+    if results:
+        lines += ["", "aggregate over tasks (IQM of the last scores, stratified bootstrap; P(improvement) as rliable's):"]
+        lines.append(f"{'algo':<{width}}  {'tasks':>5}  {'runs':>4}  {'IQM [95% CI]':>21}  P({REFERENCE_ALGO} > algo) [95% CI]")
+        for r in results:
+            improvement = "" if r.improvement is None else f"{r.improvement:.2f} [{r.improvement_ci[0]:.2f}, {r.improvement_ci[1]:.2f}]"
+            if r.improvement is not None and math.isnan(r.improvement_ci[0]):
+                improvement = f"{r.improvement:.2f} [n/a]"
+            lines.append(f"{r.label:<{width}}  {len(r.tasks):>5}  {r.runs:>4}  {r.iqm:6.1f} {_interval(*r.iqm_ci)}  {improvement}")
+
+    ood = [(key, g) for key, g in groups.items() if any(j.summary and j.summary.get("ood_distance") for j in g)]
+    if ood:
+        lines += ["", "D_ood (Table 2; mean over seeds): l2 distance to D min / mean / max, VAE reconstruction error D vs D_ood"]
+        for (task, name), group in ood:
+            done = [j.summary for j in group if j.summary and j.summary.get("ood_distance")]
+            d = {k: np.mean([s["ood_distance"][k] for s in done]) for k in ("min", "mean", "max")}
+            r = {k: np.mean([s["ood_reconstruction_error"][k] for s in done]) for k in ("data", "ood")}
+            lines.append(
+                f"{task:<{task_width}}  {name:<{width}}  {d['min']:.6g} / {d['mean']:.6g} / {d['max']:.6g}   "
+                f"{r['data']:.4g} vs {r['ood']:.4g}"
+            )
+
     failures = [job for job in jobs if job.failed]
     if failures:
-        lines.append("")
-        lines.append("failed jobs:")
-        lines += [f"  {job.directory.name} (alpha={job.alpha:g}, beta={job.beta:g}, seed={job.seed}): {job.error}" for job in failures]
+        lines += ["", "failed jobs:"]
+        lines += [f"  {job.directory} ({label(job, [])} {job.task}, seed={job.seed}): {job.error}" for job in failures]
     return "\n".join(lines)
 
 
-def plot_sweep(jobs: list[Job], out_dir: Path) -> list[Path]:
-    """score_vs_beta.png and learning_curves.png in ``out_dir``."""
+# ---- the plots ------------------------------------------------------------------------------------------
+
+
+def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) -> list[Path]:
+    """learning_curves.png, aggregate_iqm.png and, when beta varies, score_vs_beta.png in ``out_dir``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    groups = _groups(jobs)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for alpha in sorted({a for a, _ in groups}):
-        points = []
-        for (a, beta), group in groups.items():
-            scores = [job.summary["final_normalized_score"] for job in group if not job.failed]
-            if a == alpha and scores:
-                points.append((beta, statistics.mean(scores), statistics.stdev(scores) if len(scores) > 1 else 0.0))
-        if points:
-            betas, means, stds = zip(*points)
-            ax.errorbar(betas, means, yerr=stds, marker="o", capsize=3, label=f"alpha={alpha:g}")
-    ax.set_xlabel("beta")
-    ax.set_ylabel("final normalized score")
-    ax.set_title("OSCAR: score against beta (mean ± std over seeds)")
-    ax.legend()
-    fig.tight_layout()
-    score_path = out_dir / "score_vs_beta.png"
-    fig.savefig(score_path, dpi=120)
+    groups = group_jobs(jobs)
+    tasks = sorted({task for task, _ in groups})
+    names = sorted({name for _, name in groups})
+    colors = {name: plt.cm.tab10(i % 10) for i, name in enumerate(names)}
+    written = []
+
+    columns = min(len(tasks), 2)
+    rows = math.ceil(len(tasks) / columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 3.2 * rows), squeeze=False)
+    for ax, task in zip(axes.flat, tasks):
+        for name in names:
+            curves = [dict(job.curve) for job in groups.get((task, name), []) if job.curve]
+            if not curves:
+                continue
+            steps = sorted(set.intersection(*(set(c) for c in curves)))
+            values = [[c[s] for c in curves] for s in steps]
+            bands = [bootstrap_ci([v], _mean, resamples=resamples, seed=seed) for v in values]
+            ax.plot(steps, [np.mean(v) for v in values], marker=".", color=colors[name], label=name)
+            if len(curves) > 1:
+                ax.fill_between(steps, [b[0] for b in bands], [b[1] for b in bands], color=colors[name], alpha=0.2)
+        ax.set_title(task, fontsize="medium")
+        ax.set_xlabel("gradient step")
+        ax.set_ylabel("normalized score")
+    for ax in list(axes.flat)[len(tasks):]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize="small")
+    fig.suptitle("learning curves: mean over seeds, 95% bootstrap CI", fontsize="medium")
+    fig.tight_layout(rect=(0, 0.07, 1, 0.97))
+    written.append(out_dir / "learning_curves.png")
+    fig.savefig(written[-1], dpi=80)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for (alpha, beta), group in groups.items():
-        curves = [dict(job.curve) for job in group if job.curve]
-        if not curves:
-            continue
-        steps = sorted(set.intersection(*(set(c) for c in curves)))
-        ax.plot(steps, [statistics.mean(c[s] for c in curves) for s in steps], marker=".", label=f"alpha={alpha:g}, beta={beta:g}")
-    ax.set_xlabel("gradient step")
-    ax.set_ylabel("normalized score")
-    ax.set_title("OSCAR: learning curves (mean over seeds)")
-    ax.legend(fontsize="small")
-    fig.tight_layout()
-    curve_path = out_dir / "learning_curves.png"
-    fig.savefig(curve_path, dpi=120)
-    plt.close(fig)
-    return [score_path, curve_path]
+    results = aggregate(jobs, resamples=resamples, seed=seed)
+    if results:
+        fig, ax = plt.subplots(figsize=(6, 0.5 * len(results) + 1.5))
+        ordered = results[::-1]
+        lows = [r.iqm - r.iqm_ci[0] if not math.isnan(r.iqm_ci[0]) else 0 for r in ordered]
+        highs = [r.iqm_ci[1] - r.iqm if not math.isnan(r.iqm_ci[1]) else 0 for r in ordered]
+        ax.barh([r.label for r in ordered], [r.iqm for r in ordered], xerr=[lows, highs], capsize=3,
+                color=[colors.get(r.label, "grey") for r in ordered])
+        ax.set_xlabel("IQM of the last normalized score (95% stratified bootstrap CI)")
+        ax.set_title(f"aggregate over {len({t for r in results for t in r.tasks})} task(s)", fontsize="medium")
+        fig.tight_layout()
+        written.append(out_dir / "aggregate_iqm.png")
+        fig.savefig(written[-1], dpi=80)
+        plt.close(fig)
+
+    # OSCAR's beta ablation (Table 3): sac-n is OSCAR at beta = 0
+    family = [job for job in jobs if job.algo in ("oscar", "sac-n") and not job.failed]
+    lines = defaultdict(lambda: defaultdict(list))
+    for job in family:
+        lines[(job.task, job.alpha)][job.beta].append(job.last_score)
+    lines = {key: by_beta for key, by_beta in lines.items() if len(by_beta) > 1}
+    if lines:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for (task, alpha), by_beta in sorted(lines.items()):
+            betas = sorted(by_beta)
+            means = [np.mean(by_beta[b]) for b in betas]
+            cis = [bootstrap_ci([by_beta[b]], _mean, resamples=resamples, seed=seed) for b in betas]
+            err = [[0 if math.isnan(lo) else m - lo for m, (lo, _) in zip(means, cis)],
+                   [0 if math.isnan(hi) else hi - m for m, (_, hi) in zip(means, cis)]]
+            ax.errorbar(betas, means, yerr=err, marker="o", capsize=3, label=f"{task}, alpha={alpha:g}")
+        ax.set_xscale("symlog", linthresh=0.5)
+        ax.set_xlabel("beta (0: SAC-N)")
+        ax.set_ylabel("last normalized score")
+        ax.set_title("OSCAR against beta: mean over seeds, 95% bootstrap CI", fontsize="medium")
+        ax.legend(fontsize="small")
+        fig.tight_layout()
+        written.append(out_dir / "score_vs_beta.png")
+        fig.savefig(written[-1], dpi=80)
+        plt.close(fig)
+    return written
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("multirun_dir", type=Path)
-    parser.add_argument("--out", type=Path, default=None, help="where to write the plots (default: the multirun dir)")
+    parser.add_argument("multirun_dirs", type=Path, nargs="+")
+    parser.add_argument("--out", type=Path, default=None, help="where to write the plots (default: the first dir)")
+    parser.add_argument("--resamples", type=int, default=DEFAULT_RESAMPLES, help="bootstrap resamples (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="the bootstrap's seed (default %(default)s)")
     args = parser.parse_args(argv)
-    if not args.multirun_dir.is_dir():
-        print(f"error: {args.multirun_dir} is not a directory", file=sys.stderr)
+    for directory in args.multirun_dirs:
+        if not directory.is_dir():
+            print(f"error: {directory} is not a directory", file=sys.stderr)
+            return 2
+    if args.resamples < 100:
+        print(f"error: --resamples must be at least 100, got {args.resamples}", file=sys.stderr)
         return 2
-    jobs = collect_jobs(args.multirun_dir)
+    jobs = collect_jobs(*args.multirun_dirs)
     if not jobs:
-        print(f"error: no Hydra job directories (with .hydra/config.yaml) under {args.multirun_dir}", file=sys.stderr)
+        print(f"error: no Hydra job directories (with .hydra/config.yaml) under {', '.join(map(str, args.multirun_dirs))}", file=sys.stderr)
         return 2
-    print(format_table(jobs))
-    for path in plot_sweep(jobs, args.out or args.multirun_dir):
+    print(format_table(jobs, resamples=args.resamples, seed=args.seed))
+    for path in plot_report(jobs, args.out or args.multirun_dirs[0], seed=args.seed):
         print(f"wrote {path}")
     return 0
 

@@ -10,6 +10,7 @@ from conftest import make_ted, write_raw
 from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
+from oscar_torchrl.recording import METRIC_FIELDS
 
 TINY = [
     "env=hopper", "dataset=medium", "vae.steps=40", "train.steps=120", "eval.every=60", "eval.episodes=1",
@@ -91,6 +92,9 @@ CATALOGUE = {
     "batch larger than the dataset": (["train.batch_size=401"], "train.batch_size=401 is larger than the dataset (400 transitions)"),
     "unwritable output dir": (["hydra.run.dir={a_file}/run"], "cannot be written: Not a directory"),
     "typo": (["loss.betta=1"], "Could not override 'loss.betta'"),
+    "unknown algo": (["algo=bcq"], "Could not find 'algo/bcq'"),
+    "td3bc policy delay 0": (["algo=td3bc", "td3bc.policy_delay=0"], "td3bc.policy_delay must be >= 1, got 0"),
+    "iql expectile 1": (["algo=iql", "iql.expectile=1"], "iql.expectile must be in (0, 1), got 1"),
     "wrong type": (["loss.beta=abc"], "loss.beta"),
 }
 
@@ -109,7 +113,7 @@ def test_bad_input_catalogue(case, files, earlier_run):
     assert "Traceback" not in result.stderr, result.stderr[-3000:]
     first_lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert any(expected in line for line in first_lines[:3]), result.stderr[-2000:]
-    if case not in ("unknown env", "unknown dataset type", "typo", "wrong type"):
+    if case not in ("unknown env", "unknown dataset type", "unknown algo", "typo", "wrong type"):
         errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
         assert len(errors) == 1 and expected in errors[0]
     assert tree_digest(earlier_run / "earlier") == before
@@ -153,6 +157,32 @@ def test_sigkill_anywhere_then_resume_ends_like_an_uninterrupted_run(point, tmp_
     summary = json.loads((run_dir / "summary.json").read_text())
     for key in ("final_return", "final_normalized_score", "best_normalized_score", "steps", "ood_distance"):
         assert summary[key] == uninterrupted[key], key
+
+
+@pytest.mark.parametrize("algo", ["td3bc", "iql"])
+def test_a_baseline_killed_mid_interval_resumes_bit_identically(algo, tmp_path, files):
+    # log_every 40 with checkpoints every 60: the step-60 checkpoint holds a half-done log interval,
+    # and TD3+BC's delayed actor loss has been computed on only half of its steps
+    args = [*TINY, f"algo={algo}", "train.log_every=40", f"dataset.path={files['good']}"]
+    straight, killed = tmp_path / "straight", tmp_path / "killed"
+    assert train(*args, f"hydra.run.dir={straight}").returncode == 0
+    result = train(*args, f"hydra.run.dir={killed}", env={"OSCAR_FAULT": "train_step:75"})
+    assert result.returncode == -9
+    resumed = train(*args, f"hydra.run.dir={killed}", "resume=true")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "resuming from step 60" in resumed.stdout + resumed.stderr
+
+    def rows(run_dir):
+        kept = []
+        for line in (run_dir / "metrics.csv").read_text().splitlines():
+            fields = line.split(",")
+            fields[METRIC_FIELDS.index("steps_per_s")] = ""  # wall-clock speed differs
+            kept.append(fields)
+        return kept
+
+    assert rows(killed) == rows(straight)
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (straight, killed))
+    assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
 
 
 def test_divergence_stops_with_the_loss_and_step_and_keeps_the_good_checkpoint(tmp_path, files):

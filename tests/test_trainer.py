@@ -75,6 +75,19 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     expected_score = 100 * (summary["final_return"] + 20.272305) / (3234.3 + 20.272305)
     assert summary["final_normalized_score"] == pytest.approx(expected_score)
 
+    # Fig. A1 from the run: the run's own D_ood states, off the VAE's manifold by exactly alpha
+    from oscar_torchrl.plot_ood import ood_embedding
+
+    embedding = ood_embedding(run_dir, samples=50)
+    torch.testing.assert_close((embedding["ood"] - embedding["data"]).norm(dim=-1), torch.full((50,), 0.01), rtol=1e-4, atol=0)
+    assert embedding["data_2d"].shape == embedding["ood_2d"].shape == (50, 2)
+    plotted = subprocess.run(
+        [sys.executable, "-m", "oscar_torchrl.plot_ood", str(run_dir), "--samples", "50", "--alpha", "1"],
+        capture_output=True, text=True, cwd=ROOT,
+    )
+    assert plotted.returncode == 0, plotted.stderr
+    assert (run_dir / "ood_embedding.png").read_bytes()[:4] == b"\x89PNG" and "alpha=1" in plotted.stdout
+
 
 def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins():
     from oscar_torchrl.config import register_configs
@@ -133,24 +146,47 @@ def test_rerun_into_a_run_dir_without_resume_is_refused(tmp_path, hopper_file):
     assert (run_dir / "summary.json").read_text() == before
 
 
-def test_multirun_with_joblib_and_the_sweep_report(tmp_path, hopper_file):
+ALGOS = ("oscar", "cql", "sac-n", "td3bc", "iql")
+
+
+def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_compares_them(tmp_path):
     sweep_dir = tmp_path / "sweep"
+    overrides = [o for o in TINY if not o.startswith(("env=", "dataset="))]
     result = train(
-        "-m", "hydra/launcher=joblib", *TINY, f"dataset.path={hopper_file}", "progress=false",
-        "ood.alpha=0.005,0.01", "loss.beta=0,0.5", f"hydra.sweep.dir={sweep_dir}", timeout=600,
+        "-m", "hydra/launcher=joblib", *overrides, "+task=hopper-medium-replay", "progress=false",
+        f"algo={','.join(ALGOS)}", "seed=0,1", f"hydra.sweep.dir={sweep_dir}", timeout=900,
     )
     assert result.returncode == 0, result.stderr[-3000:]
-    assert len(list(sweep_dir.glob("*/summary.json"))) == 4
+    summaries = {}
+    headers = set()
+    for job in sweep_dir.glob("*/summary.json"):
+        summary = json.loads(job.read_text())
+        summaries[(summary["algo"], summary["seed"])] = summary
+        with open(job.parent / "metrics.csv", newline="") as handle:
+            headers.add(tuple(next(csv.reader(handle))))
+        assert "bundled" in summary["dataset"] and summary["steps"] == 200
+    assert set(summaries) == {(algo, seed) for algo in ALGOS for seed in (0, 1)}
+    assert len({tuple(sorted(s)) for s in summaries.values()}) == 1, "summary.json fields differ between algos"
+    assert len(headers) == 1, "metrics.csv columns differ between algos"
+    assert summaries["oscar", 0]["ood_distance"] is not None and summaries["cql", 0]["ood_distance"] is None
+    assert (summaries["cql", 0]["beta"], summaries["sac-n", 0]["beta"], summaries["td3bc", 0]["beta"]) == (5.0, 0.0, None)
+    assert summaries["td3bc", 0]["normalize_states"] is True
+    rows = {algo: read_csv(next(p for p in sweep_dir.glob("*/metrics.csv") if json.loads((p.parent / "summary.json").read_text())["algo"] == algo)) for algo in ALGOS}
+    assert not [r for r in rows["cql"] if r["kind"] == "vae"] and [r for r in rows["oscar"] if r["kind"] == "vae"]
+    train_rows = {algo: next(r for r in rows[algo] if r["kind"] == "train") for algo in ALGOS}
+    assert train_rows["iql"]["loss_value"] != "" and train_rows["td3bc"]["bc_loss"] != "" and train_rows["cql"]["loss_conservative"] != ""
 
     report = subprocess.run(
-        [sys.executable, "-m", "oscar_torchrl.sweep_report", str(sweep_dir), "--out", str(tmp_path / "plots")],
+        [sys.executable, "-m", "oscar_torchrl.sweep_report", str(sweep_dir), "--out", str(tmp_path / "plots"), "--resamples", "500"],
         capture_output=True, text=True, cwd=ROOT,
     )
     assert report.returncode == 0, report.stderr
-    rows = [line.split() for line in report.stdout.splitlines()[1:5]]
-    assert sorted((float(r[0]), float(r[1])) for r in rows) == [(0.005, 0.0), (0.005, 0.5), (0.01, 0.0), (0.01, 0.5)]
-    assert all(r[3] == "±" and r[5] == "1" for r in rows)
-    for name in ("score_vs_beta.png", "learning_curves.png"):
+    lines = report.stdout.splitlines()
+    for algo in ALGOS:
+        row = next(line for line in lines if line.startswith("hopper-medium-replay") and line.split()[1] == algo)
+        assert row.split()[-1] == "2", row
+    assert "aggregate over tasks" in report.stdout and "P(oscar > algo)" in report.stdout
+    for name in ("learning_curves.png", "aggregate_iqm.png"):
         assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
 
 

@@ -1,0 +1,125 @@
+"""The sweep report's statistics against hand-computed cases, and its table on synthetic job dirs."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+from conftest import ROOT
+
+from oscar_torchrl.sweep_report import (
+    aggregate, bootstrap_ci, collect_jobs, format_table, iqm, plot_report, probability_of_improvement,
+)
+
+
+def _mean(x, axis=-1):
+    return np.mean(x, axis=axis)
+
+
+def test_iqm_is_the_mean_of_the_middle_half():
+    assert iqm(np.arange(1.0, 9.0)) == pytest.approx(4.5)  # 3, 4, 5, 6
+    assert iqm(np.array([0.0, 1.0, 2.0, 100.0])) == pytest.approx(1.5)  # the outlier is cut
+
+
+def test_bootstrap_interval_of_three_seeds():
+    # resampled means of (0, 3, 9): the smallest, 0, and the largest, 9, each have probability 1/27 > 2.5%
+    assert bootstrap_ci([[0.0, 3.0, 9.0]], _mean, seed=0) == (0.0, 9.0)
+    # of (0, 10): 0 with probability 1/4, 5 with 1/2, 10 with 1/4
+    assert bootstrap_ci([[0.0, 10.0]], _mean, seed=0) == (0.0, 10.0)
+    assert bootstrap_ci([[4.0, 4.0, 4.0]], _mean) == (4.0, 4.0)
+    low, high = bootstrap_ci([[1.0]], _mean)
+    assert np.isnan(low) and np.isnan(high)
+    # a fixed seed gives the same interval
+    data = [np.random.default_rng(1).normal(size=20)]
+    assert bootstrap_ci(data, _mean, seed=3) == bootstrap_ci(data, _mean, seed=3)
+
+
+def test_stratified_bootstrap_resamples_within_each_task():
+    # two tasks whose runs never mix: every resample keeps 3 runs near 0 and 3 near 100, so the
+    # pooled IQM (the middle 3 of 6 sorted values... 25% cut = 1 each side) stays between them
+    low, high = bootstrap_ci([[0.0, 1.0, 2.0], [100.0, 101.0, 102.0]], lambda *s, axis=-1: iqm(np.concatenate(s, axis=axis), axis=axis))
+    assert 1.0 <= low <= high <= 101.0
+
+
+def test_probability_of_improvement_by_hand():
+    assert probability_of_improvement([[1.0, 3.0]], [[2.0, 2.0]]) == pytest.approx(0.5)
+    assert probability_of_improvement([[1.0, 2.0]], [[2.0, 0.0]]) == pytest.approx((0 + 1 + 0.5 + 1) / 4)
+    # averaged over tasks: 1 on the first, 0 on the second
+    assert probability_of_improvement([[5.0, 6.0], [0.0, 0.5]], [[1.0, 2.0], [3.0, 4.0]]) == pytest.approx(0.5)
+
+
+def write_job(root, name, algo, task, seed, last, best=None, curve=(), overrides=(), error=None, ood=False, beta=0.5):
+    job = root / name
+    (job / ".hydra").mkdir(parents=True)
+    env, dataset = task.split("-", 1)
+    config = {"algo": {"name": algo}, "env": {"name": env}, "dataset": {"name": dataset}, "seed": seed,
+              "ood": {"alpha": 0.01}, "loss": {"beta": beta}}
+    (job / ".hydra" / "config.yaml").write_text(yaml.safe_dump(config))
+    (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"algo={algo}", f"seed={seed}", *overrides]))
+    if error:
+        (job / "error.txt").write_text(error + "\n")
+        return
+    summary = {"final_normalized_score": last, "best_normalized_score": best if best is not None else last}
+    if ood:
+        summary.update(ood_distance={"min": 0.01, "mean": 0.01, "median": 0.01, "max": 0.01},
+                       ood_reconstruction_error={"data": 1.0, "ood": 1.5})
+    (job / "summary.json").write_text(json.dumps(summary))
+    rows = ["step,kind,normalized_score"] + [f"{s},eval,{v}" for s, v in curve]
+    (job / "metrics.csv").write_text("\n".join(rows) + "\n")
+
+
+@pytest.fixture
+def sweep(tmp_path):
+    scores = {("oscar", "hopper-medium"): [50.0, 60.0, 70.0], ("cql", "hopper-medium"): [40.0, 45.0, 48.0],
+              ("oscar", "walker2d-medium"): [80.0, 82.0, 84.0], ("cql", "walker2d-medium"): [85.0, 90.0, 95.0]}
+    i = 0
+    for (algo, task), values in scores.items():
+        for seed, value in enumerate(values):
+            write_job(tmp_path, str(i), algo, task, seed, value, best=value + 5, curve=[(100, value / 2), (200, value)],
+                      ood=algo == "oscar")
+            i += 1
+    write_job(tmp_path, str(i), "cql", "walker2d-medium", 3, None, error="loss.num_random must be >= 1, got 0")
+    return tmp_path
+
+
+def test_table_aggregate_and_failures(sweep):
+    jobs = collect_jobs(sweep)
+    table = format_table(jobs)
+    lines = table.splitlines()
+    row = next(line for line in lines if line.startswith("hopper-medium") and " oscar " in line)
+    assert "60.0 [ 50.0,  70.0]" in row and "65.0" in row and row.split()[-1] == "3"
+    cql_walker = next(line for line in lines if line.startswith("walker2d-medium") and " cql " in line)
+    assert cql_walker.split()[-2:] == ["3", "1"]  # three seeds, one failed job
+    assert "failed jobs:" in table and "loss.num_random must be >= 1" in table
+    assert "D_ood (Table 2" in table and "1 vs 1.5" in table
+
+    results = {r.label: r for r in aggregate(jobs)}
+    # IQM over 6 pooled runs cuts one from each end: oscar (50, 60, 70, 80, 82, 84) -> mean(60, 70, 80, 82)
+    assert results["oscar"].iqm == pytest.approx(73.0)
+    assert results["cql"].iqm == pytest.approx(np.mean([45, 48, 85, 90]))
+    # P(oscar > cql): 1 on hopper (every oscar run beats every cql run), 0 on walker2d
+    assert results["cql"].improvement == pytest.approx(0.5)
+    assert results["oscar"].improvement is None
+    low, high = results["oscar"].iqm_ci
+    assert low <= results["oscar"].iqm <= high
+
+
+def test_swept_keys_split_groups_and_the_command_line_report(sweep, tmp_path):
+    for seed in range(2):
+        write_job(sweep, f"b5-{seed}", "oscar", "hopper-medium", seed, 10.0 + seed, overrides=["loss.beta=5"], beta=5.0)
+    report = subprocess.run(
+        [sys.executable, "-m", "oscar_torchrl.sweep_report", str(sweep), "--out", str(tmp_path / "plots"), "--resamples", "500"],
+        capture_output=True, text=True, cwd=ROOT,
+    )
+    assert report.returncode == 0, report.stderr
+    assert "oscar loss.beta=5" in report.stdout
+    for name in ("learning_curves.png", "aggregate_iqm.png", "score_vs_beta.png"):
+        assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_bad_arguments_are_one_line(tmp_path):
+    report = subprocess.run([sys.executable, "-m", "oscar_torchrl.sweep_report", str(tmp_path / "nope")], capture_output=True, text=True, cwd=ROOT)
+    assert report.returncode == 2 and report.stderr.startswith("error: ") and "Traceback" not in report.stderr
+    report = subprocess.run([sys.executable, "-m", "oscar_torchrl.sweep_report", str(tmp_path)], capture_output=True, text=True, cwd=ROOT)
+    assert report.returncode == 2 and "no Hydra job directories" in report.stderr
