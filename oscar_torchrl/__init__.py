@@ -11,12 +11,13 @@ from .data import (
 )
 from .manifold import StateVAE, decoder_jacobian, fit_state_vae, null_space_directions, perturb_states
 from .models import make_actor, make_critic
-from .objectives import OSCARLoss
+from .objectives import CQLHLoss, OSCARLoss
 from .transforms import OODStateTransform
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "CQLHLoss",
     "D4RLFormatError",
     "OODStateTransform",
     "OSCARBatchSampler",
