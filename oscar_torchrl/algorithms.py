@@ -109,8 +109,8 @@ class OSCAR(Algorithm):
     name = "oscar"
     uses_ood_states = True
     loss_class = OSCARLoss
-    loss_keys = ("loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha")
-    diagnostics = ("alpha", "entropy", "q_data", "q_ood", "conservative_gap", "td_error")
+    loss_keys = tuple(key for key in OSCARLoss.default_out_keys if key.startswith("loss_"))
+    diagnostics = tuple(key for key in OSCARLoss.default_out_keys if not key.startswith("loss_"))
 
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
         return {"alpha": cfg.ood.alpha, "beta": cfg.loss.beta}
@@ -153,8 +153,7 @@ class SACN(OSCAR):
     """SAC with N critics: OSCARLoss with beta = 0 and no D_ood (the paper's beta = 0 ablation)."""
 
     name = "sac-n"
-    uses_ood_states = False
-    diagnostics = ("alpha", "entropy", "q_data", "td_error")
+    uses_ood_states = False  # so q_ood and conservative_gap stay empty
 
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
         return {"alpha": None, "beta": cfg.loss.beta}

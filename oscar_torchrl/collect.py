@@ -47,12 +47,11 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from .data.buffers import TED_KEYS
 from .data.hdf5 import save_d4rl_hdf5
 from .data.scores import env_family, normalized_score
-from .evaluation import evaluate_policy
+from .evaluation import GYM_IDS, evaluate_policy
 from .models import make_actor, make_critic
 
 log = logging.getLogger("oscar_torchrl.collect")
 
-GYM_IDS = {"halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "Walker2d-v5"}
 DATASET_TYPES = ("random", "medium", "medium-replay", "expert", "medium-expert", "full-replay")
 
 

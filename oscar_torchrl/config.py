@@ -9,7 +9,11 @@ from dataclasses import dataclass, field
 from typing import List, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import MISSING, OmegaConf
+
+from .data.sources import D4RL_BASE_URL
+from .manifold import default_latent_dim
+from .objectives import LOSS_FUNCTIONS
 
 __all__ = ["Config", "ConfigError", "check_config", "register_configs"]
 
@@ -21,9 +25,8 @@ class ConfigError(ValueError):
 @dataclass
 class EnvConfig:
     name: str = MISSING  # halfcheetah | hopper | walker2d
-    gym_id: str = MISSING  # the Gymnasium v5 MuJoCo env evaluated through torchrl's GymEnv
-    ref_min_score: float = MISSING  # D4RL's references for the normalized score
-    ref_max_score: float = MISSING
+    # the Gymnasium MuJoCo env evaluated through torchrl's GymEnv: evaluation.GYM_IDS[name] unless overridden
+    gym_id: str = "${oscar_gym_id:${.name}}"
     max_episode_steps: int = 1000
 
 
@@ -33,7 +36,7 @@ class DatasetConfig:
     source: str = "auto"  # auto | d4rl | minari | path | bundled (see oscar_torchrl.data.sources)
     path: Optional[str] = None  # any D4RL-format HDF5 file
     minari_id: Optional[str] = None  # e.g. mujoco/halfcheetah/medium-v0, for source=minari
-    d4rl_url: str = "http://rail.eecs.berkeley.edu/datasets/offline_rl/gym_mujoco_v2"
+    d4rl_url: str = D4RL_BASE_URL
     normalize_states: bool = False  # standardize with the dataset's mean and std (eps 1e-3)
 
 
@@ -42,7 +45,7 @@ class VAEConfig:
     steps: int = 10_000  # Table A1's 10,000 "epochs", read as gradient steps
     batch_size: int = 128
     lr: float = 1e-3
-    latent_dim: Optional[int] = None  # None: int(state_dim / 2) - 1
+    latent_dim: Optional[int] = None  # None: the paper's, manifold.default_latent_dim(state_dim)
     hidden: List[int] = field(default_factory=lambda: [128, 128])
 
 
@@ -144,6 +147,10 @@ class Config:
 
 def register_configs() -> None:
     """Registers the schema as ``base_config`` for conf/config.yaml's defaults list."""
+    from .evaluation import gym_id
+
+    if not OmegaConf.has_resolver("oscar_gym_id"):
+        OmegaConf.register_new_resolver("oscar_gym_id", gym_id)
     ConfigStore.instance().store(name="base_config", node=Config)
 
 
@@ -163,7 +170,7 @@ def check_config(cfg) -> None:
         (cfg.loss.num_qvalue_nets >= 1, f"loss.num_qvalue_nets must be >= 1, got {cfg.loss.num_qvalue_nets}"),
         (0 < cfg.loss.gamma <= 1, f"loss.gamma must be in (0, 1], got {cfg.loss.gamma}"),
         (0 < cfg.loss.tau <= 1, f"loss.tau must be in (0, 1], got {cfg.loss.tau}"),
-        (cfg.loss.loss_function in ("l2", "l1", "smooth_l1"), f"loss.loss_function must be l2, l1 or smooth_l1, got {cfg.loss.loss_function!r}"),
+        (cfg.loss.loss_function in LOSS_FUNCTIONS, f"loss.loss_function must be one of {', '.join(LOSS_FUNCTIONS)}, got {cfg.loss.loss_function!r}"),
         (cfg.vae.latent_dim is None or cfg.vae.latent_dim >= 1, f"vae.latent_dim must be >= 1, got {cfg.vae.latent_dim}"),
         (cfg.vae.steps >= 0, f"vae.steps must be >= 0, got {cfg.vae.steps}"),
         (cfg.vae.batch_size >= 1, f"vae.batch_size must be >= 1, got {cfg.vae.batch_size}"),
@@ -186,7 +193,7 @@ def check_config(cfg) -> None:
 
 def check_against_data(cfg, state_dim: int, num_transitions: int) -> None:
     """The checks that need the dataset: the latent size and the batch sizes."""
-    latent = cfg.vae.latent_dim if cfg.vae.latent_dim is not None else int(state_dim / 2) - 1
+    latent = cfg.vae.latent_dim if cfg.vae.latent_dim is not None else default_latent_dim(state_dim)
     if not 1 <= latent < state_dim:
         raise ConfigError(f"vae.latent_dim must be between 1 and the state dim - 1 ({state_dim - 1}), got {latent}")
     for name, size in (("train.batch_size", cfg.train.batch_size), ("vae.batch_size", cfg.vae.batch_size)):

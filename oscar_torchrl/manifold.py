@@ -23,6 +23,7 @@ __all__ = [
     "relu_mlp_jacobian",
     "null_space_directions",
     "perturb_states",
+    "check_states",
 ]
 
 LOG_STD_MIN, LOG_STD_MAX = -4.0, 15.0  # d3rlpy's VAE clamps log sigma to this range
@@ -233,6 +234,25 @@ def _jacfwd_function(vae: StateVAE, compile: bool):
     return _COMPILED_JACOBIANS[vae]
 
 
+def check_states(vae: StateVAE, states: Tensor, where: str, *, same_dtype: bool = False) -> None:
+    """One clear error for states that do not fit ``vae``: the wrong dim, a non-float dtype, or
+    (with ``same_dtype``) a float dtype other than the VAE's."""
+    if states.shape[-1] != vae.state_dim:
+        raise ValueError(
+            f"{where}: states have dim {states.shape[-1]} but the VAE was fitted on {vae.state_dim}-dim states"
+        )
+    if not states.is_floating_point():
+        raise TypeError(
+            f"{where}: states are {states.dtype}; OOD states need floating-point states (e.g. states.float())"
+        )
+    dtype = next(vae.parameters()).dtype
+    if same_dtype and states.dtype != dtype:
+        raise TypeError(
+            f"{where}: states are {states.dtype} but the VAE is {dtype}: "
+            f"pass states.to({dtype}) or the VAE converted with vae.to({states.dtype})"
+        )
+
+
 def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096, compile: bool = False) -> Tensor:
     """J(s) = dD(z)/dz at z = mu(E(s)) (Eq. 1), for a batch of states.
 
@@ -244,13 +264,21 @@ def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096, comp
     memory is bounded by the chunk, not the dataset.
 
     Args:
-        states: (B, state_dim).
+        vae: a :class:`StateVAE` (any module with ``encode``, ``decode``,
+            ``state_dim`` and ``latent_dim``).
+        states: (B, state_dim), in the VAE's dtype (no silent cast).
+        chunk_size: states per chunk; bounds the memory used.
+        compile: torch.compile the ``vmap(jacfwd)`` path (the closed form gains nothing).
 
     Returns:
-        (B, state_dim, latent_dim), detached.
+        (B, state_dim, latent_dim), detached, in the VAE's dtype.
+
+    Raises:
+        ValueError, TypeError: states of another dim, or not in the VAE's dtype.
     """
     if states.ndim != 2:
         raise ValueError(f"states must be (B, state_dim), got shape {tuple(states.shape)}")
+    check_states(vae, states, "decoder_jacobian", same_dtype=True)
     if states.shape[0] == 0:
         return states.new_zeros(0, vae.state_dim, vae.latent_dim)
     if _has_closed_form_jacobian(vae):
@@ -323,13 +351,29 @@ def perturb_states(
     """OOD states s + alpha * v(s) (Eq. 2), v(s) uniform on the unit sphere of N(s).
 
     ``||s_ood - s|| = alpha`` for every state up to float32 rounding of the sum.
-    Works on any leading batch shape; memory is bounded by ``chunk_size``. The
-    result is a function of the generator's state and of ``chunk_size`` (the
+    The result is a function of the generator's state and of ``chunk_size`` (the
     random draws are made chunk by chunk). The output is data: no gradient
-    flows through it. ``compile`` is :func:`decoder_jacobian`'s.
+    flows through it.
+
+    Args:
+        vae: the fitted :class:`StateVAE` whose manifold the states leave.
+        states: (..., state_dim), any leading batch shape, any floating dtype: the
+            Jacobian is taken in the VAE's dtype on its device, the sum in float64.
+        alpha: the distance of each OOD state from its original (> 0).
+        generator: the ``torch.Generator`` (on the VAE's device) the directions are
+            drawn from; torch's global RNG when None.
+        chunk_size: states per chunk; bounds the memory used.
+        compile: :func:`decoder_jacobian`'s.
+
+    Returns:
+        The OOD states, shaped, typed and placed like ``states``.
+
+    Raises:
+        ValueError, TypeError: alpha <= 0, states of another dim, or integer states.
     """
     if not alpha > 0:
         raise ValueError(f"alpha must be > 0, got {alpha}")
+    check_states(vae, states, "perturb_states")
     vae_param = next(vae.parameters())
     flat = states.reshape(-1, states.shape[-1])
     out = torch.empty_like(flat)

@@ -1,34 +1,43 @@
-"""OSCARLoss: SAC with an ensemble of critics plus OSCAR's OOD-state conservative term (Eq. 3, 8, 9)."""
+"""OSCARLoss: SAC with an ensemble of critics plus OSCAR's OOD-state conservative term (Eq. 3, 8, 9).
+
+CQLHLoss is the same loss with Eq. 8 taken at the dataset's states: CQL(H).
+"""
+
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
 import torch
+import torch.distributions as D
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import (
     ProbabilisticTensorDictSequential,
     TensorDictModule,
-    composite_lp_aggregate,
     dispatch,
     set_composite_lp_aggregate,
 )
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
-from torchrl.data.tensor_specs import Composite, TensorSpec
+from torchrl.data.tensor_specs import Binary, Categorical, Composite, OneHot, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import (
-    ValueEstimators,
     _GAMMA_LMBDA_DEPREC_ERROR,
-    _vmap_func,
+    ValueEstimators,
     dispatch_value_estimator,
     distance_loss,
 )
 
-__all__ = ["CQLHLoss", "OSCARLoss"]
+from .ensemble import CriticEnsemble
+
+__all__ = ["CQLHLoss", "LOSS_FUNCTIONS", "OSCARLoss"]
+
+#: the TD error's distance functions (torchrl's distance_loss)
+LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+_DISCRETE_SPECS = (OneHot, Categorical, Binary)  # MultiOneHot, MultiCategorical subclass these
+_DISCRETE_DISTRIBUTIONS = (D.Categorical, D.OneHotCategorical, D.Bernoulli, D.Binomial)
 
 
 def _rsample_and_log_prob(dist, sample_shape=()) -> tuple[Tensor, Tensor]:
@@ -36,62 +45,8 @@ def _rsample_and_log_prob(dist, sample_shape=()) -> tuple[Tensor, Tensor]:
         return rsample_and_log_prob(dist, sample_shape)
 
 
-def _stacked_mlp_layers(critic: TensorDictModule, keys) -> list[tuple[str, bool]] | None:
-    """The Linear layers (name, ReLU follows) of a critic that is a plain ReLU MLP on (s, a).
-
-    Such a critic (``make_critic``'s, or any ValueOperator over a torchrl MLP of
-    Linear and ReLU layers) is evaluated for all K stacked parameter sets with
-    bias-fused matmuls: one ``addmm`` per critic and layer on CPU, one ``baddbmm``
-    per layer elsewhere; any other critic goes through vmap over its functional call.
-    """
-    module = getattr(critic, "module", None)
-    if (
-        not isinstance(module, MLP)
-        or list(critic.in_keys) != [keys.observation, keys.action]
-        or list(critic.out_keys) != [keys.state_action_value]
-    ):
-        return None
-    children = list(module.named_children())
-    if not children or any(type(m) not in (nn.Linear, nn.ReLU) for _, m in children):
-        return None
-    layers = []
-    for i, (name, child) in enumerate(children):
-        if isinstance(child, nn.Linear):
-            follows_relu = i + 1 < len(children) and isinstance(children[i + 1][1], nn.ReLU)
-            layers.append((name, follows_relu))
-        elif i == 0 or not isinstance(children[i - 1][1], nn.Linear):
-            return None
-    return layers if children[-1][1].__class__ is nn.Linear and children[-1][1].out_features == 1 else None
-
-
-def _per_critic_relu_mlp(x: Tensor, layers: list[tuple[Tensor, Tensor, bool]]) -> Tensor:
-    """K stacked ReLU MLPs on one (B, in) batch, one multi-threaded addmm per critic and layer: (K, B).
-
-    The CPU path. CPU bmm hands each thread whole matrices, so K=3 critics on 2
-    threads take as long as 4 and idle a quarter of the time; this is about 25%
-    faster per step at the paper's sizes (benchmarks/README.md).
-    """
-    # unbind: one stacked gradient per parameter, not a zero-filled one per critic and layer
-    per_critic = zip(*[zip(weight.unbind(0), bias.unbind(0), [relu] * weight.shape[0]) for weight, bias, relu in layers])
-    out = []
-    for critic_layers in per_critic:
-        h = x
-        for weight, bias, relu in critic_layers:
-            h = torch.addmm(bias, h, weight.t())
-            if relu:
-                h = h.relu_()  # in place: ReLU's backward needs only its output
-        out.append(h.squeeze(-1))
-    return torch.stack(out)
-
-
-def _batched_relu_mlp(x: Tensor, layers: list[tuple[Tensor, Tensor, bool]]) -> Tensor:
-    """The same with one baddbmm per layer over all K critics: fewer, larger kernels for a GPU."""
-    h = x.expand(layers[0][0].shape[0], *x.shape).contiguous()
-    for weight, bias, relu in layers:
-        h = torch.baddbmm(bias.unsqueeze(1), h, weight.transpose(1, 2))
-        if relu:
-            h = h.relu_()
-    return h.squeeze(-1)
+def _key_name(key: NestedKey) -> str:
+    return repr(key) if isinstance(key, tuple) else f"'{key}'"
 
 
 class OSCARLoss(LossModule):
@@ -114,36 +69,54 @@ class OSCARLoss(LossModule):
     :math:`\tau \log\pi(a|s) - \min_k Q_k(s, a)`, and the temperature follows SAC's
     automatic tuning towards ``target_entropy``.
 
-    With ``beta=0`` the losses are exactly SAC's with ``num_qvalue_nets`` critics
-    (the paper's beta = 0 ablation); the OOD Q-value is then still reported.
+    OSCAR is continuous-action only: a discrete action spec or a discrete policy
+    distribution is refused.
+
+    The sub-losses are TorchRL's: :meth:`qvalue_loss`, :meth:`conservative_loss`,
+    :meth:`actor_loss` and :meth:`alpha_loss` each return ``(loss, metadata)``, so
+    a pipeline can step the actor on its own (delayed policy updates, a
+    behaviour-cloning warm-up); :meth:`forward` assembles them, evaluating the
+    critic ensemble once for the TD and conservative terms together. Called in
+    that order from the same RNG state, the sub-losses give exactly forward's
+    entries.
+
+    With ``beta=0`` the losses are exactly TorchRL's ``SACLoss(loss_function="l2")``
+    with ``num_qvalue_nets`` critics (the paper's beta = 0 ablation); the OOD
+    Q-value is then still reported.
 
     Returned entries: ``loss_qvalue`` (TD part, summed over critics as in TorchRL's
-    SACLoss and d3rlpy: ``"l2"`` is :math:`(Q-y)^2`, without the paper's 1/2),
-    ``loss_conservative`` (beta times Eq. 8, summed over critics), ``loss_actor``
-    (Eq. 9), ``loss_alpha``, and detached diagnostics: ``alpha``, ``entropy``,
-    ``q_data`` (mean Q on dataset pairs), ``q_ood`` (mean Q on OOD states with
-    policy actions), ``conservative_gap`` (``q_data - q_ood``), ``td_error``
-    (mean absolute TD error).
+    SACLoss and d3rlpy), ``loss_conservative`` (beta times Eq. 8, summed over
+    critics), ``loss_actor`` (Eq. 9), ``loss_alpha``, and detached diagnostics:
+    ``alpha``, ``entropy``, ``q_data`` (mean Q on dataset pairs), ``q_ood`` (mean
+    Q on OOD states with policy actions), ``conservative_gap`` (``q_data - q_ood``),
+    ``td_error`` (mean absolute TD error).
+
+    Dtypes: the batch's states and actions must have the networks' floating dtype
+    (float32 for the default modules); nothing is cast silently, and a mismatch
+    is refused with the key and the fix.
 
     Args:
-        actor_network: a probabilistic actor (e.g. TanhNormal) reading the
-            observation key.
-        qvalue_network: a critic reading the observation and action keys and
-            writing ``"state_action_value"``; copied ``num_qvalue_nets`` times with
-            independent initialisations; the stacked parameters are evaluated in
-            one batched call (bias-fused matmuls for a ReLU MLP on (s, a),
-            vmap over the functional critic otherwise).
+        actor_network: a probabilistic actor (e.g. TanhNormal) over a continuous
+            action. It may read any keys beside the observation (a goal, a
+            context); the loss passes the batch's values of those keys, and for
+            OOD states substitutes only the observation.
+        qvalue_network: a critic reading the observation, the action and any
+            other keys, writing ``"state_action_value"``; copied
+            ``num_qvalue_nets`` times with independent initialisations and
+            evaluated for all of them at once (:class:`~oscar_torchrl.ensemble.CriticEnsemble`).
 
     Keyword Args:
         num_qvalue_nets: critics in the ensemble (Table A1: 3).
         beta: weight of the conservative term (0.5; 5 for medium-expert and expert).
         num_random: N, the uniform and the policy samples per OOD state (10).
-        action_spec: a bounded action spec for the uniform samples; defaults to the
-            actor's spec.
+        action_spec: a bounded continuous action spec for the uniform samples;
+            defaults to the actor's spec.
         alpha_init, min_alpha, max_alpha, fixed_alpha, target_entropy: SAC's
             temperature; ``target_entropy="auto"`` is -|A|.
         deterministic_backup: drop the entropy term from the TD target.
-        loss_function: ``"l2"``, ``"l1"`` or ``"smooth_l1"`` for the TD error.
+        loss_function: the TD error's distance: ``"l2"`` (the default, the paper's
+            squared error :math:`(Q-y)^2`, without its 1/2), ``"l1"`` or
+            ``"smooth_l1"``. TorchRL's SACLoss defaults to ``"smooth_l1"``.
         delay_qvalue: keep target critics (updated by ``SoftUpdate``).
         reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``; ``"none"`` gives
             per-transition TD, actor and temperature losses, while
@@ -154,7 +127,9 @@ class OSCARLoss(LossModule):
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
+        >>> from torch import nn
         >>> from torchrl.data import Bounded
+        >>> from torchrl.modules import ValueOperator
         >>> from oscar_torchrl import OSCARLoss, make_actor, make_critic
         >>> spec = Bounded(-1.0, 1.0, (2,))
         >>> loss = OSCARLoss(make_actor(3, spec, (32,)), make_critic(3, 2, (32,)), beta=0.5)
@@ -168,6 +143,28 @@ class OSCARLoss(LossModule):
         >>> out = loss(data)
         >>> sorted(k for k in out.keys() if k.startswith("loss_"))
         ['loss_actor', 'loss_alpha', 'loss_conservative', 'loss_qvalue']
+
+        The same call with keyword arguments (TorchRL's dispatch), and the actor
+        stepped on its own:
+
+        >>> loss_qvalue, loss_conservative, *rest = loss(
+        ...     observation=data["observation"], action=data["action"],
+        ...     ood_observation=data["ood", "observation"],
+        ...     next_observation=data["next", "observation"], next_reward=data["next", "reward"],
+        ...     next_done=data["next", "done"], next_terminated=data["next", "terminated"])
+        >>> loss_actor, metadata = loss.actor_loss(data)
+        >>> loss_actor.backward()
+
+        A user's own critic, here with LayerNorm (evaluated by vmap over its
+        functional call):
+
+        >>> critic = ValueOperator(
+        ...     nn.Sequential(nn.Linear(5, 32), nn.LayerNorm(32), nn.ReLU(), nn.Linear(32, 1)),
+        ...     in_keys=["observation", "action"])
+        >>> loss = OSCARLoss(make_actor(3, spec, (32,)), critic, num_qvalue_nets=2)
+        >>> loss.make_value_estimator(gamma=0.99)
+        >>> bool(torch.isfinite(loss(data)["loss_qvalue"]))
+        True
     """
 
     @dataclass
@@ -182,7 +179,8 @@ class OSCARLoss(LossModule):
                 bootstrapping; a truncation does not.
             value: the next-state value written for the value estimator.
             state_action_value: the critic's output key.
-            log_prob: the actor's log-prob key.
+            log_prob: where :meth:`OSCARLoss.actor_loss`'s metadata carries
+                log pi(a|s) for :meth:`OSCARLoss.alpha_loss`. Defaults to ``"_log_prob"``.
             priority: where the per-sample TD error is written (for prioritized replay).
             priority_weight: importance weights read for prioritized replay.
         """
@@ -195,21 +193,20 @@ class OSCARLoss(LossModule):
         terminated: NestedKey = "terminated"
         value: NestedKey = "state_value"
         state_action_value: NestedKey = "state_action_value"
-        log_prob: NestedKey | None = None
+        log_prob: NestedKey = "_log_prob"
         priority: NestedKey = "td_error"
         priority_weight: NestedKey = "priority_weight"
-
-        def __post_init__(self):
-            if self.log_prob is None:
-                self.log_prob = (
-                    "sample_log_prob" if composite_lp_aggregate(nowarn=True) else "action_log_prob"
-                )
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     default_value_estimator = ValueEstimators.TD0
     # offline batches are independent transitions, not trajectories: only the one-step target applies
     SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
+    #: forward's entries: the losses, then the detached diagnostics
+    default_out_keys = (
+        "loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha",
+        "alpha", "entropy", "q_data", "q_ood", "conservative_gap", "td_error",
+    )
 
     actor_network: TensorDictModule
     qvalue_network: TensorDictModule
@@ -246,13 +243,13 @@ class OSCARLoss(LossModule):
             raise ValueError(f"beta must be >= 0, got {beta}")
         if num_random < 1:
             raise ValueError(f"num_random must be >= 1, got {num_random}")
-        if loss_function not in ("l2", "l1", "smooth_l1"):
-            raise ValueError(f"loss_function must be 'l2', 'l1' or 'smooth_l1', got {loss_function!r}")
+        if loss_function not in LOSS_FUNCTIONS:
+            raise ValueError(f"loss_function must be one of {', '.join(map(repr, LOSS_FUNCTIONS))}, got {loss_function!r}")
         self._in_keys = None
         self._out_keys = None
         super().__init__()
         self.reduction = "mean" if reduction is None else reduction
-        self.use_prioritized_weights = "auto"
+        self._check_continuous_policy(actor_network)
 
         self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
         self.delay_qvalue = delay_qvalue
@@ -290,20 +287,32 @@ class OSCARLoss(LossModule):
         if target_entropy == "auto":
             target_entropy = -float(action_spec.shape.numel())
         self.register_buffer("target_entropy", torch.tensor(float(target_entropy), device=device))
-
-        self._vmap_qvalue = _vmap_func(
-            self.qvalue_network, (None, 0), randomness=self.vmap_randomness
+        self.critic_ensemble = CriticEnsemble(
+            self.qvalue_network, self.tensor_keys.state_action_value, randomness=self.vmap_randomness
         )
-        self._mlp_layers = _stacked_mlp_layers(self.qvalue_network, self.tensor_keys)
-        log_prob_keys = getattr(self.actor_network, "log_prob_keys", [])
-        if len(log_prob_keys) == 1:
-            self.set_keys(log_prob=log_prob_keys[0])
+
+    @staticmethod
+    def _check_continuous_policy(actor_network) -> None:
+        distributions = [getattr(m, "distribution_class", None) for m in actor_network.modules()]
+        discrete = [d for d in distributions if isinstance(d, type) and issubclass(d, _DISCRETE_DISTRIBUTIONS)]
+        if discrete:
+            distribution = discrete[0]
+            raise ValueError(
+                f"OSCARLoss is for continuous actions only: the actor's distribution is {distribution.__name__}"
+            )
 
     def _resolve_action_spec(self, action_spec, actor_network) -> TensorSpec:
         if action_spec is None:
             action_spec = getattr(actor_network, "spec", None)
         if isinstance(action_spec, Composite):
             action_spec = action_spec.get(self.tensor_keys.action, None)
+        if isinstance(action_spec, _DISCRETE_SPECS) or (
+            action_spec is not None and not action_spec.dtype.is_floating_point
+        ):
+            raise ValueError(
+                f"OSCARLoss is for continuous actions only: got a {type(action_spec).__name__} action spec "
+                f"of dtype {action_spec.dtype}; Eq. 8 draws uniform actions from a bounded box of real actions"
+            )
         space = getattr(action_spec, "space", None)
         if space is None or not hasattr(space, "low"):
             raise ValueError(
@@ -315,8 +324,7 @@ class OSCARLoss(LossModule):
     # ---- keys and value estimator, as in TorchRL's losses -------------------------------
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
-        if hasattr(self, "_mlp_layers"):
-            self._mlp_layers = _stacked_mlp_layers(self.qvalue_network, self.tensor_keys)
+        self.critic_ensemble.out_key = self.tensor_keys.state_action_value
         if self._value_estimator is not None:
             self._value_estimator.set_keys(
                 value=self.tensor_keys.value,
@@ -345,18 +353,30 @@ class OSCARLoss(LossModule):
             **hp,
         )
 
+    @property
+    def context_keys(self) -> list[NestedKey]:
+        """The keys the actor or the critic reads besides the observation and the action (a goal, ...)."""
+        keys = self.tensor_keys
+        read = list(self.actor_network.in_keys) + list(self.qvalue_network.in_keys)
+        return list(dict.fromkeys(k for k in read if k not in (keys.observation, keys.action)))
+
+    def _needs_conservative_states(self) -> bool:
+        return self.beta > 0
+
     def _set_in_keys(self):
-        keys = [
-            self.tensor_keys.observation,
-            self.tensor_keys.action,
-            ("next", self.tensor_keys.observation),
-            ("next", self.tensor_keys.reward),
-            ("next", self.tensor_keys.done),
-            ("next", self.tensor_keys.terminated),
+        keys = self.tensor_keys
+        inputs = [keys.observation, *self.context_keys]
+        in_keys = [
+            *inputs,
+            keys.action,
+            *[("next", key) for key in inputs],
+            ("next", keys.reward),
+            ("next", keys.done),
+            ("next", keys.terminated),
         ]
-        if self.beta > 0:
-            keys.append(self.tensor_keys.ood_observation)
-        self._in_keys = list(dict.fromkeys(keys))
+        if self._needs_conservative_states():
+            in_keys.append(keys.ood_observation)
+        self._in_keys = list(dict.fromkeys(in_keys))
 
     @property
     def in_keys(self):
@@ -371,10 +391,7 @@ class OSCARLoss(LossModule):
     @property
     def out_keys(self):
         if self._out_keys is None:
-            self._out_keys = [
-                "loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha",
-                "alpha", "entropy", "q_data", "q_ood", "conservative_gap", "td_error",
-            ]
+            self._out_keys = list(self.default_out_keys)
         return self._out_keys
 
     @out_keys.setter
@@ -387,73 +404,157 @@ class OSCARLoss(LossModule):
             self.log_alpha.data.clamp_(self.min_log_alpha, self.max_log_alpha)
         return self.log_alpha.detach().exp()
 
+    # ---- checks at the door ----------------------------------------------------------------
+
+    def _accepted_key_name(self, key: NestedKey) -> str | None:
+        for name, value in vars(self.tensor_keys).items():
+            if value == key or ("next", value) == key:
+                return name
+        return None
+
+    def check_batch(self, tensordict: TensorDictBase, keys: list[NestedKey] | None = None) -> None:
+        """Raises one clear error for missing keys, wrong dtypes or a wrong state dim in ``tensordict``."""
+        keys = self.in_keys if keys is None else keys
+        present = set(tensordict.keys(include_nested=True, leaves_only=True))
+        missing = [key for key in keys if key not in present and (key if isinstance(key, tuple) else (key,)) not in present]
+        if missing:
+            fixes = []
+            for key in missing:
+                name = self._accepted_key_name(key)
+                if name is not None:
+                    fixes.append(f"{name}=<your key>")
+            hint = f"; if your data names them otherwise, call loss.set_keys({', '.join(dict.fromkeys(fixes))})" if fixes else ""
+            raise KeyError(
+                f"{type(self).__name__} (beta={self.beta:g}) needs the key(s) "
+                f"{', '.join(_key_name(k) for k in missing)}, missing from the batch{hint}"
+            )
+        dtype = self.action_low.dtype
+        for key in keys:
+            value = tensordict.get(key)
+            if key in (self.tensor_keys.observation, self.tensor_keys.action, self.tensor_keys.ood_observation,
+                       ("next", self.tensor_keys.observation)) and value.dtype != dtype:
+                raise TypeError(
+                    f"{type(self).__name__}: {_key_name(key)} is {value.dtype} but the networks are {dtype}: "
+                    f"cast the data (e.g. data.float()) or the loss (loss.to({dtype}))"
+                )
+        obs_dim = tensordict.get(self.tensor_keys.observation).shape[-1]
+        for key in (("next", self.tensor_keys.observation), self.tensor_keys.ood_observation):
+            if key in keys and tensordict.get(key).shape[-1] != obs_dim:
+                raise ValueError(
+                    f"{type(self).__name__}: {_key_name(key)} has dim {tensordict.get(key).shape[-1]} "
+                    f"but {_key_name(self.tensor_keys.observation)} has dim {obs_dim}"
+                )
+        action_dim = tensordict.get(self.tensor_keys.action).shape[-1]
+        if action_dim != self.action_low.shape[-1]:
+            raise ValueError(
+                f"{type(self).__name__}: {_key_name(self.tensor_keys.action)} has dim {action_dim} "
+                f"but the action spec has dim {self.action_low.shape[-1]}"
+            )
+        expected = self._expected_critic_in_features()
+        if expected is not None:
+            given = sum(tensordict.get(k).shape[-1] for k in self.qvalue_network.in_keys)
+            if given != expected:
+                raise ValueError(
+                    f"{type(self).__name__}: the critic's inputs {list(self.qvalue_network.in_keys)} have "
+                    f"{given} features in all but its first layer takes {expected} "
+                    f"({_key_name(self.tensor_keys.observation)} has dim {obs_dim}): "
+                    f"build the networks for this state dim"
+                )
+
+    def _expected_critic_in_features(self) -> int | None:
+        if not self.critic_ensemble.fast:
+            return None
+        first = self.critic_ensemble.layers[0].name
+        return self.qvalue_network_params.get(("module", first, "weight")).shape[-1]
+
     # ---- the pieces of the loss -----------------------------------------------------------
 
-    def _policy(self, observation: Tensor, sample_shape=()) -> tuple[Tensor, Tensor]:
-        """Reparameterised a ~ pi(.|s) and log pi(a|s) with the current actor parameters."""
-        td = TensorDict({self.tensor_keys.observation: observation}, observation.shape[:-1])
+    def _inputs(self, source: TensorDictBase, observation: Tensor | None = None) -> TensorDictBase:
+        """The actor's and the critic's inputs from ``source`` (a batch, or its "next"), the observation replaced if given."""
+        keys = self.tensor_keys
+        context = self.context_keys
+        if observation is None:
+            return source.select(keys.observation, *context)
+        if context and observation.shape[:-1] != source.batch_size:
+            raise ValueError(
+                f"{type(self).__name__}: {observation.shape[0]} OOD states cannot be paired with the batch's "
+                f"{source.batch_size[0]} rows for the other inputs {context}: draw as many OOD states as transitions"
+            )
+        inputs = source.select(*context) if context else TensorDict({}, observation.shape[:-1], device=observation.device)
+        inputs.set(keys.observation, observation)
+        return inputs
+
+    @staticmethod
+    def _as_inputs(observation_or_inputs, key: NestedKey) -> TensorDictBase:
+        if isinstance(observation_or_inputs, TensorDictBase):
+            return observation_or_inputs
+        return TensorDict({key: observation_or_inputs}, observation_or_inputs.shape[:-1])
+
+    def _policy(self, inputs, sample_shape=()) -> tuple[Tensor, Tensor]:
+        """Reparameterised a ~ pi(.|s) and log pi(a|s) with the current actor parameters.
+
+        ``inputs`` is a TensorDict of the actor's inputs, or an observation tensor.
+        """
+        inputs = self._as_inputs(inputs, self.tensor_keys.observation)
         with set_exploration_type(ExplorationType.RANDOM), self.actor_network_params.to_module(
             self.actor_network, preserve_module_state=False
         ):
-            dist = self.actor_network.get_dist(td)
+            dist = self.actor_network.get_dist(inputs.copy())  # get_dist writes its parameters in place
         return _rsample_and_log_prob(dist, sample_shape)
 
-    def _qvalues(self, observation: Tensor, action: Tensor, params: TensorDictBase) -> Tensor:
-        """Q_k(s, a) for every critic k in one batched call: (K, *batch)."""
-        if self._mlp_layers is not None:
-            layers = [
-                (params.get(("module", name, "weight")), params.get(("module", name, "bias")), relu)
-                for name, relu in self._mlp_layers
-            ]
-            x = torch.cat([observation, action], -1)
-            if x.device.type == "cpu":
-                return _per_critic_relu_mlp(x, layers)
-            return _batched_relu_mlp(x, layers)
-        td = TensorDict(
-            {self.tensor_keys.observation: observation, self.tensor_keys.action: action},
-            observation.shape[:-1],
-        )
-        return self._vmap_qvalue(td, params).get(self.tensor_keys.state_action_value).squeeze(-1)
+    def _qvalues(self, inputs, action: Tensor, params: TensorDictBase) -> Tensor:
+        """Q_k(s, a) for every critic k: (K, *batch). ``inputs``: a TensorDict of the critic's other inputs, or states."""
+        inputs = self._as_inputs(inputs, self.tensor_keys.observation)
+        batch = action.shape[:-1]
+        if inputs.batch_size != batch:
+            inputs = inputs.expand(batch)
+        critic_inputs = inputs.select(*[k for k in self.qvalue_network.in_keys if k != self.tensor_keys.action])
+        critic_inputs.set(self.tensor_keys.action, action)
+        return self.critic_ensemble(critic_inputs, params)
 
     def td_target(self, tensordict: TensorDictBase) -> Tensor:
         """y = r + gamma (1 - terminated) [min_k Q'_k(s', a') - tau log pi(a'|s')], a' ~ pi(s')."""
         with torch.no_grad():
-            next_obs = tensordict.get(("next", self.tensor_keys.observation))
-            next_action, next_log_prob = self._policy(next_obs)
-            next_value = self._qvalues(next_obs, next_action, self.target_qvalue_network_params)
+            next_inputs = self._inputs(tensordict.get("next"))
+            next_action, next_log_prob = self._policy(next_inputs)
+            next_value = self._qvalues(next_inputs, next_action, self.target_qvalue_network_params)
             if not self.deterministic_backup:
                 next_value = next_value - self._alpha * next_log_prob
             td = tensordict.clone(False)
             td.set(("next", self.value_estimator.tensor_keys.value), next_value.min(0)[0].unsqueeze(-1))
             return self.value_estimator.value_estimate(td).squeeze(-1)
 
-    def sample_ood_actions(self, ood_observation: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Eq. 8's 2N action samples per OOD state.
+    def sample_ood_actions(self, ood_inputs) -> tuple[Tensor, Tensor, Tensor]:
+        """Eq. 8's 2N action samples per OOD state (a TensorDict of the actor's inputs, or states).
 
         Returns N uniform actions (N, B, A), N current-policy actions (N, B, A)
         and their log pi(a|s) (N, B), all without gradient.
         """
-        n, batch = self.num_random, ood_observation.shape[0]
+        ood_inputs = self._as_inputs(ood_inputs, self.tensor_keys.observation)
+        n, batch = self.num_random, ood_inputs.batch_size[0]
         with torch.no_grad():
-            policy_action, policy_log_prob = self._policy(ood_observation, (n,))
+            policy_action, policy_log_prob = self._policy(ood_inputs, (n,))
         uniform_action = self.action_low + (self.action_high - self.action_low) * torch.rand(
-            (n, batch, self.action_low.shape[-1]), device=ood_observation.device
+            (n, batch, self.action_low.shape[-1]), device=self.action_low.device
         )
         return uniform_action, policy_action, policy_log_prob
 
-    def conservative_states(self, tensordict: TensorDictBase) -> Tensor | None:
-        """The states at which Eq. 8 pushes Q down: D_ood's, under ``ood_observation``."""
-        return tensordict.get(self.tensor_keys.ood_observation, None)
+    def conservative_inputs(self, tensordict: TensorDictBase) -> TensorDictBase | None:
+        """The inputs at which Eq. 8 pushes Q down: D_ood's states in the batch's other inputs."""
+        ood = tensordict.get(self.tensor_keys.ood_observation, None)
+        if ood is None:
+            return None
+        return self._inputs(tensordict, ood.reshape(-1, ood.shape[-1]))
 
     def conservative_action_samples(
-        self, states: Tensor, tensordict: TensorDictBase
+        self, inputs: TensorDictBase, tensordict: TensorDictBase
     ) -> tuple[Tensor, Tensor]:
-        """Eq. 8's importance-weighted samples at ``states``: actions (M, B, A) and log w (M, B).
+        """Eq. 8's importance-weighted samples at ``inputs``: actions (M, B, A) and log w (M, B).
 
         The first N rows are the uniform actions (w = U(a)), the next N the
         current-policy actions (w = pi(a|s), detached); M = 2N.
         """
-        uniform_action, policy_action, policy_log_prob = self.sample_ood_actions(states)
+        uniform_action, policy_action, policy_log_prob = self.sample_ood_actions(inputs)
         log_weight = torch.cat([self.uniform_log_prob.expand_as(policy_log_prob), policy_log_prob.detach()])
         return torch.cat([uniform_action, policy_action]), log_weight
 
@@ -496,24 +597,23 @@ class OSCARLoss(LossModule):
         return self.weighted_logsumexp_penalty(q_data, torch.cat([q_uniform, q_policy], dim=1), log_weight)
 
     def _data_and_sample_values(
-        self, observation: Tensor, action: Tensor, states: Tensor, actions: Tensor
+        self, data_inputs: TensorDictBase, action: Tensor, sample_inputs: TensorDictBase, sample_actions: Tensor
     ) -> tuple[Tensor, Tensor]:
         """Q on the B dataset pairs and on the (M, B_s) samples, in one evaluation of the ensemble.
 
         Returns:
             q_data (K, B) and q_samples (K, M, B_s).
         """
-        m, b_s = actions.shape[:2]
-        all_states = torch.cat([observation, states.expand(m, b_s, states.shape[-1]).flatten(0, 1)])
-        all_actions = torch.cat([action, actions.flatten(0, 1)])
-        q = self._qvalues(all_states, all_actions, self.qvalue_network_params)
-        batch = observation.shape[0]
+        m, b_s = sample_actions.shape[:2]
+        inputs = torch.cat([data_inputs, sample_inputs.expand(m, b_s).reshape(m * b_s)])
+        q = self._qvalues(inputs, torch.cat([action, sample_actions.flatten(0, 1)]), self.qvalue_network_params)
+        batch = action.shape[0]
         return q[:, :batch], q[:, batch:].unflatten(1, (m, b_s))
 
     def critic_values(
         self, observation: Tensor, action: Tensor, ood_observation: Tensor | None
     ) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
-        """All Q evaluations of OSCAR's critic loss in one evaluation of the ensemble.
+        """All Q evaluations of OSCAR's critic loss in one evaluation of the ensemble, from tensors.
 
         The rows are the B dataset pairs followed, when ``ood_observation`` is
         given, by the N uniform and N policy actions of each OOD state.
@@ -522,79 +622,128 @@ class OSCARLoss(LossModule):
             q_data (K, B); and q_uniform, q_policy (K, N, B_ood) and the policy
             log-probs (N, B_ood), or None without OOD states.
         """
+        data_inputs = self._as_inputs(observation, self.tensor_keys.observation)
         if ood_observation is None:
-            return self._qvalues(observation, action, self.qvalue_network_params), None, None, None
-        uniform_action, policy_action, policy_log_prob = self.sample_ood_actions(ood_observation)
+            return self._qvalues(data_inputs, action, self.qvalue_network_params), None, None, None
+        ood_inputs = self._as_inputs(ood_observation, self.tensor_keys.observation)
+        uniform_action, policy_action, policy_log_prob = self.sample_ood_actions(ood_inputs)
         q_data, q_samples = self._data_and_sample_values(
-            observation, action, ood_observation, torch.cat([uniform_action, policy_action])
+            data_inputs, action, ood_inputs, torch.cat([uniform_action, policy_action])
         )
         n = self.num_random
         return q_data, q_samples[:, :n], q_samples[:, n : 2 * n], policy_log_prob
 
-    def _ood_policy_q(self, ood_observation: Tensor) -> Tensor:
+    # ---- the sub-losses, TorchRL's way: each returns (loss, metadata) ----------------------
+
+    def _flat(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return tensordict.reshape(-1) if tensordict.ndim != 1 else tensordict
+
+    def _critic_terms(self, tensordict: TensorDictBase, *, td: bool, conservative: bool) -> dict:
+        """The TD (Eq. 3) and conservative (beta * Eq. 8) terms, the ensemble evaluated once for both."""
+        keys = self.tensor_keys
+        batch = self._flat(tensordict)
+        data_inputs = self._inputs(batch)
+        action = batch.get(keys.action)
+        out = {}
+        target = self.td_target(batch) if td else None
+        if conservative and self.beta > 0:
+            inputs = self.conservative_inputs(batch)
+            sample_actions, log_weight = self.conservative_action_samples(inputs, batch)
+            q_data, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
+            out["loss_conservative"] = self.beta * self.weighted_logsumexp_penalty(q_data, q_samples, log_weight).sum()
+            out["q_ood"] = q_samples[:, self.num_random : 2 * self.num_random].detach().mean()  # the policy samples
+        else:
+            q_data = self._qvalues(data_inputs, action, self.qvalue_network_params)
+            if conservative:
+                out["loss_conservative"] = q_data.new_zeros(())
+        out["q_data"] = q_data.detach().mean()
+        if target is not None:
+            weights = self._maybe_get_priority_weight(batch)
+            loss_qvalue = distance_loss(q_data, target.expand_as(q_data), loss_function=self.loss_function).sum(0)
+            out["loss_qvalue"] = self._reduce_loss(loss_qvalue, tensordict=batch, weights=weights)
+            td_error = (q_data - target).detach().abs()
+            out["td_error"] = td_error.mean()
+            # on the caller's tensordict, in its own shape, for prioritized replay
+            tensordict.set(keys.priority, td_error.max(0)[0].reshape(tensordict.shape))
+        return out
+
+    def qvalue_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
+        """The TD part of Eq. 3, summed over critics; metadata: ``td_error``, ``q_data``."""
+        self.check_batch(tensordict, [k for k in self.in_keys if k != self.tensor_keys.ood_observation])
+        out = self._critic_terms(tensordict, td=True, conservative=False)
+        return out.pop("loss_qvalue"), out
+
+    def conservative_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
+        """beta times Eq. 8, summed over critics; metadata: ``q_data``, ``q_ood``."""
+        self.check_batch(tensordict, self._conservative_keys())
+        out = self._critic_terms(tensordict, td=False, conservative=True)
+        return out.pop("loss_conservative"), out
+
+    def _conservative_keys(self) -> list[NestedKey]:
+        keys = self.tensor_keys
+        needed = [keys.observation, keys.action, *self.context_keys]
+        if self._needs_conservative_states():
+            needed.append(keys.ood_observation)
+        return list(dict.fromkeys(needed))
+
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
+        """Eq. 9 on dataset states, tau log pi(a|s) - min_k Q_k(s, a); metadata: log pi (under ``log_prob``), ``entropy``."""
+        keys = self.tensor_keys
+        self.check_batch(tensordict, list(dict.fromkeys([keys.observation, keys.action, *self.context_keys])))
+        batch = self._flat(tensordict)
+        inputs = self._inputs(batch)
+        new_action, log_prob = self._policy(inputs)
+        q_new = self._qvalues(inputs, new_action, self.qvalue_network_params.detach())
+        loss_actor = self._alpha * log_prob - q_new.min(0)[0]
+        loss_actor = self._reduce_loss(loss_actor, tensordict=batch, weights=self._maybe_get_priority_weight(batch))
+        return loss_actor, {keys.log_prob: log_prob.detach(), "entropy": -log_prob.detach().mean()}
+
+    def alpha_loss(self, tensordict, mask_tensordict: TensorDictBase | None = None) -> tuple[Tensor, dict]:
+        """SAC's temperature loss towards ``target_entropy``.
+
+        ``tensordict`` is :meth:`actor_loss`'s metadata (log pi under ``log_prob``) or
+        a batch, for which log pi is drawn from the current actor.
+        """
+        log_prob = tensordict.get(self.tensor_keys.log_prob, None)
+        if log_prob is None:
+            mask_tensordict = tensordict if mask_tensordict is None else mask_tensordict
+            with torch.no_grad():
+                _, log_prob = self._policy(self._inputs(self._flat(tensordict)))
+        loss_alpha = -self.log_alpha * (log_prob.detach() + self.target_entropy)
+        weights = None if mask_tensordict is None else self._maybe_get_priority_weight(self._flat(mask_tensordict))
+        reduce_on = None if mask_tensordict is None else self._flat(mask_tensordict)
+        return self._reduce_loss(loss_alpha, tensordict=reduce_on, weights=weights), {}
+
+    def _ood_policy_q(self, inputs: TensorDictBase) -> Tensor:
         """Q on OOD states with one policy action, for the diagnostics when beta = 0."""
         with torch.no_grad():
-            action, _ = self._policy(ood_observation)
-            return self._qvalues(ood_observation, action, self.qvalue_network_params)
+            action, _ = self._policy(inputs)
+            return self._qvalues(inputs, action, self.qvalue_network_params)
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if tensordict.ndim != 1:
-            tensordict = tensordict.reshape(-1)
-        keys = self.tensor_keys
-        weights = self._maybe_get_priority_weight(tensordict)
-        observation, action = tensordict.get(keys.observation), tensordict.get(keys.action)
-        conservative_states = self.conservative_states(tensordict)
-        if self.beta > 0 and conservative_states is None:
-            raise KeyError(
-                f"{type(self).__name__} with beta={self.beta} needs OOD states under {keys.ood_observation!r}"
-            )
-        if conservative_states is not None:
-            conservative_states = conservative_states.reshape(-1, observation.shape[-1])
-
-        # Critic: TD (Eq. 3) + beta * Eq. 8
-        target = self.td_target(tensordict)
-        if self.beta > 0:
-            sample_actions, log_weight = self.conservative_action_samples(conservative_states, tensordict)
-            q_data, q_samples = self._data_and_sample_values(
-                observation, action, conservative_states, sample_actions
-            )
-            loss_conservative = self.beta * self.weighted_logsumexp_penalty(q_data, q_samples, log_weight).sum()
-            q_ood = q_samples[:, self.num_random : 2 * self.num_random]  # the current-policy samples
-        else:
-            q_data = self._qvalues(observation, action, self.qvalue_network_params)
-            loss_conservative = q_data.new_zeros(())
-        loss_qvalue = distance_loss(
-            q_data, target.expand_as(q_data), loss_function=self.loss_function
-        ).sum(0)
-        loss_qvalue = self._reduce_loss(loss_qvalue, tensordict=tensordict, weights=weights)
-        td_error = (q_data - target).detach().abs()
-        tensordict.set(keys.priority, td_error.max(0)[0])
-
-        # Actor (Eq. 9) and temperature
-        new_action, log_prob = self._policy(observation)
-        q_new = self._qvalues(observation, new_action, self.qvalue_network_params.detach())
-        loss_actor = self._alpha * log_prob - q_new.min(0)[0]
-        loss_actor = self._reduce_loss(loss_actor, tensordict=tensordict, weights=weights)
-        loss_alpha = -self.log_alpha * (log_prob.detach() + self.target_entropy)
-        loss_alpha = self._reduce_loss(loss_alpha, tensordict=tensordict, weights=weights)
-
-        out = {
-            "loss_qvalue": loss_qvalue,
-            "loss_conservative": loss_conservative,
+        self.check_batch(tensordict)
+        out = self._critic_terms(tensordict, td=True, conservative=True)
+        loss_actor, actor_metadata = self.actor_loss(tensordict)
+        loss_alpha, _ = self.alpha_loss(actor_metadata, mask_tensordict=tensordict)
+        result = {
+            "loss_qvalue": out["loss_qvalue"],
+            "loss_conservative": out["loss_conservative"],
             "loss_actor": loss_actor,
             "loss_alpha": loss_alpha,
             "alpha": self._alpha,
-            "entropy": -log_prob.detach().mean(),
-            "q_data": q_data.detach().mean(),
-            "td_error": td_error.mean(),
+            "entropy": actor_metadata["entropy"],
+            "q_data": out["q_data"],
+            "td_error": out["td_error"],
         }
-        if self.beta == 0 and conservative_states is not None:
-            q_ood = self._ood_policy_q(conservative_states)
-        if conservative_states is not None:
-            out["q_ood"] = q_ood.detach().mean()
-            out["conservative_gap"] = out["q_data"] - out["q_ood"]
-        return TensorDict(out, batch_size=[])
+        if "q_ood" not in out and self.beta == 0:
+            inputs = self.conservative_inputs(self._flat(tensordict))
+            if inputs is not None:
+                out["q_ood"] = self._ood_policy_q(inputs).mean()
+        if "q_ood" in out:
+            result["q_ood"] = out["q_ood"]
+            result["conservative_gap"] = result["q_data"] - result["q_ood"]
+        return TensorDict(result, batch_size=[])
 
 
 class CQLHLoss(OSCARLoss):
@@ -616,7 +765,8 @@ class CQLHLoss(OSCARLoss):
     actions drawn at the next state s', evaluated at s and weighted by
     pi(a'|s') (detached), as in reference CQL, d3rlpy and CORL; M is then 3N.
     Those implementations leave out the constant log M, which changes the
-    reported value but no gradient.
+    reported value but no gradient. ``q_ood`` then reports Q at the dataset's
+    states with policy actions.
 
     Keyword Args:
         next_state_actions: add the N next-state policy samples (default False).
@@ -627,20 +777,18 @@ class CQLHLoss(OSCARLoss):
         self.next_state_actions = bool(next_state_actions)
         super().__init__(actor_network, qvalue_network, **kwargs)
 
-    def _set_in_keys(self):
-        super()._set_in_keys()
-        self._in_keys = [key for key in self._in_keys if key != self.tensor_keys.ood_observation]
+    def _needs_conservative_states(self) -> bool:
+        return False
 
-    def conservative_states(self, tensordict: TensorDictBase) -> Tensor:
-        return tensordict.get(self.tensor_keys.observation)
+    def conservative_inputs(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self._inputs(tensordict)
 
     def conservative_action_samples(
-        self, states: Tensor, tensordict: TensorDictBase
+        self, inputs: TensorDictBase, tensordict: TensorDictBase
     ) -> tuple[Tensor, Tensor]:
-        actions, log_weight = super().conservative_action_samples(states, tensordict)
+        actions, log_weight = super().conservative_action_samples(inputs, tensordict)
         if not self.next_state_actions:
             return actions, log_weight
-        next_states = tensordict.get(("next", self.tensor_keys.observation)).reshape(states.shape)
         with torch.no_grad():
-            next_action, next_log_prob = self._policy(next_states, (self.num_random,))
+            next_action, next_log_prob = self._policy(self._inputs(tensordict.get("next")), (self.num_random,))
         return torch.cat([actions, next_action]), torch.cat([log_weight, next_log_prob])

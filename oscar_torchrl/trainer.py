@@ -13,9 +13,9 @@
 sac-n, td3bc, iql) build their own loss and update step in phase 4 and skip
 phases 2 and 3; the rest of the run is the same for all of them.
 
-Checkpoints hold everything a resume needs (networks, targets, optimiser, VAE,
-D_ood's generator seed, RNG state, step, the logging accumulators), so a resumed
-run on CPU ends with the same metrics as an uninterrupted one.
+Checkpoints hold everything a resume needs (:class:`~oscar_torchrl.run_state.RunState`
+owns the round trip), so a resumed run on CPU ends with the same metrics as an
+uninterrupted one.
 """
 from __future__ import annotations
 
@@ -39,10 +39,11 @@ from .data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_
 from .data.scores import normalize_return
 from .data.sources import DatasetNotFound, resolve_dataset
 from .evaluation import evaluate_policy, make_eval_env
-from .algorithms import Agent, Algorithm, get_algorithm, train_metric_names
+from .algorithms import Agent, get_algorithm
 from .faults import fault_point
-from .manifold import StateVAE, fit_state_vae
+from .manifold import StateVAE, fit_state_vae, perturb_states
 from .recording import MetricsRecorder, make_torchrl_logger
+from .run_state import RunState
 
 __all__ = ["run", "hydra_entry", "load_dataset", "fit_vae", "build_ood", "make_agent", "make_update_step", "train"]
 
@@ -125,12 +126,11 @@ def fit_vae(cfg: DictConfig, states: torch.Tensor, recorder: MetricsRecorder, de
 def build_ood(cfg: DictConfig, states: torch.Tensor, vae: StateVAE, ood_seed: int, device):
     """D_ood and the paper's Table 2 statistics (l2 distance; VAE reconstruction error of D and D_ood)."""
     generator = torch.Generator(device=device).manual_seed(ood_seed)
-    d_ood = make_ood_buffer(
-        states, vae, cfg.ood.alpha, cfg.train.batch_size, generator=generator,
-        chunk_size=cfg.ood.chunk_size, device=device, compile=cfg.compile,
+    ood_states = perturb_states(
+        vae, states, cfg.ood.alpha, generator=generator, chunk_size=cfg.ood.chunk_size, compile=cfg.compile
     )
+    d_ood = make_ood_buffer(ood_states, cfg.train.batch_size, device=device)
     fault_point("ood_build")
-    ood_states = d_ood[:].get(("ood", "observation"))
     distance = (ood_states - states).norm(dim=-1)
     def mean_reconstruction_error(x: torch.Tensor) -> float:
         with torch.no_grad():
@@ -181,101 +181,83 @@ def train(
     env,
     recorder: MetricsRecorder,
     checkpoints: CheckpointDir,
-    state: dict,
-) -> dict:
-    """Runs the gradient steps from ``state["step"]`` to ``train.steps``; returns the final state."""
+    state: RunState,
+) -> RunState:
+    """Runs the gradient steps from ``state.step`` to ``train.steps``; returns the final state."""
     algorithm = get_algorithm(cfg.algo.name)
     update = make_update_step(agent, cfg)
     hyperparameters = {
         name: value for name, value in zip(("ood_alpha", "beta"), algorithm.summary_hyperparameters(cfg).values())
         if value is not None
     }
-    sums, counts = state.setdefault("sums", {}), state.setdefault("counts", {})
-    bar = tqdm(total=cfg.train.steps, initial=state["step"], desc=algorithm.name, disable=not cfg.progress, dynamic_ncols=True)
+    bar = tqdm(total=cfg.train.steps, initial=state.step, desc=algorithm.name, disable=not cfg.progress, dynamic_ncols=True)
     interval_start, interval_steps = time.perf_counter(), 0
-    step = state["step"]
-    if step == cfg.train.steps == 0:
+    if state.step == cfg.train.steps == 0:
         evaluate(cfg, agent, env, recorder, state)
-    while step < cfg.train.steps:
-        step += 1
+    while state.step < cfg.train.steps:
+        step = state.step + 1
         out = update(sampler.sample(), step)
         fault_point(f"train_step:{step}")
         for key in algorithm.train_metrics:
             if key in out.keys():
-                sums[key] = sums.get(key, 0.0) + out[key]
-                counts[key] = counts.get(key, 0) + 1
+                state.sums[key] = state.sums.get(key, 0.0) + out[key]
+                state.counts[key] = state.counts.get(key, 0) + 1
         interval_steps += 1
         bar.update(1)
         if step % cfg.train.log_every == 0 or step == cfg.train.steps:
             # a delayed term (TD3+BC's actor) is averaged over the steps that computed it
-            means = {key: float(value) / counts[key] for key, value in sums.items()}
+            means = {key: float(value) / state.counts[key] for key, value in state.sums.items()}
             bad = [key for key in algorithm.loss_keys if not math.isfinite(means.get(key, 0.0))]
             if bad:
                 diagnostics = recorder.path.parent / "diverged.json"
                 diagnostics.write_text(json.dumps({"step": step, "means_since_last_log": means}, indent=2))
                 raise TrainingDiverged(
-                    f"{bad[0]} became {means[bad[0]]} between steps {state.get('last_log_step', 0) + 1} and {step}; "
+                    f"{bad[0]} became {means[bad[0]]} between steps {state.last_log_step + 1} and {step}; "
                     f"stopped (diagnostics in {diagnostics}; the last good checkpoint is kept)"
                 )
             elapsed = time.perf_counter() - interval_start
             means.update(hyperparameters, steps_per_s=interval_steps / max(elapsed, 1e-9))
             recorder.record(step, "train", means)
-            sums.clear()
-            counts.clear()
-            state["last_log_step"] = step
+            state.sums.clear()
+            state.counts.clear()
+            state.last_log_step = step
             interval_start, interval_steps = time.perf_counter(), 0
-        state["step"] = step
+        state.step = step
         if step % cfg.eval.every == 0 or step == cfg.train.steps:
             evaluate(cfg, agent, env, recorder, state)
-            bar.set_postfix(score=f"{state['last_score']:.1f}")
+            bar.set_postfix(score=f"{state.last_score:.1f}")
         if step % cfg.checkpoint.every == 0 or step == cfg.train.steps:
             save_checkpoint(checkpoints, agent, state)
     bar.close()
     return state
 
 
-def evaluate(cfg: DictConfig, agent: Agent, env, recorder: MetricsRecorder, state: dict) -> None:
+def evaluate(cfg: DictConfig, agent: Agent, env, recorder: MetricsRecorder, state: RunState) -> None:
     fault_point("eval")
     returns = torch.tensor(
         evaluate_policy(
             agent.policy, env, cfg.eval.episodes,
-            max_steps=cfg.env.max_episode_steps, seed=cfg.seed + state["step"],
+            max_steps=cfg.env.max_episode_steps, seed=cfg.seed + state.step,
         )
     )
     mean = returns.mean().item()
-    score = normalize_return(mean, *state["ref_scores"])
+    score = normalize_return(mean, *state.ref_scores)
     std = returns.std().item() if returns.numel() > 1 else 0.0
-    recorder.record(state["step"], "eval", {"return": mean, "return_std": std, "normalized_score": score})
-    state["last_return"], state["last_score"] = mean, score
-    state["best_score"] = max(state.get("best_score", -math.inf), score)
+    recorder.record(state.step, "eval", {"return": mean, "return_std": std, "normalized_score": score})
+    state.record_evaluation(mean, score)
     tqdm.write(
-        f"[eval] step {state['step']:,}: return {mean:.1f} ± {std:.1f} over {returns.numel()} episodes, "
-        f"normalized score {score:.1f} (best {state['best_score']:.1f})",
+        f"[eval] step {state.step:,}: return {mean:.1f} ± {std:.1f} over {returns.numel()} episodes, "
+        f"normalized score {score:.1f} (best {state.best_score:.1f})",
         file=sys.stderr,
     )
 
 
-def save_checkpoint(checkpoints: CheckpointDir, agent: Agent, state: dict) -> None:
+def save_checkpoint(checkpoints: CheckpointDir, agent: Agent, state: RunState) -> None:
     """Writes a checkpoint, unless a parameter is NaN or inf: a non-finite one never replaces a good one."""
     for name, tensor in agent.loss.state_dict().items():
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
-            raise TrainingDiverged(f"{name} is NaN or inf at step {state['step']}; stopped, the last good checkpoint is kept")
-    vae = state["vae"]
-    payload = {
-        "step": state["step"],
-        "loss": agent.loss.state_dict(),
-        "optimizer": agent.optimizer.state_dict(),
-        "vae": vae.state_dict() if vae is not None else None,
-        "vae_config": {"state_dim": vae.state_dim, "latent_dim": vae.latent_dim, "hidden": list(vae.hidden)} if vae is not None else None,
-        "ood_seed": state["ood_seed"],
-        "rng_torch": torch.get_rng_state(),
-        "rng_cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
-        "scalars": {key: state[key] for key in ("last_return", "last_score", "best_score", "last_log_step") if key in state},
-        "sums": {key: float(value) for key, value in state.get("sums", {}).items()},
-        "counts": dict(state.get("counts", {})),
-        "elapsed_s": state["wall_time_base"] + time.time() - state["start_time"],
-    }
-    checkpoints.save(payload, state["step"])
+            raise TrainingDiverged(f"{name} is NaN or inf at step {state.step}; stopped, the last good checkpoint is kept")
+    checkpoints.save(state.checkpoint(agent), state.step)
 
 
 # ---- the run -------------------------------------------------------------------------------------
@@ -298,6 +280,10 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ConfigError(f"output dir {run_dir} cannot be written: {err.strerror or err}") from None
+    try:
+        cfg.env.gym_id  # resolved from evaluation.GYM_IDS unless overridden
+    except Exception as err:  # noqa: BLE001 - omegaconf wraps the resolver's KeyError
+        raise ConfigError(f"env.name={cfg.env.name!r}: {str(err).splitlines()[0]}") from None
     device = resolve_device(cfg.device)
     if cfg.cudagraphs and device.type != "cuda":
         raise ConfigError(f"cudagraphs=true needs a CUDA device, got device={cfg.device} ({device})")
@@ -336,43 +322,27 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         log.info(note)
     torch.manual_seed(cfg.seed)
 
-    vae, ood_seed, ood_stats, d_ood = None, cfg.seed + 10_007, None, None
+    state = RunState((dataset.ref_min_score, dataset.ref_max_score), start_time, ood_seed=cfg.seed + 10_007)
+    ood_stats, d_ood = None, None
     if algorithm.uses_ood_states:
         # 2. the VAE
         if resumed is not None:
-            vae = StateVAE(**resumed["vae_config"]).to(device)
-            vae.load_state_dict(resumed["vae"])
-            vae.eval()
+            state.vae = RunState.vae_from_checkpoint(resumed, device)
         else:
-            vae = fit_vae(cfg, states, recorder, device, cfg.progress)
+            state.vae = fit_vae(cfg, states, recorder, device, cfg.progress)
 
         # 3. D_ood, rebuilt bit for bit from its seed on resume
-        ood_seed = resumed["ood_seed"] if resumed is not None else ood_seed
-        d_ood, ood_stats = build_ood(cfg, states.to(device), vae, ood_seed, device)
+        if resumed is not None:
+            state.ood_seed = resumed["ood_seed"]
+        d_ood, ood_stats = build_ood(cfg, states.to(device), state.vae, state.ood_seed, device)
     if resumed is not None:
         log.info("resuming from step %d (%s)", resumed["step"], checkpoints.paths()[-1].name)
     sampler = OSCARBatchSampler(make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device), d_ood)
 
     # 4. the agent
     agent = make_agent(cfg, states.shape[-1], env.action_spec.to(device), device)
-    state = {
-        "step": 0, "vae": vae, "ood_seed": ood_seed, "start_time": start_time, "wall_time_base": 0.0,
-        "ref_scores": (dataset.ref_min_score, dataset.ref_max_score),
-    }
     if resumed is not None:
-        agent.loss.load_state_dict(resumed["loss"])
-        agent.optimizer.load_state_dict(resumed["optimizer"])
-        # map_location moved the RNG states to the device; the setters take CPU byte tensors
-        torch.set_rng_state(resumed["rng_torch"].cpu())
-        if resumed["rng_cuda"] is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all([state.cpu() for state in resumed["rng_cuda"]])
-        # checkpoints without "counts" predate per-metric counts: every metric was logged every step
-        since_log = resumed["step"] - resumed["scalars"].get("last_log_step", 0)
-        counts = resumed.get("counts", {key: since_log for key in resumed["sums"]})
-        state.update(
-            resumed["scalars"], step=resumed["step"], sums=dict(resumed["sums"]), counts=dict(counts),
-            wall_time_base=resumed["elapsed_s"],
-        )
+        state.restore(agent, resumed)
     else:
         save_checkpoint(checkpoints, agent, state)
 
@@ -382,10 +352,10 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
 
     summary = {
         "algo": algorithm.name,
-        "final_return": state["last_return"],
-        "final_normalized_score": state["last_score"],
-        "best_normalized_score": state["best_score"],
-        "steps": state["step"],
+        "final_return": state.last_return,
+        "final_normalized_score": state.last_score,
+        "best_normalized_score": state.best_score,
+        "steps": state.step,
         "ood_distance": {key: ood_stats[key] for key in ("min", "mean", "median", "max")} if ood_stats else None,
         "ood_reconstruction_error": (
             {"data": ood_stats["recon_error_data"], "ood": ood_stats["recon_error_ood"]} if ood_stats else None
@@ -394,7 +364,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         "normalize_states": bool(cfg.dataset.normalize_states),
         **algorithm.summary_hyperparameters(cfg),
         "seed": cfg.seed,
-        "wall_time_s": state["wall_time_base"] + time.time() - start_time,
+        "wall_time_s": state.wall_time(),
     }
     if device.type == "cuda":
         summary["peak_gpu_memory_mb"] = torch.cuda.max_memory_allocated(device) / 2**20

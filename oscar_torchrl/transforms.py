@@ -11,7 +11,7 @@ from torchrl.data.tensor_specs import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _set_missing_tolerance
 
-from .manifold import StateVAE, perturb_states
+from .manifold import StateVAE, check_states, perturb_states
 
 __all__ = ["OODStateTransform"]
 
@@ -40,6 +40,9 @@ class OODStateTransform(Transform):
             replace the states in place.
         chunk_size: states per Jacobian and null-space projection chunk; bounds the memory used.
         generator: a ``torch.Generator`` on the VAE's device, or None.
+
+    States must be floating point with the VAE's state dim (integer states would
+    lose the perturbation to rounding, so they are refused with the key named).
 
     Examples:
         >>> import torch
@@ -76,6 +79,20 @@ class OODStateTransform(Transform):
         super().train(mode)
         self.vae.eval()
         return self
+
+    def _check(self, tensordict: TensorDictBase) -> None:
+        for key in self.in_keys:
+            states = tensordict.get(key, None)
+            if states is not None:
+                check_states(self.vae, states, f"OODStateTransform, key {key!r}")
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self._check(tensordict)  # on a TensorDict and on replay-buffer samples
+        return super().forward(tensordict)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        self._check(next_tensordict)  # inside a TransformedEnv
+        return super()._call(next_tensordict)
 
     def _apply_transform(self, states: Tensor) -> Tensor:
         return perturb_states(

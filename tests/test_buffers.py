@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from oscar_torchrl import OODStateTransform, OSCARBatchSampler, StateVAE, make_dataset_buffer, make_ood_buffer
+from oscar_torchrl import OODStateTransform, OSCARBatchSampler, StateVAE, make_dataset_buffer, make_ood_buffer, perturb_states
 from oscar_torchrl.data import TED_KEYS
 
 
@@ -16,12 +16,12 @@ def test_dataset_buffer_holds_the_ted_layout(ted):
 
 def test_ood_buffer_has_one_perturbed_state_per_dataset_state(ted):
     vae = StateVAE(5, latent_dim=2)
-    d_ood = make_ood_buffer(ted["observation"], vae, alpha=0.02, batch_size=8, generator=torch.Generator().manual_seed(0))
+    d_ood = make_ood_buffer(perturb_states(vae, ted["observation"], 0.02, generator=torch.Generator().manual_seed(0)), batch_size=8)
     assert len(d_ood) == ted.shape[0]
     stored = d_ood[:]
     source = ted["observation"][stored["ood", "source_index"]]
     torch.testing.assert_close((stored["ood", "observation"] - source).norm(dim=-1), torch.full((ted.shape[0],), 0.02))
-    again = make_ood_buffer(ted["observation"], vae, alpha=0.02, batch_size=8, generator=torch.Generator().manual_seed(0))
+    again = make_ood_buffer(perturb_states(vae, ted["observation"], 0.02, generator=torch.Generator().manual_seed(0)), batch_size=8)
     assert torch.equal(again[:]["ood", "observation"], stored["ood", "observation"])
 
 
@@ -29,7 +29,7 @@ def test_joint_batch_draws_d_and_d_ood_independently(ted):
     vae = StateVAE(5, latent_dim=2)
     sampler = OSCARBatchSampler(
         make_dataset_buffer(ted, batch_size=32),
-        make_ood_buffer(ted["observation"], vae, alpha=0.02, batch_size=32),
+        make_ood_buffer(perturb_states(vae, ted["observation"], 0.02), batch_size=32),
     )
     batch = sampler.sample()
     assert batch.shape == (32,)

@@ -5,7 +5,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.objectives import SoftUpdate
 
-from oscar_torchrl import OSCARBatchSampler, OSCARLoss, fit_state_vae, make_actor, make_critic, make_dataset_buffer, make_ood_buffer
+from oscar_torchrl import OSCARBatchSampler, OSCARLoss, fit_state_vae, make_actor, make_critic, make_dataset_buffer, make_ood_buffer, perturb_states
 
 OBS, LATENT, ACT = 4, 2, 1
 
@@ -53,7 +53,7 @@ def train(data, d_ood, beta, steps=1500, seed=0):
 def problem():
     data = tiny_offline_problem()
     vae = fit_state_vae(data["observation"], steps=1000, latent_dim=LATENT, hidden=(32, 32))
-    d_ood = make_ood_buffer(data["observation"], vae, alpha=0.3, batch_size=64, generator=torch.Generator().manual_seed(0))
+    d_ood = make_ood_buffer(perturb_states(vae, data["observation"], 0.3, generator=torch.Generator().manual_seed(0)), batch_size=64)
     return data, d_ood
 
 

@@ -210,7 +210,7 @@ def test_beta_positive_without_ood_states_is_a_clear_error():
     loss = make_loss()
     data = make_batch()
     del data["ood"]
-    with pytest.raises(KeyError, match="needs OOD states"):
+    with pytest.raises(KeyError, match=r"needs the key\(s\) \('ood', 'observation'\)"):
         loss(data)
 
 
@@ -259,31 +259,156 @@ def test_users_own_modules_plug_in():
     assert torch.isfinite(total(out))
 
 
-@pytest.mark.parametrize("path", ["qvalues", "per_critic", "batched"])
-def test_stacked_mlp_fast_paths_match_vmap_over_the_functional_critic(path):
-    from oscar_torchrl import objectives
-
-    loss = make_loss()
-    assert loss._mlp_layers == [("0", True), ("2", True), ("4", False)]
-    obs, act = torch.randn(7, OBS), torch.rand(7, ACT) * 2 - 1
-    params = loss.qvalue_network_params
-    layers = [(params["module", name, "weight"], params["module", name, "bias"], relu) for name, relu in loss._mlp_layers]
-    if path == "qvalues":  # the dispatch itself: the input layout and the choice of path
-        fast = loss._qvalues(obs, act, params)
-    else:
-        fast_path = {"per_critic": objectives._per_critic_relu_mlp, "batched": objectives._batched_relu_mlp}[path]
-        fast = fast_path(torch.cat([obs, act], -1), layers)
-    loss._mlp_layers = None
-    slow = loss._qvalues(obs, act, params)
-    torch.testing.assert_close(fast, slow)
-    for name in ("0", "4"):
-        grads = [torch.autograd.grad(q.sum(), params["module", name, "weight"], retain_graph=True)[0] for q in (fast, slow)]
-        torch.testing.assert_close(*grads)
-
-
 def test_only_the_one_step_target_is_offered():
     from torchrl.objectives import ValueEstimators
 
     loss = make_loss()
     with pytest.raises(NotImplementedError):
         loss.make_value_estimator(ValueEstimators.TDLambda, gamma=0.9)
+
+
+# ---- composing OSCARLoss into a user's pipeline -------------------------------------------------
+
+
+def goal_modules(goal_dim=3):
+    """An actor and a critic that also read a "goal", as a goal-conditioned pipeline builds them."""
+    from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
+    from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+
+    params = TensorDictSequential(
+        TensorDictModule(MLP(in_features=OBS + goal_dim, out_features=2 * ACT, num_cells=[16]), in_keys=["observation", "goal"], out_keys=["param"]),
+        TensorDictModule(NormalParamExtractor(), in_keys=["param"], out_keys=["loc", "scale"]),
+    )
+    actor = ProbabilisticActor(params, in_keys=["loc", "scale"], spec=SPEC, distribution_class=TanhNormal)
+    critic = ValueOperator(MLP(in_features=OBS + goal_dim + ACT, out_features=1, num_cells=[16], activation_class=torch.nn.ReLU),
+                           in_keys=["observation", "goal", "action"])
+    return actor, critic
+
+
+def goal_batch(seed=0, goal_dim=3):
+    data = make_batch(seed)
+    goal = torch.randn(B, goal_dim, generator=torch.Generator().manual_seed(seed + 100))
+    data["goal"] = goal
+    data["next", "goal"] = goal
+    return data
+
+
+def test_a_goal_conditioned_actor_and_critic_train_and_ood_states_keep_their_goal():
+    torch.manual_seed(0)
+    actor, critic = goal_modules()
+    loss = OSCARLoss(actor, critic, num_random=N)
+    loss.make_value_estimator(gamma=0.9)
+    assert "goal" in loss.in_keys and ("next", "goal") in loss.in_keys
+    optimizer = torch.optim.Adam(loss.parameters(), lr=1e-3)
+    for step in range(3):
+        out = loss(goal_batch(step))
+        optimizer.zero_grad()
+        total(out).backward()
+        optimizer.step()
+        assert torch.isfinite(total(out))
+    # Eq. 8's inputs: the OOD state replaces the observation, the row's goal stays
+    data = goal_batch(5)
+    inputs = loss.conservative_inputs(data)
+    torch.testing.assert_close(inputs["observation"], data["ood", "observation"])
+    torch.testing.assert_close(inputs["goal"], data["goal"])
+    # and the loss depends on the goal
+    torch.manual_seed(1)
+    a = loss(data.clone())["loss_conservative"]
+    shifted = data.clone()
+    shifted["goal"] = shifted["goal"] + 1
+    torch.manual_seed(1)
+    assert not torch.allclose(a, loss(shifted)["loss_conservative"])
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        "OneHot(4)", "Categorical(4)", "MultiOneHot([2, 3])", "Binary(3)",
+        "Bounded(0, 3, (1,), dtype=torch.int64)",
+    ],
+)
+def test_discrete_action_specs_are_refused_with_one_message(spec):
+    from torchrl.data import Binary, Categorical, MultiOneHot, OneHot  # noqa: F401 (used by eval)
+
+    with pytest.raises(ValueError, match="OSCARLoss is for continuous actions only") as err:
+        OSCARLoss(make_actor(OBS, SPEC, (8,)), make_critic(OBS, ACT, (8,)), action_spec=eval(spec))
+    assert "\n" not in str(err.value)
+
+
+def test_a_discrete_policy_behind_a_bounded_spec_is_refused():
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import MLP, OneHotCategorical, ProbabilisticActor
+
+    actor = ProbabilisticActor(
+        TensorDictModule(MLP(in_features=OBS, out_features=4, num_cells=[8]), in_keys=["observation"], out_keys=["logits"]),
+        in_keys=["logits"], distribution_class=OneHotCategorical,
+    )
+    with pytest.raises(ValueError, match="continuous actions only: the actor's distribution is OneHotCategorical"):
+        OSCARLoss(actor, make_critic(OBS, 4, (8,)), action_spec=Bounded(0.0, 1.0, (4,)))
+
+
+def test_renamed_keys_without_set_keys_name_every_missing_key_and_the_fix():
+    loss = make_loss()
+    renamed = make_batch(obs_key="obs", action_key="act", ood_key=("perturbed", "obs"))
+    with pytest.raises(KeyError) as err:
+        loss(renamed)
+    message = str(err.value)
+    for key in ("'observation'", "'action'", "('next', 'observation')", "('ood', 'observation')"):
+        assert key in message, key
+    assert "loss.set_keys(observation=<your key>, action=<your key>, ood_observation=<your key>)" in message
+    # with the OOD key present but the others renamed, the same kind of message (no AttributeError)
+    partly = make_batch(obs_key="obs")
+    with pytest.raises(KeyError, match=r"needs the key\(s\) 'observation', \('next', 'observation'\)"):
+        loss(partly)
+
+
+def test_sub_losses_return_loss_and_metadata_and_forward_is_their_assembly():
+    loss = make_loss()
+    data = make_batch(seed=2)
+    torch.manual_seed(3)
+    out = loss(data.clone())
+    torch.manual_seed(3)
+    loss_qvalue, q_meta = loss.qvalue_loss(data.clone())
+    loss_conservative, c_meta = loss.conservative_loss(data.clone())
+    loss_actor, a_meta = loss.actor_loss(data.clone())
+    loss_alpha, alpha_meta = loss.alpha_loss(a_meta)
+    for value, key in ((loss_qvalue, "loss_qvalue"), (loss_conservative, "loss_conservative"), (loss_actor, "loss_actor"), (loss_alpha, "loss_alpha")):
+        torch.testing.assert_close(value, out[key], msg=key)
+    torch.testing.assert_close(loss_qvalue + loss_conservative + loss_actor + loss_alpha, total(out))
+    assert set(q_meta) >= {"td_error", "q_data"} and "q_ood" in c_meta and "entropy" in a_meta and alpha_meta == {}
+    torch.testing.assert_close(c_meta["q_ood"], out["q_ood"])
+    # the actor alone: a delayed policy update touches only the actor's parameters
+    loss.zero_grad(set_to_none=True)
+    loss.actor_loss(data)[0].backward()
+    touched = {name.split(".")[0] for name, p in loss.named_parameters() if p.grad is not None}
+    assert touched == {"actor_network_params"}
+    # alpha_loss on a plain batch draws log pi itself
+    assert loss.alpha_loss(data)[0].shape == ()
+
+
+def test_dtype_and_dim_errors_are_one_line_naming_the_key_and_the_fix():
+    loss = make_loss()
+    data = make_batch().double()
+    with pytest.raises(TypeError, match=r"'observation' is torch.float64 but the networks are torch.float32: cast the data") as err:
+        loss(data)
+    assert "\n" not in str(err.value)
+    wrong_dim = make_batch()
+    wrong_dim["observation"] = torch.randn(B, OBS + 1)
+    with pytest.raises(ValueError, match=r"'next', 'observation'\) has dim 4 but 'observation' has dim 5"):
+        loss(wrong_dim)
+    everywhere = TensorDict(
+        {key: torch.randn(B, OBS + 1) if value.shape[-1] == OBS else value for key, value in make_batch().items(True, True)}, [B]
+    )
+    with pytest.raises(ValueError, match=r"first layer takes 6 \('observation' has dim 5\): build the networks for this state dim"):
+        loss(everywhere)
+    wrong_action = make_batch()
+    wrong_action["action"] = torch.rand(B, ACT + 1)
+    with pytest.raises(ValueError, match="'action' has dim 3 but the action spec has dim 2"):
+        loss(wrong_action)
+
+
+def test_priorities_reach_a_multi_dimensional_caller():
+    loss = make_loss()
+    data = make_batch(b=12).reshape(3, 4)
+    loss(data)
+    assert data["td_error"].shape == (3, 4) and (data["td_error"] > 0).all()

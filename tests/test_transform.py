@@ -74,3 +74,27 @@ def test_inside_a_transformed_env(out_keys):
         distance = (rollout["ood", "observation"] - rollout["observation"]).norm(dim=-1)
         torch.testing.assert_close(distance, torch.full((5,), 0.01, dtype=distance.dtype))
     env.close()
+
+
+def test_states_that_do_not_fit_the_vae_get_one_line_naming_the_key_and_the_fix():
+    from oscar_torchrl import decoder_jacobian, perturb_states
+
+    vae = StateVAE(6)
+    transform = OODStateTransform(vae)
+    cases = [
+        (lambda: transform(TensorDict({"observation": torch.ones(3, 6, dtype=torch.int64)}, [3])),
+         TypeError, "OODStateTransform, key 'observation': states are torch.int64; OOD states need floating-point states"),
+        (lambda: transform(TensorDict({"observation": torch.ones(3, 5)}, [3])),
+         ValueError, "OODStateTransform, key 'observation': states have dim 5 but the VAE was fitted on 6-dim states"),
+        (lambda: decoder_jacobian(vae, torch.randn(3, 6, dtype=torch.float64)),
+         TypeError, "decoder_jacobian: states are torch.float64 but the VAE is torch.float32: pass states.to(torch.float32)"),
+        (lambda: perturb_states(vae, torch.randn(3, 17), 0.01),
+         ValueError, "perturb_states: states have dim 17 but the VAE was fitted on 6-dim states"),
+    ]
+    for call, error, message in cases:
+        with pytest.raises(error) as err:
+            call()
+        assert str(err.value).startswith(message) and "\n" not in str(err.value)
+    # float64 states are fine for perturb_states: the Jacobian in float32, the result in float64
+    ood = perturb_states(vae, torch.randn(3, 6, dtype=torch.float64), 0.01)
+    assert ood.dtype == torch.float64

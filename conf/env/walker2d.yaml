@@ -1,4 +1,3 @@
+# gym_id (the Gymnasium v5 MuJoCo env) and the D4RL reference scores come from oscar_torchrl's own tables
+# (evaluation.GYM_IDS, data.scores.D4RL_REF_SCORES); env.gym_id=... evaluates in another env.
 name: walker2d
-gym_id: Walker2d-v5
-ref_min_score: 1.629008
-ref_max_score: 4592.3

@@ -20,10 +20,9 @@ from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
-from ..manifold import StateVAE, perturb_states
-from ..transforms import OODStateTransform
+from torchrl.envs.transforms import Transform
 
-__all__ = ["TED_KEYS", "make_dataset_buffer", "make_ood_buffer", "OSCARBatchSampler"]
+__all__ = ["OOD_KEY", "TED_KEYS", "make_dataset_buffer", "make_ood_buffer", "OSCARBatchSampler"]
 
 TED_KEYS = (
     "observation",
@@ -47,13 +46,36 @@ def make_dataset_buffer(
     batch_size: int,
     *,
     device: torch.device | str | None = None,
-    ood_transform: OODStateTransform | None = None,
+    ood_transform: Transform | None = None,
 ) -> TensorDictReplayBuffer:
     """D: a TensorDictReplayBuffer over the dataset's transitions in TED layout.
 
     Batches of ``batch_size`` are drawn uniformly with replacement (torch's global
-    RNG, as TorchRL's samplers do). With ``ood_transform``, each sampled batch
-    also carries the transform's OOD states (the on-the-fly mode).
+    RNG, as TorchRL's samplers do).
+
+    Args:
+        data: the transitions, one batch dimension, holding :data:`TED_KEYS`
+            (as :func:`~oscar_torchrl.load_d4rl_hdf5` returns them).
+        batch_size: the transitions drawn per :meth:`sample`.
+        device: where the storage lives (default: the data's device, else CPU).
+        ood_transform: e.g. an :class:`~oscar_torchrl.OODStateTransform`, appended to
+            the buffer: each sampled batch then also carries fresh OOD states of its
+            own transitions (D_ood on the fly, instead of :func:`make_ood_buffer`).
+
+    Returns:
+        The TensorDictReplayBuffer, filled.
+
+    Examples:
+        >>> from oscar_torchrl import make_dataset_buffer
+        >>> from oscar_torchrl.data.buffers import TED_KEYS
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> n, false = 50, torch.zeros(50, 1, dtype=torch.bool)
+        >>> data = TensorDict({"observation": torch.randn(n, 3), "action": torch.rand(n, 1),
+        ...     "next": {"observation": torch.randn(n, 3), "reward": torch.randn(n, 1),
+        ...              "done": false, "terminated": false, "truncated": false}}, [n])
+        >>> make_dataset_buffer(data, batch_size=16).sample().batch_size
+        torch.Size([16])
     """
     missing = [key for key in TED_KEYS if key not in data.keys(include_nested=True)]
     if missing:
@@ -73,30 +95,43 @@ def make_dataset_buffer(
 
 
 def make_ood_buffer(
-    observations: torch.Tensor,
-    vae: StateVAE,
-    alpha: float,
+    ood_states: torch.Tensor,
     batch_size: int,
     *,
-    generator: torch.Generator | None = None,
-    chunk_size: int = 4096,
     device: torch.device | str | None = None,
-    compile: bool = False,
 ) -> TensorDictReplayBuffer:
-    """D_ood (Algorithm 1, line 6): one state s + alpha * v(s) per dataset state s (Eq. 2).
+    """D_ood (Algorithm 1, line 6) as a replay buffer over given OOD states.
 
-    Built once, chunk by chunk, from ``generator`` (so it is reproducible). The
-    buffer's entries hold the OOD state under ``("ood", "observation")`` and the
-    row of its source state under ``("ood", "source_index")``.
+    Build the states once with :func:`~oscar_torchrl.perturb_states` (s + alpha v(s),
+    Eq. 2) or an :class:`~oscar_torchrl.OODStateTransform`, then store them here.
+
+    Args:
+        ood_states: (N, state_dim), one OOD state per dataset state.
+        batch_size: the states drawn per :meth:`sample`, uniformly with replacement.
+        device: where the buffer's storage lives (default: the states' device).
+
+    Returns:
+        A TensorDictReplayBuffer whose entries hold the OOD state under ``("ood",
+        "observation")`` (:data:`OOD_KEY`) and the row of its source state under
+        ``("ood", "source_index")``.
+
+    Examples:
+        >>> import torch
+        >>> from oscar_torchrl import StateVAE, make_ood_buffer, perturb_states
+        >>> states = torch.randn(100, 6)
+        >>> d_ood = make_ood_buffer(perturb_states(StateVAE(6), states, alpha=0.01), batch_size=32)
+        >>> d_ood.sample()["ood", "observation"].shape
+        torch.Size([32, 6])
     """
-    _check_batch_size(batch_size, observations.shape[0], "D_ood")
-    ood = perturb_states(vae, observations, alpha, generator=generator, chunk_size=chunk_size, compile=compile)
+    if ood_states.ndim != 2:
+        raise ValueError(f"ood_states must be (N, state_dim), got shape {tuple(ood_states.shape)}")
+    _check_batch_size(batch_size, ood_states.shape[0], "D_ood")
     entries = TensorDict(
-        {OOD_KEY: ood, ("ood", "source_index"): torch.arange(observations.shape[0])},
-        batch_size=[observations.shape[0]],
+        {OOD_KEY: ood_states, ("ood", "source_index"): torch.arange(ood_states.shape[0])},
+        batch_size=[ood_states.shape[0]],
     )
     buffer = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(observations.shape[0], device=device or observations.device),
+        storage=LazyTensorStorage(ood_states.shape[0], device=device or ood_states.device),
         sampler=RandomSampler(),
         batch_size=batch_size,
     )
