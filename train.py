@@ -3,6 +3,7 @@
 Algorithm 1 lives in oscar_torchrl/trainer.py; the configuration in conf/ and
 oscar_torchrl/config.py.
 """
+
 import hydra
 
 from oscar_torchrl.config import register_configs

@@ -10,6 +10,7 @@ hits them alike; the medians and the OSCAR/CQL ratio are printed, with OSCAR's
 achieved GFLOP/s (MLP FLOPs only) against the faster of a dense bmm and
 per-critic mm of the step's shapes.
 """
+
 import argparse
 import statistics
 import time
@@ -32,10 +33,15 @@ def batch(device):
     false = torch.zeros(BATCH, 1, dtype=torch.bool)
     return TensorDict(
         {
-            "observation": torch.randn(BATCH, OBS, generator=g), "action": torch.rand(BATCH, ACT, generator=g) * 2 - 1,
+            "observation": torch.randn(BATCH, OBS, generator=g),
+            "action": torch.rand(BATCH, ACT, generator=g) * 2 - 1,
             ("ood", "observation"): torch.randn(BATCH, OBS, generator=g),
-            "next": {"observation": torch.randn(BATCH, OBS, generator=g), "reward": torch.randn(BATCH, 1, generator=g),
-                     "done": false, "terminated": false},
+            "next": {
+                "observation": torch.randn(BATCH, OBS, generator=g),
+                "reward": torch.randn(BATCH, 1, generator=g),
+                "done": false,
+                "terminated": false,
+            },
         },
         [BATCH],
     ).to(device)
@@ -46,7 +52,9 @@ def trainer_config():
     from hydra import compose, initialize_config_dir
 
     register_configs()
-    with initialize_config_dir(config_dir=str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"):
+    with initialize_config_dir(
+        config_dir=str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"
+    ):
         cfg = compose("config")
     assert (cfg.loss.num_qvalue_nets, cfg.loss.num_random, cfg.train.batch_size) == (3, N, BATCH)
     assert tuple(cfg.train.critic_hidden) == HIDDEN
@@ -84,14 +92,23 @@ def make_step(kind, device, compile=False, precision="fp32", cudagraphs=False):
 
 def batch_assembly_ms(device, transitions=1_000_000, reps=100):
     """Median ms to draw one step's batch: B transitions of D and B states of D_ood."""
-    from oscar_torchrl import OSCARBatchSampler, make_dataset_buffer
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    from oscar_torchrl import OSCARBatchSampler, make_dataset_buffer
 
     false = torch.zeros(transitions, 1, dtype=torch.bool)
     data = TensorDict(
-        {"observation": torch.randn(transitions, OBS), "action": torch.rand(transitions, ACT) * 2 - 1,
-         "next": {"observation": torch.randn(transitions, OBS), "reward": torch.randn(transitions, 1),
-                  "done": false, "terminated": false, "truncated": false}},
+        {
+            "observation": torch.randn(transitions, OBS),
+            "action": torch.rand(transitions, ACT) * 2 - 1,
+            "next": {
+                "observation": torch.randn(transitions, OBS),
+                "reward": torch.randn(transitions, 1),
+                "done": false,
+                "terminated": false,
+                "truncated": false,
+            },
+        },
         [transitions],
     )
     d_ood = TensorDictReplayBuffer(storage=LazyTensorStorage(transitions, device=device), batch_size=BATCH)
@@ -154,9 +171,17 @@ def main():
     parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None)
-    parser.add_argument("--compile", action="store_true", help="torch.compile OSCAR's loss, as compile=true does")
-    parser.add_argument("--cudagraphs", action="store_true", help="capture OSCAR's step in a CUDA graph, as cudagraphs=true does")
-    parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16"], help="OSCAR's train.precision")
+    parser.add_argument(
+        "--compile", action="store_true", help="torch.compile OSCAR's loss, as compile=true does"
+    )
+    parser.add_argument(
+        "--cudagraphs",
+        action="store_true",
+        help="capture OSCAR's step in a CUDA graph, as cudagraphs=true does",
+    )
+    parser.add_argument(
+        "--precision", default="fp32", choices=["fp32", "bf16"], help="OSCAR's train.precision"
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -179,19 +204,38 @@ def main():
             step(data.clone())
             sync(device)
             times[kind].append(time.perf_counter() - start)
-    print(f"device {device}, threads {torch.get_num_threads()}, OSCAR compile={args.compile} cudagraphs={args.cudagraphs} precision={args.precision}, {args.steps} steps each after {args.warmup} warm-up, batch {BATCH}, N {N}, hidden {HIDDEN}")
-    for kind, label in (("oscar", "OSCARLoss, 3 critics"), ("cql", "CQLLoss, 2 critics"), ("sac3", "SACLoss, 3 critics")):
+    print(
+        f"device {device}, threads {torch.get_num_threads()}, OSCAR compile={args.compile} "
+        f"cudagraphs={args.cudagraphs} precision={args.precision}, {args.steps} steps each after "
+        f"{args.warmup} warm-up, batch {BATCH}, N {N}, hidden {HIDDEN}"
+    )
+    for kind, label in (
+        ("oscar", "OSCARLoss, 3 critics"),
+        ("cql", "CQLLoss, 2 critics"),
+        ("sac3", "SACLoss, 3 critics"),
+    ):
         t = sorted(times[kind])
-        print(f"  {label:22s} median {1e3 * statistics.median(t):8.2f} ms/step  (p10 {1e3 * t[len(t) // 10]:.2f}, p90 {1e3 * t[9 * len(t) // 10]:.2f})")
+        print(
+            f"  {label:22s} median {1e3 * statistics.median(t):8.2f} ms/step  "
+            f"(p10 {1e3 * t[len(t) // 10]:.2f}, p90 {1e3 * t[9 * len(t) // 10]:.2f})"
+        )
     oscar, cql = statistics.median(times["oscar"]), statistics.median(times["cql"])
     print(f"  OSCAR/CQL ratio {oscar / cql:.3f}")
     if device.type == "cuda":
-        print(f"  peak GPU memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB (all three losses)")
+        print(
+            f"  peak GPU memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB (all three losses)"
+        )
     assembly = batch_assembly_ms(device)
-    print(f"  batch assembly (D + D_ood, 1M transitions each): {assembly:.3f} ms = {100 * assembly / (1e3 * oscar):.1f}% of OSCAR's step")
+    print(
+        f"  batch assembly (D + D_ood, 1M transitions each): {assembly:.3f} ms = "
+        f"{100 * assembly / (1e3 * oscar):.1f}% of OSCAR's step"
+    )
     achieved = oscar_flops() / oscar / 1e9
     dense = matmul_gflops(device)
-    print(f"  OSCAR achieved {achieved:.1f} GFLOP/s (MLP FLOPs {oscar_flops() / 1e9:.2f} G/step); dense matmul of the step's shapes {dense:.1f} GFLOP/s -> {100 * achieved / dense:.0f}%")
+    print(
+        f"  OSCAR achieved {achieved:.1f} GFLOP/s (MLP FLOPs {oscar_flops() / 1e9:.2f} G/step); "
+        f"dense matmul of the step's shapes {dense:.1f} GFLOP/s -> {100 * achieved / dense:.0f}%"
+    )
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
 """oscar_torchrl: OSCAR (OOD State-Conservative Offline RL) as TorchRL components."""
+
 from .data import (
     D4RLFormatError,
     OSCARBatchSampler,

@@ -15,6 +15,7 @@ td3bc     torchrl.objectives.TD3BCLoss (Fujimoto & Gu, 2021)
 iql       torchrl.objectives.IQLLoss (Kostrikov et al., 2021)
 ========  =====================================================================
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -56,6 +57,18 @@ def _adam(groups: list[dict], cfg: DictConfig) -> torch.optim.Optimizer:
 
 def _params(params) -> list[torch.Tensor]:
     return list(params.values(True, True))
+
+
+def _agent(loss: LossModule, cfg: DictConfig, *extra_groups: dict) -> Agent:
+    """The loss's TD0 estimator, one fused Adam (actor at train.actor_lr, critics at train.critic_lr,
+    then ``extra_groups``) and SoftUpdate at loss.tau."""
+    loss.make_value_estimator(gamma=cfg.loss.gamma)
+    groups = [
+        {"params": _params(loss.actor_network_params), "lr": cfg.train.actor_lr},
+        {"params": _params(loss.qvalue_network_params), "lr": cfg.train.critic_lr},
+        *extra_groups,
+    ]
+    return Agent(loss, _adam(groups, cfg), SoftUpdate(loss, tau=cfg.loss.tau))
 
 
 class Algorithm:
@@ -123,20 +136,18 @@ class OSCAR(Algorithm):
         loss = self.loss_class(
             make_actor(obs_dim, action_spec, tuple(cfg.train.actor_hidden)),
             make_critic(obs_dim, act_dim, tuple(cfg.train.critic_hidden)),
-            num_qvalue_nets=cfg.loss.num_qvalue_nets, beta=cfg.loss.beta, num_random=cfg.loss.num_random,
-            alpha_init=cfg.loss.alpha_init, fixed_alpha=cfg.loss.fixed_alpha,
+            num_qvalue_nets=cfg.loss.num_qvalue_nets,
+            beta=cfg.loss.beta,
+            num_random=cfg.loss.num_random,
+            alpha_init=cfg.loss.alpha_init,
+            fixed_alpha=cfg.loss.fixed_alpha,
             target_entropy="auto" if cfg.loss.target_entropy is None else cfg.loss.target_entropy,
-            deterministic_backup=cfg.loss.deterministic_backup, loss_function=cfg.loss.loss_function,
+            deterministic_backup=cfg.loss.deterministic_backup,
+            loss_function=cfg.loss.loss_function,
             **self.loss_kwargs(cfg),
         ).to(device)
-        loss.make_value_estimator(gamma=cfg.loss.gamma)
-        groups = [
-            {"params": _params(loss.actor_network_params), "lr": cfg.train.actor_lr},
-            {"params": _params(loss.qvalue_network_params), "lr": cfg.train.critic_lr},
-        ]
-        if not cfg.loss.fixed_alpha:
-            groups.append({"params": [loss.log_alpha], "lr": cfg.train.alpha_lr})
-        return Agent(loss, _adam(groups, cfg), SoftUpdate(loss, tau=cfg.loss.tau))
+        temperature = [] if cfg.loss.fixed_alpha else [{"params": [loss.log_alpha], "lr": cfg.train.alpha_lr}]
+        return _agent(loss, cfg, *temperature)
 
     def make_update_step(self, agent: Agent, cfg: DictConfig) -> UpdateStep:
         update = super().make_update_step(agent, cfg)
@@ -175,7 +186,12 @@ class CQL(OSCAR):
 
 def make_deterministic_actor(obs_dim: int, action_spec, hidden) -> TensorDictSequential:
     """TD3's actor: a ReLU MLP squashed into the action box by tanh (torchrl's TanhModule)."""
-    net = MLP(in_features=obs_dim, out_features=action_spec.shape[-1], num_cells=list(hidden), activation_class=nn.ReLU)
+    net = MLP(
+        in_features=obs_dim,
+        out_features=action_spec.shape[-1],
+        num_cells=list(hidden),
+        activation_class=nn.ReLU,
+    )
     return TensorDictSequential(
         TensorDictModule(net, in_keys=["observation"], out_keys=["param"]),
         TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
@@ -193,16 +209,14 @@ class TD3BC(Algorithm):
         loss = TD3BCLoss(
             make_deterministic_actor(obs_dim, action_spec, tuple(cfg.train.actor_hidden)),
             make_critic(obs_dim, action_spec.shape[-1], tuple(cfg.train.critic_hidden)),
-            action_spec=action_spec, num_qvalue_nets=cfg.loss.num_qvalue_nets,
-            policy_noise=cfg.td3bc.policy_noise, noise_clip=cfg.td3bc.noise_clip, alpha=cfg.td3bc.alpha,
+            action_spec=action_spec,
+            num_qvalue_nets=cfg.loss.num_qvalue_nets,
+            policy_noise=cfg.td3bc.policy_noise,
+            noise_clip=cfg.td3bc.noise_clip,
+            alpha=cfg.td3bc.alpha,
             loss_function=cfg.loss.loss_function,
         ).to(device)
-        loss.make_value_estimator(gamma=cfg.loss.gamma)
-        groups = [
-            {"params": _params(loss.actor_network_params), "lr": cfg.train.actor_lr},
-            {"params": _params(loss.qvalue_network_params), "lr": cfg.train.critic_lr},
-        ]
-        return Agent(loss, _adam(groups, cfg), SoftUpdate(loss, tau=cfg.loss.tau))
+        return _agent(loss, cfg)
 
     def make_update_step(self, agent: Agent, cfg: DictConfig) -> UpdateStep:
         loss, delay = agent.loss, cfg.td3bc.policy_delay
@@ -246,21 +260,22 @@ class IQL(Algorithm):
         return f"iql: training rewards scaled by 1000 / (max - min episode return) = {scale:.6g}"
 
     def make_agent(self, cfg: DictConfig, obs_dim: int, action_spec, device) -> Agent:
-        value_net = MLP(in_features=obs_dim, out_features=1, num_cells=list(cfg.train.critic_hidden), activation_class=nn.ReLU)
+        value_net = MLP(
+            in_features=obs_dim,
+            out_features=1,
+            num_cells=list(cfg.train.critic_hidden),
+            activation_class=nn.ReLU,
+        )
         loss = IQLLoss(
             make_actor(obs_dim, action_spec, tuple(cfg.train.actor_hidden)),
             make_critic(obs_dim, action_spec.shape[-1], tuple(cfg.train.critic_hidden)),
             ValueOperator(value_net, in_keys=["observation"], out_keys=["state_value"]),
-            num_qvalue_nets=cfg.loss.num_qvalue_nets, temperature=cfg.iql.temperature,
-            expectile=cfg.iql.expectile, loss_function=cfg.loss.loss_function,
+            num_qvalue_nets=cfg.loss.num_qvalue_nets,
+            temperature=cfg.iql.temperature,
+            expectile=cfg.iql.expectile,
+            loss_function=cfg.loss.loss_function,
         ).to(device)
-        loss.make_value_estimator(gamma=cfg.loss.gamma)
-        groups = [
-            {"params": _params(loss.actor_network_params), "lr": cfg.train.actor_lr},
-            {"params": _params(loss.qvalue_network_params), "lr": cfg.train.critic_lr},
-            {"params": _params(loss.value_network_params), "lr": cfg.iql.value_lr},
-        ]
-        return Agent(loss, _adam(groups, cfg), SoftUpdate(loss, tau=cfg.loss.tau))
+        return _agent(loss, cfg, {"params": _params(loss.value_network_params), "lr": cfg.iql.value_lr})
 
 
 def episode_returns(data: TensorDict) -> torch.Tensor:

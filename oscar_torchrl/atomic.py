@@ -1,4 +1,5 @@
 """Atomic file replacement: write to a temporary name beside the target, fsync, rename into place."""
+
 from __future__ import annotations
 
 import os

@@ -1,4 +1,5 @@
 """Atomic checkpoints: written to a temporary file, fsynced, renamed into place; the last K kept."""
+
 from __future__ import annotations
 
 import logging

@@ -24,6 +24,7 @@ taken from the final policy and the metadata says so.
 Budgets: on 2 CPU cores one SAC update of 256x2 networks costs about 17 ms, so
 100k steps take about half an hour; run it in the background.
 """
+
 from __future__ import annotations
 
 import copy
@@ -95,8 +96,12 @@ def make_env(gym_id: str, seed: int):
 def rollout(policy, gym_id: str, steps: int, seed: int) -> TensorDict:
     """``steps`` transitions of the stochastic policy, episodes reset at their ends."""
     collector = Collector(
-        make_env(gym_id, seed), policy, frames_per_batch=min(steps, 10_000), total_frames=steps,
-        exploration_type=ExplorationType.RANDOM, auto_register_policy_transforms=False,
+        make_env(gym_id, seed),
+        policy,
+        frames_per_batch=min(steps, 10_000),
+        total_frames=steps,
+        exploration_type=ExplorationType.RANDOM,
+        auto_register_policy_transforms=False,
     )
     batches = [batch.reshape(-1).select(*TED_KEYS).clone() for batch in collector]
     collector.shutdown()
@@ -133,7 +138,9 @@ def run_sac(cfg: CollectConfig, gym_id: str, stop_at_medium: bool):
     env = make_env(gym_id, cfg.seed)
     obs_dim, spec = env.observation_spec["observation"].shape[-1], env.action_spec
     actor = make_actor(obs_dim, spec, tuple(cfg.hidden))
-    loss = SACLoss(actor, make_critic(obs_dim, spec.shape[-1], tuple(cfg.hidden)), num_qvalue_nets=2, loss_function="l2")
+    loss = SACLoss(
+        actor, make_critic(obs_dim, spec.shape[-1], tuple(cfg.hidden)), num_qvalue_nets=2, loss_function="l2"
+    )
     loss.make_value_estimator(gamma=cfg.gamma)
     updater = SoftUpdate(loss, tau=cfg.tau)
     optimizer = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
@@ -142,8 +149,12 @@ def run_sac(cfg: CollectConfig, gym_id: str, stop_at_medium: bool):
     replay = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=cfg.batch_size)
     eval_env = make_env(gym_id, cfg.seed + 1)
     collector = Collector(
-        env, actor, frames_per_batch=cfg.frames_per_batch, total_frames=cfg.sac_steps,
-        init_random_frames=cfg.init_random_steps, exploration_type=ExplorationType.RANDOM,
+        env,
+        actor,
+        frames_per_batch=cfg.frames_per_batch,
+        total_frames=cfg.sac_steps,
+        init_random_frames=cfg.init_random_steps,
+        exploration_type=ExplorationType.RANDOM,
         auto_register_policy_transforms=False,
     )
     medium_policy = medium_replay = None
@@ -162,7 +173,10 @@ def run_sac(cfg: CollectConfig, gym_id: str, stop_at_medium: bool):
         collector.update_policy_weights_()
         if frames >= next_eval:
             next_eval += cfg.eval_every
-            score = normalized_score(gym_id, sum(evaluate_policy(actor, eval_env, cfg.eval_episodes, seed=frames)) / cfg.eval_episodes)
+            score = normalized_score(
+                gym_id,
+                sum(evaluate_policy(actor, eval_env, cfg.eval_episodes, seed=frames)) / cfg.eval_episodes,
+            )
             log.info("SAC %s: %d env steps, eval normalized score %.1f", gym_id, frames, score)
             if medium_policy is None and score >= cfg.medium_score:
                 medium_policy, medium_replay = copy.deepcopy(actor), cut_episode(replay[:])
@@ -172,7 +186,11 @@ def run_sac(cfg: CollectConfig, gym_id: str, stop_at_medium: bool):
     collector.shutdown()
     full_replay = cut_episode(replay[:])
     if medium_policy is None:
-        log.warning("SAC never reached normalized score %.1f in %d steps: medium uses the final policy", cfg.medium_score, frames)
+        log.warning(
+            "SAC never reached normalized score %.1f in %d steps: medium uses the final policy",
+            cfg.medium_score,
+            frames,
+        )
         medium_policy, medium_replay = copy.deepcopy(actor), full_replay
         info["medium_reached_at"] = frames
     info["sac_steps"] = frames
@@ -188,7 +206,9 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
     wanted = DATASET_TYPES if cfg.dataset == "all" else tuple(cfg.dataset.split("+"))
     unknown = [t for t in wanted if t not in DATASET_TYPES]
     if unknown:
-        raise ValueError(f"unknown dataset type {unknown[0]!r}; choose one of {', '.join(DATASET_TYPES)} or all")
+        raise ValueError(
+            f"unknown dataset type {unknown[0]!r}; choose one of {', '.join(DATASET_TYPES)} or all"
+        )
     if cfg.out and len(wanted) > 1:
         raise ValueError("out= names one file; use out_dir= with dataset=all")
     datasets: dict[str, TensorDict] = {}
@@ -200,7 +220,9 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
         datasets["random"] = rollout(policy, gym_id, cfg.rollout_steps, cfg.seed + 2)
     if set(wanted) - {"random"}:
         only_medium = set(wanted) <= {"random", "medium", "medium-replay"}
-        medium_policy, medium_replay, expert_policy, full_replay, info = run_sac(cfg, gym_id, stop_at_medium=only_medium)
+        medium_policy, medium_replay, expert_policy, full_replay, info = run_sac(
+            cfg, gym_id, stop_at_medium=only_medium
+        )
         if "medium-replay" in wanted:
             datasets["medium-replay"] = medium_replay
         if "full-replay" in wanted:
@@ -212,7 +234,10 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
         if "medium-expert" in wanted:
             half = cfg.rollout_steps // 2
             datasets["medium-expert"] = torch.cat(
-                [cut_episode(datasets["medium"][:half]), cut_episode(datasets["expert"][: cfg.rollout_steps - half])]
+                [
+                    cut_episode(datasets["medium"][:half]),
+                    cut_episode(datasets["expert"][: cfg.rollout_steps - half]),
+                ]
             )
     written = {}
     for kind in wanted:
@@ -236,7 +261,10 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
         save_d4rl_hdf5(data, path, metadata=metadata)
         log.info(
             "wrote %s: %d transitions, behaviour return %.1f (normalized %.1f)",
-            path, data.shape[0], behaviour_return, metadata["behaviour_normalized_score"],
+            path,
+            data.shape[0],
+            behaviour_return,
+            metadata["behaviour_normalized_score"],
         )
         written[kind] = path
     return written

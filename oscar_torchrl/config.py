@@ -5,6 +5,7 @@ fails in Hydra before anything runs. Values that are well-typed but out of range
 are caught by :func:`check_config` with a one-line :class:`ConfigError`.
 Defaults are the paper's (Table A1, Appendix B).
 """
+
 from dataclasses import dataclass, field
 from typing import List, Optional
 
@@ -137,7 +138,9 @@ class Config:
     iql: IQLConfig = field(default_factory=IQLConfig)
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
-    num_threads: Optional[int] = None  # torch CPU threads; None: torch's default. Use 1 per parallel sweep job.
+    num_threads: Optional[int] = (
+        None  # torch CPU threads; None: torch's default. Use 1 per parallel sweep job.
+    )
     compile: bool = False
     cudagraphs: bool = False  # capture the update step in a CUDA graph (CUDA only)
     logger: str = "csv"  # csv | tensorboard | wandb
@@ -159,7 +162,10 @@ def check_config(cfg) -> None:
     from .algorithms import ALGORITHMS
 
     checks = [
-        (cfg.algo.name in ALGORITHMS, f"algo.name must be one of {', '.join(ALGORITHMS)}, got {cfg.algo.name!r}"),
+        (
+            cfg.algo.name in ALGORITHMS,
+            f"algo.name must be one of {', '.join(ALGORITHMS)}, got {cfg.algo.name!r}",
+        ),
         (cfg.td3bc.policy_delay >= 1, f"td3bc.policy_delay must be >= 1, got {cfg.td3bc.policy_delay}"),
         (cfg.td3bc.noise_clip >= 0, f"td3bc.noise_clip must be >= 0, got {cfg.td3bc.noise_clip}"),
         (0 < cfg.iql.expectile < 1, f"iql.expectile must be in (0, 1), got {cfg.iql.expectile}"),
@@ -170,8 +176,14 @@ def check_config(cfg) -> None:
         (cfg.loss.num_qvalue_nets >= 1, f"loss.num_qvalue_nets must be >= 1, got {cfg.loss.num_qvalue_nets}"),
         (0 < cfg.loss.gamma <= 1, f"loss.gamma must be in (0, 1], got {cfg.loss.gamma}"),
         (0 < cfg.loss.tau <= 1, f"loss.tau must be in (0, 1], got {cfg.loss.tau}"),
-        (cfg.loss.loss_function in LOSS_FUNCTIONS, f"loss.loss_function must be one of {', '.join(LOSS_FUNCTIONS)}, got {cfg.loss.loss_function!r}"),
-        (cfg.vae.latent_dim is None or cfg.vae.latent_dim >= 1, f"vae.latent_dim must be >= 1, got {cfg.vae.latent_dim}"),
+        (
+            cfg.loss.loss_function in LOSS_FUNCTIONS,
+            f"loss.loss_function must be one of {', '.join(LOSS_FUNCTIONS)}, got {cfg.loss.loss_function!r}",
+        ),
+        (
+            cfg.vae.latent_dim is None or cfg.vae.latent_dim >= 1,
+            f"vae.latent_dim must be >= 1, got {cfg.vae.latent_dim}",
+        ),
         (cfg.vae.steps >= 0, f"vae.steps must be >= 0, got {cfg.vae.steps}"),
         (cfg.vae.batch_size >= 1, f"vae.batch_size must be >= 1, got {cfg.vae.batch_size}"),
         (cfg.train.steps >= 0, f"train.steps must be >= 0, got {cfg.train.steps}"),
@@ -181,10 +193,19 @@ def check_config(cfg) -> None:
         (cfg.eval.episodes >= 1, f"eval.episodes must be >= 1, got {cfg.eval.episodes}"),
         (cfg.checkpoint.every >= 1, f"checkpoint.every must be >= 1, got {cfg.checkpoint.every}"),
         (cfg.checkpoint.keep >= 1, f"checkpoint.keep must be >= 1, got {cfg.checkpoint.keep}"),
-        (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"), f"device must be auto, cpu or cuda, got {cfg.device!r}"),
+        (
+            cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
+            f"device must be auto, cpu or cuda, got {cfg.device!r}",
+        ),
         (cfg.num_threads is None or cfg.num_threads >= 1, f"num_threads must be >= 1, got {cfg.num_threads}"),
-        (cfg.train.precision in ("fp32", "bf16"), f"train.precision must be fp32 or bf16, got {cfg.train.precision!r}"),
-        (cfg.logger in ("csv", "tensorboard", "wandb"), f"logger must be csv, tensorboard or wandb, got {cfg.logger!r}"),
+        (
+            cfg.train.precision in ("fp32", "bf16"),
+            f"train.precision must be fp32 or bf16, got {cfg.train.precision!r}",
+        ),
+        (
+            cfg.logger in ("csv", "tensorboard", "wandb"),
+            f"logger must be csv, tensorboard or wandb, got {cfg.logger!r}",
+        ),
     ]
     for ok, message in checks:
         if not ok:
@@ -195,7 +216,9 @@ def check_against_data(cfg, state_dim: int, num_transitions: int) -> None:
     """The checks that need the dataset: the latent size and the batch sizes."""
     latent = cfg.vae.latent_dim if cfg.vae.latent_dim is not None else default_latent_dim(state_dim)
     if not 1 <= latent < state_dim:
-        raise ConfigError(f"vae.latent_dim must be between 1 and the state dim - 1 ({state_dim - 1}), got {latent}")
+        raise ConfigError(
+            f"vae.latent_dim must be between 1 and the state dim - 1 ({state_dim - 1}), got {latent}"
+        )
     for name, size in (("train.batch_size", cfg.train.batch_size), ("vae.batch_size", cfg.vae.batch_size)):
         if size > num_transitions:
             raise ConfigError(f"{name}={size} is larger than the dataset ({num_transitions} transitions)")

@@ -10,6 +10,7 @@ matrices and K = 3 critics on 2 threads would take as long as 4
 elsewhere, fewer and larger kernels for a GPU. Any other critic runs as vmap over
 its functional call. Both give the same values and gradients (tests/test_ensemble.py).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -77,7 +78,11 @@ def batched_relu_mlp(x: Tensor, layers: Weights) -> Tensor:
     """The same with one baddbmm (bmm without a bias) per layer over all K critics: (K, B)."""
     h = x.expand(layers[0][0].shape[0], *x.shape).contiguous()
     for weight, bias, relu in layers:
-        h = torch.baddbmm(bias.unsqueeze(1), h, weight.transpose(1, 2)) if bias is not None else torch.bmm(h, weight.transpose(1, 2))
+        h = (
+            torch.baddbmm(bias.unsqueeze(1), h, weight.transpose(1, 2))
+            if bias is not None
+            else torch.bmm(h, weight.transpose(1, 2))
+        )
         if relu:
             h = h.relu_()
     return h.squeeze(-1)
@@ -106,8 +111,11 @@ class CriticEnsemble:
 
     def weights(self, params: TensorDictBase) -> list[tuple[Tensor, Tensor | None, bool]]:
         return [
-            (params.get(("module", layer.name, "weight")),
-             params.get(("module", layer.name, "bias")) if layer.bias else None, layer.relu)
+            (
+                params.get(("module", layer.name, "weight")),
+                params.get(("module", layer.name, "bias")) if layer.bias else None,
+                layer.relu,
+            )
             for layer in self.layers
         ]
 
@@ -117,6 +125,10 @@ class CriticEnsemble:
             x = torch.cat([inputs.get(key) for key in self.in_keys], -1)
             flat = x.reshape(-1, x.shape[-1])
             layers = self.weights(params)
-            values = per_critic_relu_mlp(flat, layers) if flat.device.type == "cpu" else batched_relu_mlp(flat, layers)
+            values = (
+                per_critic_relu_mlp(flat, layers)
+                if flat.device.type == "cpu"
+                else batched_relu_mlp(flat, layers)
+            )
             return values.reshape(values.shape[0], *x.shape[:-1])
         return self._vmap(inputs.select(*self.in_keys), params).get(self.out_key).squeeze(-1)

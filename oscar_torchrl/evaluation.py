@@ -1,4 +1,5 @@
 """Policy evaluation in TorchRL's GymEnv (Gymnasium MuJoCo), with D4RL normalized scores."""
+
 from __future__ import annotations
 
 import torch
@@ -15,7 +16,9 @@ GYM_IDS = {"halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "
 def gym_id(env_name: str) -> str:
     """GYM_IDS's id for ``env_name`` (the trainer's ``env.gym_id`` default)."""
     if env_name not in GYM_IDS:
-        raise KeyError(f"no Gymnasium env known for {env_name!r}; known: {sorted(GYM_IDS)} (or set env.gym_id)")
+        raise KeyError(
+            f"no Gymnasium env known for {env_name!r}; known: {sorted(GYM_IDS)} (or set env.gym_id)"
+        )
     return GYM_IDS[env_name]
 
 
@@ -34,7 +37,9 @@ def make_eval_env(
     transforms = [DoubleToFloat()]
     if state_mean is not None:
         transforms.append(
-            ObservationNorm(loc=state_mean.float(), scale=state_std.float(), in_keys=["observation"], standard_normal=True)
+            ObservationNorm(
+                loc=state_mean.float(), scale=state_std.float(), in_keys=["observation"], standard_normal=True
+            )
         )
     return TransformedEnv(GymEnv(gym_id, device=device), Compose(*transforms))
 

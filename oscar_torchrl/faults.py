@@ -3,6 +3,7 @@
 Points: ``vae_fit``, ``ood_build``, ``train_step:<n>``, ``checkpoint_write``, ``eval``.
 Unset (always, outside tests) it costs one environment lookup per call site.
 """
+
 from __future__ import annotations
 
 import os

@@ -1,4 +1,5 @@
 """Hydra callbacks: an output dir that cannot be written fails with one line, before Hydra writes into it."""
+
 from __future__ import annotations
 
 import sys

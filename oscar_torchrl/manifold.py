@@ -5,6 +5,7 @@ Everything below the VAE class is a pure tensor function: it takes tensors (and 
 module to differentiate) and returns tensors, with all randomness drawn from an
 explicit ``torch.Generator``.
 """
+
 from __future__ import annotations
 
 import weakref
@@ -91,9 +92,7 @@ class StateVAE(nn.Module):
         return self.decode(self.encode(states)[0])
 
 
-def vae_loss(
-    vae: StateVAE, states: Tensor, generator: torch.Generator | None = None
-) -> dict[str, Tensor]:
+def vae_loss(vae: StateVAE, states: Tensor, generator: torch.Generator | None = None) -> dict[str, Tensor]:
     """Algorithm 1, line 5: sum_d (s - s~)^2 + KL(N(mu, sigma) || N(0, I)), batch mean.
 
     s~ = D(z) with z ~ N(mu, sigma) drawn by reparameterisation.
@@ -326,7 +325,9 @@ def null_space_directions(jacobian: Tensor, generator: torch.Generator | None = 
     jac_t = jac.transpose(1, 2)
     gram = jac_t @ jac
     diagonal = gram.diagonal(dim1=1, dim2=2)
-    ridge = diagonal.sum(-1, keepdim=True) * (max(state_dim, latent_dim) * torch.finfo(torch.float32).eps) ** 2
+    ridge = (
+        diagonal.sum(-1, keepdim=True) * (max(state_dim, latent_dim) * torch.finfo(torch.float32).eps) ** 2
+    )
     diagonal.add_(ridge + torch.finfo(torch.float64).tiny)
     cholesky, _ = torch.linalg.cholesky_ex(gram)  # positive definite by the ridge
     residual = torch.randn(
@@ -379,7 +380,9 @@ def perturb_states(
     out = torch.empty_like(flat)
     for start in range(0, flat.shape[0], chunk_size):
         chunk = flat[start : start + chunk_size]
-        jacobian = decoder_jacobian(vae, chunk.to(device=vae_param.device, dtype=vae_param.dtype), chunk_size, compile)
+        jacobian = decoder_jacobian(
+            vae, chunk.to(device=vae_param.device, dtype=vae_param.dtype), chunk_size, compile
+        )
         directions = null_space_directions(jacobian, generator).to(device=flat.device, dtype=torch.float64)
         out[start : start + chunk_size] = chunk.to(torch.float64) + alpha * directions
     return out.reshape(states.shape)

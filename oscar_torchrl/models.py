@@ -1,4 +1,5 @@
 """Actor and critic factories with Table A1's sizes, built from TorchRL modules."""
+
 from __future__ import annotations
 
 from collections.abc import Sequence

@@ -18,7 +18,7 @@ from tensordict.nn import (
     set_composite_lp_aggregate,
 )
 from tensordict.utils import NestedKey
-from torch import Tensor, nn
+from torch import Tensor
 from torchrl.data.tensor_specs import Binary, Categorical, Composite, OneHot, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules.distributions.utils import rsample_and_log_prob
@@ -129,7 +129,7 @@ class OSCARLoss(LossModule):
         >>> from tensordict import TensorDict
         >>> from torch import nn
         >>> from torchrl.data import Bounded
-        >>> from torchrl.modules import ValueOperator
+        >>> from torchrl.modules import MLP, ValueOperator
         >>> from oscar_torchrl import OSCARLoss, make_actor, make_critic
         >>> spec = Bounded(-1.0, 1.0, (2,))
         >>> loss = OSCARLoss(make_actor(3, spec, (32,)), make_critic(3, 2, (32,)), beta=0.5)
@@ -159,7 +159,8 @@ class OSCARLoss(LossModule):
         functional call):
 
         >>> critic = ValueOperator(
-        ...     nn.Sequential(nn.Linear(5, 32), nn.LayerNorm(32), nn.ReLU(), nn.Linear(32, 1)),
+        ...     MLP(in_features=5, out_features=1, num_cells=[32], norm_class=nn.LayerNorm,
+        ...         norm_kwargs={"normalized_shape": 32}),
         ...     in_keys=["observation", "action"])
         >>> loss = OSCARLoss(make_actor(3, spec, (32,)), critic, num_qvalue_nets=2)
         >>> loss.make_value_estimator(gamma=0.99)
@@ -204,8 +205,16 @@ class OSCARLoss(LossModule):
     SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
     #: forward's entries: the losses, then the detached diagnostics
     default_out_keys = (
-        "loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha",
-        "alpha", "entropy", "q_data", "q_ood", "conservative_gap", "td_error",
+        "loss_qvalue",
+        "loss_conservative",
+        "loss_actor",
+        "loss_alpha",
+        "alpha",
+        "entropy",
+        "q_data",
+        "q_ood",
+        "conservative_gap",
+        "td_error",
     )
 
     actor_network: TensorDictModule
@@ -244,7 +253,9 @@ class OSCARLoss(LossModule):
         if num_random < 1:
             raise ValueError(f"num_random must be >= 1, got {num_random}")
         if loss_function not in LOSS_FUNCTIONS:
-            raise ValueError(f"loss_function must be one of {', '.join(map(repr, LOSS_FUNCTIONS))}, got {loss_function!r}")
+            raise ValueError(
+                f"loss_function must be one of {', '.join(map(repr, LOSS_FUNCTIONS))}, got {loss_function!r}"
+            )
         self._in_keys = None
         self._out_keys = None
         super().__init__()
@@ -294,7 +305,9 @@ class OSCARLoss(LossModule):
     @staticmethod
     def _check_continuous_policy(actor_network) -> None:
         distributions = [getattr(m, "distribution_class", None) for m in actor_network.modules()]
-        discrete = [d for d in distributions if isinstance(d, type) and issubclass(d, _DISCRETE_DISTRIBUTIONS)]
+        discrete = [
+            d for d in distributions if isinstance(d, type) and issubclass(d, _DISCRETE_DISTRIBUTIONS)
+        ]
         if discrete:
             distribution = discrete[0]
             raise ValueError(
@@ -416,14 +429,22 @@ class OSCARLoss(LossModule):
         """Raises one clear error for missing keys, wrong dtypes or a wrong state dim in ``tensordict``."""
         keys = self.in_keys if keys is None else keys
         present = set(tensordict.keys(include_nested=True, leaves_only=True))
-        missing = [key for key in keys if key not in present and (key if isinstance(key, tuple) else (key,)) not in present]
+        missing = [
+            key
+            for key in keys
+            if key not in present and (key if isinstance(key, tuple) else (key,)) not in present
+        ]
         if missing:
             fixes = []
             for key in missing:
                 name = self._accepted_key_name(key)
                 if name is not None:
                     fixes.append(f"{name}=<your key>")
-            hint = f"; if your data names them otherwise, call loss.set_keys({', '.join(dict.fromkeys(fixes))})" if fixes else ""
+            hint = (
+                f"; if your data names them otherwise, call loss.set_keys({', '.join(dict.fromkeys(fixes))})"
+                if fixes
+                else ""
+            )
             raise KeyError(
                 f"{type(self).__name__} (beta={self.beta:g}) needs the key(s) "
                 f"{', '.join(_key_name(k) for k in missing)}, missing from the batch{hint}"
@@ -431,8 +452,16 @@ class OSCARLoss(LossModule):
         dtype = self.action_low.dtype
         for key in keys:
             value = tensordict.get(key)
-            if key in (self.tensor_keys.observation, self.tensor_keys.action, self.tensor_keys.ood_observation,
-                       ("next", self.tensor_keys.observation)) and value.dtype != dtype:
+            if (
+                key
+                in (
+                    self.tensor_keys.observation,
+                    self.tensor_keys.action,
+                    self.tensor_keys.ood_observation,
+                    ("next", self.tensor_keys.observation),
+                )
+                and value.dtype != dtype
+            ):
                 raise TypeError(
                     f"{type(self).__name__}: {_key_name(key)} is {value.dtype} but the networks are {dtype}: "
                     f"cast the data (e.g. data.float()) or the loss (loss.to({dtype}))"
@@ -470,7 +499,7 @@ class OSCARLoss(LossModule):
     # ---- the pieces of the loss -----------------------------------------------------------
 
     def _inputs(self, source: TensorDictBase, observation: Tensor | None = None) -> TensorDictBase:
-        """The actor's and the critic's inputs from ``source`` (a batch, or its "next"), the observation replaced if given."""
+        """The actor's and critic's inputs from ``source`` (a batch, or its "next"), the observation replaced if given."""
         keys = self.tensor_keys
         context = self.context_keys
         if observation is None:
@@ -480,7 +509,11 @@ class OSCARLoss(LossModule):
                 f"{type(self).__name__}: {observation.shape[0]} OOD states cannot be paired with the batch's "
                 f"{source.batch_size[0]} rows for the other inputs {context}: draw as many OOD states as transitions"
             )
-        inputs = source.select(*context) if context else TensorDict({}, observation.shape[:-1], device=observation.device)
+        inputs = (
+            source.select(*context)
+            if context
+            else TensorDict({}, observation.shape[:-1], device=observation.device)
+        )
         inputs.set(keys.observation, observation)
         return inputs
 
@@ -496,8 +529,9 @@ class OSCARLoss(LossModule):
         ``inputs`` is a TensorDict of the actor's inputs, or an observation tensor.
         """
         inputs = self._as_inputs(inputs, self.tensor_keys.observation)
-        with set_exploration_type(ExplorationType.RANDOM), self.actor_network_params.to_module(
-            self.actor_network, preserve_module_state=False
+        with (
+            set_exploration_type(ExplorationType.RANDOM),
+            self.actor_network_params.to_module(self.actor_network, preserve_module_state=False),
         ):
             dist = self.actor_network.get_dist(inputs.copy())  # get_dist writes its parameters in place
         return _rsample_and_log_prob(dist, sample_shape)
@@ -508,7 +542,9 @@ class OSCARLoss(LossModule):
         batch = action.shape[:-1]
         if inputs.batch_size != batch:
             inputs = inputs.expand(batch)
-        critic_inputs = inputs.select(*[k for k in self.qvalue_network.in_keys if k != self.tensor_keys.action])
+        critic_inputs = inputs.select(
+            *[k for k in self.qvalue_network.in_keys if k != self.tensor_keys.action]
+        )
         critic_inputs.set(self.tensor_keys.action, action)
         return self.critic_ensemble(critic_inputs, params)
 
@@ -597,7 +633,11 @@ class OSCARLoss(LossModule):
         return self.weighted_logsumexp_penalty(q_data, torch.cat([q_uniform, q_policy], dim=1), log_weight)
 
     def _data_and_sample_values(
-        self, data_inputs: TensorDictBase, action: Tensor, sample_inputs: TensorDictBase, sample_actions: Tensor
+        self,
+        data_inputs: TensorDictBase,
+        action: Tensor,
+        sample_inputs: TensorDictBase,
+        sample_actions: Tensor,
     ) -> tuple[Tensor, Tensor]:
         """Q on the B dataset pairs and on the (M, B_s) samples, in one evaluation of the ensemble.
 
@@ -606,7 +646,9 @@ class OSCARLoss(LossModule):
         """
         m, b_s = sample_actions.shape[:2]
         inputs = torch.cat([data_inputs, sample_inputs.expand(m, b_s).reshape(m * b_s)])
-        q = self._qvalues(inputs, torch.cat([action, sample_actions.flatten(0, 1)]), self.qvalue_network_params)
+        q = self._qvalues(
+            inputs, torch.cat([action, sample_actions.flatten(0, 1)]), self.qvalue_network_params
+        )
         batch = action.shape[0]
         return q[:, :batch], q[:, batch:].unflatten(1, (m, b_s))
 
@@ -650,8 +692,12 @@ class OSCARLoss(LossModule):
             inputs = self.conservative_inputs(batch)
             sample_actions, log_weight = self.conservative_action_samples(inputs, batch)
             q_data, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
-            out["loss_conservative"] = self.beta * self.weighted_logsumexp_penalty(q_data, q_samples, log_weight).sum()
-            out["q_ood"] = q_samples[:, self.num_random : 2 * self.num_random].detach().mean()  # the policy samples
+            out["loss_conservative"] = (
+                self.beta * self.weighted_logsumexp_penalty(q_data, q_samples, log_weight).sum()
+            )
+            out["q_ood"] = (
+                q_samples[:, self.num_random : 2 * self.num_random].detach().mean()
+            )  # the policy samples
         else:
             q_data = self._qvalues(data_inputs, action, self.qvalue_network_params)
             if conservative:
@@ -659,7 +705,9 @@ class OSCARLoss(LossModule):
         out["q_data"] = q_data.detach().mean()
         if target is not None:
             weights = self._maybe_get_priority_weight(batch)
-            loss_qvalue = distance_loss(q_data, target.expand_as(q_data), loss_function=self.loss_function).sum(0)
+            loss_qvalue = distance_loss(
+                q_data, target.expand_as(q_data), loss_function=self.loss_function
+            ).sum(0)
             out["loss_qvalue"] = self._reduce_loss(loss_qvalue, tensordict=batch, weights=weights)
             td_error = (q_data - target).detach().abs()
             out["td_error"] = td_error.mean()
@@ -695,7 +743,9 @@ class OSCARLoss(LossModule):
         new_action, log_prob = self._policy(inputs)
         q_new = self._qvalues(inputs, new_action, self.qvalue_network_params.detach())
         loss_actor = self._alpha * log_prob - q_new.min(0)[0]
-        loss_actor = self._reduce_loss(loss_actor, tensordict=batch, weights=self._maybe_get_priority_weight(batch))
+        loss_actor = self._reduce_loss(
+            loss_actor, tensordict=batch, weights=self._maybe_get_priority_weight(batch)
+        )
         return loss_actor, {keys.log_prob: log_prob.detach(), "entropy": -log_prob.detach().mean()}
 
     def alpha_loss(self, tensordict, mask_tensordict: TensorDictBase | None = None) -> tuple[Tensor, dict]:
@@ -710,7 +760,9 @@ class OSCARLoss(LossModule):
             with torch.no_grad():
                 _, log_prob = self._policy(self._inputs(self._flat(tensordict)))
         loss_alpha = -self.log_alpha * (log_prob.detach() + self.target_entropy)
-        weights = None if mask_tensordict is None else self._maybe_get_priority_weight(self._flat(mask_tensordict))
+        weights = (
+            None if mask_tensordict is None else self._maybe_get_priority_weight(self._flat(mask_tensordict))
+        )
         reduce_on = None if mask_tensordict is None else self._flat(mask_tensordict)
         return self._reduce_loss(loss_alpha, tensordict=reduce_on, weights=weights), {}
 
@@ -790,5 +842,7 @@ class CQLHLoss(OSCARLoss):
         if not self.next_state_actions:
             return actions, log_weight
         with torch.no_grad():
-            next_action, next_log_prob = self._policy(self._inputs(tensordict.get("next")), (self.num_random,))
+            next_action, next_log_prob = self._policy(
+                self._inputs(tensordict.get("next")), (self.num_random,)
+            )
         return torch.cat([actions, next_action]), torch.cat([log_weight, next_log_prob])

@@ -11,6 +11,7 @@ the manifold. The paper draws Fig. A1 with alpha = 5 and t-SNE: at the
 training alpha (0.01) the two clouds coincide at this scale, so ``--alpha``
 redraws the same directions v at another distance.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -55,14 +56,22 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     # the whole of D_ood from its seed, so that each drawn pair is the run's own (v scaled to alpha)
     generator = torch.Generator().manual_seed(checkpoint["ood_seed"])
     ood = perturb_states(vae, states, alpha, generator=generator, chunk_size=cfg.ood.chunk_size)
-    pick = torch.randperm(states.shape[0], generator=torch.Generator().manual_seed(seed))[: min(samples, states.shape[0])]
+    pick = torch.randperm(states.shape[0], generator=torch.Generator().manual_seed(seed))[
+        : min(samples, states.shape[0])
+    ]
     data, ood = states[pick], ood[pick]
     with torch.no_grad():
         errors = [(x - vae(x)).pow(2).sum(-1) for x in (data, ood)]
     data_2d, ood_2d = pca_2d(data, ood)
     return {
-        "task": f"{cfg.env.name}-{cfg.dataset.name}", "alpha": alpha, "data": data, "ood": ood,
-        "data_2d": data_2d, "ood_2d": ood_2d, "error_data": errors[0], "error_ood": errors[1],
+        "task": f"{cfg.env.name}-{cfg.dataset.name}",
+        "alpha": alpha,
+        "data": data,
+        "ood": ood,
+        "data_2d": data_2d,
+        "ood_2d": ood_2d,
+        "error_data": errors[0],
+        "error_ood": errors[1],
     }
 
 
@@ -98,12 +107,20 @@ def plot(embedding: dict, out: Path) -> Path:
 def main(argv: list[str] | None = None) -> int:
     from .trainer import USER_ERRORS
 
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("run_dir", type=Path)
-    parser.add_argument("--samples", type=int, default=500, help="dataset states drawn (default %(default)s, as in Fig. A1)")
-    parser.add_argument("--alpha", type=float, default=None, help="the distance to draw D_ood at (default: the run's)")
+    parser.add_argument(
+        "--samples", type=int, default=500, help="dataset states drawn (default %(default)s, as in Fig. A1)"
+    )
+    parser.add_argument(
+        "--alpha", type=float, default=None, help="the distance to draw D_ood at (default: the run's)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="which states are drawn (default %(default)s)")
-    parser.add_argument("--out", type=Path, default=None, help="the PNG (default: <run dir>/ood_embedding.png)")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="the PNG (default: <run dir>/ood_embedding.png)"
+    )
     args = parser.parse_args(argv)
     if args.samples < 2 or (args.alpha is not None and args.alpha <= 0):
         print("error: --samples must be >= 2 and --alpha > 0", file=sys.stderr)

@@ -1,4 +1,5 @@
 """A run's metrics: metrics.csv (one row per log interval and per evaluation) plus a torchrl logger."""
+
 from __future__ import annotations
 
 import csv
@@ -14,11 +15,18 @@ __all__ = ["METRIC_FIELDS", "MetricsRecorder", "make_torchrl_logger"]
 
 # every algorithm's training metrics (the algorithms declare them), so all runs share one header
 METRIC_FIELDS = [
-    "step", "kind",
+    "step",
+    "kind",
     *train_metric_names(),
-    "ood_alpha", "beta",
-    "return", "return_std", "normalized_score", "steps_per_s",
-    "vae_loss", "vae_reconstruction", "vae_kl",
+    "ood_alpha",
+    "beta",
+    "return",
+    "return_std",
+    "normalized_score",
+    "steps_per_s",
+    "vae_loss",
+    "vae_reconstruction",
+    "vae_kl",
 ]
 
 
@@ -40,7 +48,9 @@ def make_torchrl_logger(kind: str, run_dir: Path, exp_name: str):
             return WandbLogger(exp_name=exp_name, offline=True, save_dir=log_dir, project="oscar_torchrl")
     except ImportError as err:
         package = "tensorboard" if kind == "tensorboard" else "wandb"
-        raise ConfigError(f"logger={kind} needs the {package} package: pip install {package} ({err})") from None
+        raise ConfigError(
+            f"logger={kind} needs the {package} package: pip install {package} ({err})"
+        ) from None
     raise ConfigError(f"logger must be csv, tensorboard or wandb, got {kind!r}")
 
 

@@ -6,6 +6,7 @@ rebuilt bit for bit from them), the RNG states, the step, the evaluation scalars
 and the logging accumulators of the interval in progress. On CPU a resumed run
 ends with the same metrics as an uninterrupted one.
 """
+
 from __future__ import annotations
 
 import math
@@ -51,14 +52,17 @@ class RunState:
             "vae": vae.state_dict() if vae is not None else None,
             "vae_config": (
                 {"state_dim": vae.state_dim, "latent_dim": vae.latent_dim, "hidden": list(vae.hidden)}
-                if vae is not None else None
+                if vae is not None
+                else None
             ),
             "ood_seed": self.ood_seed,
             "rng_torch": torch.get_rng_state(),
             "rng_cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
             "scalars": {
-                "last_return": self.last_return, "last_score": self.last_score,
-                "best_score": self.best_score, "last_log_step": self.last_log_step,
+                "last_return": self.last_return,
+                "last_score": self.last_score,
+                "best_score": self.best_score,
+                "last_log_step": self.last_log_step,
             },
             "sums": {key: float(value) for key, value in self.sums.items()},
             "counts": dict(self.counts),

@@ -24,6 +24,7 @@ in ``--out`` (default: the first directory): learning_curves.png (one panel per
 task, one line per algorithm, a 95% CI band), aggregate_iqm.png (IQM per
 algorithm with its CI) and, when beta varies, score_vs_beta.png.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,8 +42,16 @@ from omegaconf import OmegaConf
 from scipy import stats
 
 __all__ = [
-    "Job", "collect_jobs", "group_jobs", "bootstrap_ci", "iqm", "probability_of_improvement",
-    "aggregate", "format_table", "plot_report", "main",
+    "Job",
+    "collect_jobs",
+    "group_jobs",
+    "bootstrap_ci",
+    "iqm",
+    "probability_of_improvement",
+    "aggregate",
+    "format_table",
+    "plot_report",
+    "main",
 ]
 
 CONFIDENCE = 0.95
@@ -98,7 +107,11 @@ def _read_curve(path: Path) -> list[tuple[int, float]]:
     if not path.exists():
         return []
     with path.open(newline="") as handle:
-        return [(int(r["step"]), float(r["normalized_score"])) for r in csv.DictReader(handle) if r["kind"] == "eval"]
+        return [
+            (int(r["step"]), float(r["normalized_score"]))
+            for r in csv.DictReader(handle)
+            if r["kind"] == "eval"
+        ]
 
 
 def _read_overrides(path: Path) -> dict[str, str]:
@@ -137,7 +150,9 @@ def collect_jobs(*directories: Path) -> list[Job]:
 
 def swept_keys(jobs: Sequence[Job]) -> list[str]:
     """Overridden keys whose value differs between jobs (or that only some jobs override)."""
-    keys = sorted({key for job in jobs for key in job.overrides if key.split(".")[0].split("/")[0] not in _NOT_SWEPT})
+    keys = sorted(
+        {key for job in jobs for key in job.overrides if key.split(".")[0].split("/")[0] not in _NOT_SWEPT}
+    )
     return [key for key in keys if len({job.overrides.get(key) for job in jobs}) > 1]
 
 
@@ -177,8 +192,14 @@ def bootstrap_ci(samples: Sequence[Sequence[float]], statistic, *, resamples=DEF
         point = float(statistic(*arrays, axis=-1))
         return point, point
     result = stats.bootstrap(
-        arrays, statistic, n_resamples=resamples, confidence_level=CONFIDENCE, method="percentile",
-        vectorized=True, paired=False, random_state=np.random.default_rng(seed),
+        arrays,
+        statistic,
+        n_resamples=resamples,
+        confidence_level=CONFIDENCE,
+        method="percentile",
+        vectorized=True,
+        paired=False,
+        random_state=np.random.default_rng(seed),
     )
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
@@ -202,7 +223,9 @@ def _probability_of_improvement(*samples, axis=-1):
     return np.mean(per_task, axis=0)
 
 
-def probability_of_improvement(x_by_task: Sequence[Sequence[float]], y_by_task: Sequence[Sequence[float]]) -> float:
+def probability_of_improvement(
+    x_by_task: Sequence[Sequence[float]], y_by_task: Sequence[Sequence[float]]
+) -> float:
     """P(X > Y): per task the share of run pairs with x > y (ties half), averaged over tasks."""
     interleaved = [np.asarray(s, dtype=np.float64) for pair in zip(x_by_task, y_by_task) for s in pair]
     return float(_probability_of_improvement(*interleaved))
@@ -231,7 +254,10 @@ def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> li
         samples = list(by_task.values())
         results.append(
             Aggregate(
-                name, sorted(by_task), sum(map(len, samples)), float(iqm(np.concatenate(samples))),
+                name,
+                sorted(by_task),
+                sum(map(len, samples)),
+                float(iqm(np.concatenate(samples))),
                 bootstrap_ci(samples, _pooled_iqm, resamples=resamples, seed=seed),
             )
         )
@@ -244,7 +270,9 @@ def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> li
             x, y = [reference[t] for t in common], [scores[result.label][t] for t in common]
             result.improvement = probability_of_improvement(x, y)
             interleaved = [s for pair in zip(x, y) for s in pair]
-            result.improvement_ci = bootstrap_ci(interleaved, _probability_of_improvement, resamples=resamples, seed=seed)
+            result.improvement_ci = bootstrap_ci(
+                interleaved, _probability_of_improvement, resamples=resamples, seed=seed
+            )
     return sorted(results, key=lambda r: -r.iqm)
 
 
@@ -261,7 +289,8 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
     width = max([len(name) for _, name in groups] + [4])
     task_width = max([len(task) for task, _ in groups] + [4])
     lines = [
-        f"{'task':<{task_width}}  {'algo':<{width}}  {'last score (mean [95% CI])':>27}  {'best score':>10}  {'seeds':>5}  failed"
+        f"{'task':<{task_width}}  {'algo':<{width}}  {'last score (mean [95% CI])':>27}  "
+        f"{'best score':>10}  {'seeds':>5}  failed"
     ]
     for (task, name), group in groups.items():
         done = [job for job in group if not job.failed]
@@ -273,21 +302,39 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
             best = f"{np.mean([job.best_score for job in done]):10.1f}"
         else:
             cell, best = "FAILED", ""
-        lines.append(f"{task:<{task_width}}  {name:<{width}}  {cell:>27}  {best:>10}  {len(done):>5}  {failed or ''}")
+        lines.append(
+            f"{task:<{task_width}}  {name:<{width}}  {cell:>27}  {best:>10}  {len(done):>5}  {failed or ''}"
+        )
 
     results = aggregate(jobs, resamples=resamples, seed=seed)
     if results:
-        lines += ["", "aggregate over tasks (IQM of the last scores, stratified bootstrap; P(improvement) as rliable's):"]
-        lines.append(f"{'algo':<{width}}  {'tasks':>5}  {'runs':>4}  {'IQM [95% CI]':>21}  P({REFERENCE_ALGO} > algo) [95% CI]")
+        lines += [
+            "",
+            "aggregate over tasks (IQM of the last scores, stratified bootstrap; P(improvement) as rliable's):",
+        ]
+        lines.append(
+            f"{'algo':<{width}}  {'tasks':>5}  {'runs':>4}  {'IQM [95% CI]':>21}  P({REFERENCE_ALGO} > algo) [95% CI]"
+        )
         for r in results:
-            improvement = "" if r.improvement is None else f"{r.improvement:.2f} [{r.improvement_ci[0]:.2f}, {r.improvement_ci[1]:.2f}]"
+            improvement = (
+                ""
+                if r.improvement is None
+                else f"{r.improvement:.2f} [{r.improvement_ci[0]:.2f}, {r.improvement_ci[1]:.2f}]"
+            )
             if r.improvement is not None and math.isnan(r.improvement_ci[0]):
                 improvement = f"{r.improvement:.2f} [n/a]"
-            lines.append(f"{r.label:<{width}}  {len(r.tasks):>5}  {r.runs:>4}  {r.iqm:6.1f} {_interval(*r.iqm_ci)}  {improvement}")
+            lines.append(
+                f"{r.label:<{width}}  {len(r.tasks):>5}  {r.runs:>4}  {r.iqm:6.1f} {_interval(*r.iqm_ci)}  {improvement}"
+            )
 
-    ood = [(key, g) for key, g in groups.items() if any(j.summary and j.summary.get("ood_distance") for j in g)]
+    ood = [
+        (key, g) for key, g in groups.items() if any(j.summary and j.summary.get("ood_distance") for j in g)
+    ]
     if ood:
-        lines += ["", "D_ood (Table 2; mean over seeds): l2 distance to D min / mean / max, VAE reconstruction error D vs D_ood"]
+        lines += [
+            "",
+            "D_ood (Table 2; mean over seeds): l2 distance to D min / mean / max, VAE reconstruction error D vs D_ood",
+        ]
         for (task, name), group in ood:
             done = [j.summary for j in group if j.summary and j.summary.get("ood_distance")]
             d = {k: np.mean([s["ood_distance"][k] for s in done]) for k in ("min", "mean", "max")}
@@ -300,7 +347,10 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
     failures = [job for job in jobs if job.failed]
     if failures:
         lines += ["", "failed jobs:"]
-        lines += [f"  {job.directory} ({label(job, [])} {job.task}, seed={job.seed}): {job.error}" for job in failures]
+        lines += [
+            f"  {job.directory} ({label(job, [])} {job.task}, seed={job.seed}): {job.error}"
+            for job in failures
+        ]
     return "\n".join(lines)
 
 
@@ -334,11 +384,13 @@ def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) 
             bands = [bootstrap_ci([v], _mean, resamples=resamples, seed=seed) for v in values]
             ax.plot(steps, [np.mean(v) for v in values], marker=".", color=colors[name], label=name)
             if len(curves) > 1:
-                ax.fill_between(steps, [b[0] for b in bands], [b[1] for b in bands], color=colors[name], alpha=0.2)
+                ax.fill_between(
+                    steps, [b[0] for b in bands], [b[1] for b in bands], color=colors[name], alpha=0.2
+                )
         ax.set_title(task, fontsize="medium")
         ax.set_xlabel("gradient step")
         ax.set_ylabel("normalized score")
-    for ax in list(axes.flat)[len(tasks):]:
+    for ax in list(axes.flat)[len(tasks) :]:
         ax.axis("off")
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize="small")
@@ -354,10 +406,17 @@ def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) 
         ordered = results[::-1]
         lows = [r.iqm - r.iqm_ci[0] if not math.isnan(r.iqm_ci[0]) else 0 for r in ordered]
         highs = [r.iqm_ci[1] - r.iqm if not math.isnan(r.iqm_ci[1]) else 0 for r in ordered]
-        ax.barh([r.label for r in ordered], [r.iqm for r in ordered], xerr=[lows, highs], capsize=3,
-                color=[colors.get(r.label, "grey") for r in ordered])
+        ax.barh(
+            [r.label for r in ordered],
+            [r.iqm for r in ordered],
+            xerr=[lows, highs],
+            capsize=3,
+            color=[colors.get(r.label, "grey") for r in ordered],
+        )
         ax.set_xlabel("IQM of the last normalized score (95% stratified bootstrap CI)")
-        ax.set_title(f"aggregate over {len({t for r in results for t in r.tasks})} task(s)", fontsize="medium")
+        ax.set_title(
+            f"aggregate over {len({t for r in results for t in r.tasks})} task(s)", fontsize="medium"
+        )
         fig.tight_layout()
         written.append(out_dir / "aggregate_iqm.png")
         fig.savefig(written[-1], dpi=80)
@@ -375,8 +434,10 @@ def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) 
             betas = sorted(by_beta)
             means = [np.mean(by_beta[b]) for b in betas]
             cis = [bootstrap_ci([by_beta[b]], _mean, resamples=resamples, seed=seed) for b in betas]
-            err = [[0 if math.isnan(lo) else m - lo for m, (lo, _) in zip(means, cis)],
-                   [0 if math.isnan(hi) else hi - m for m, (_, hi) in zip(means, cis)]]
+            err = [
+                [0 if math.isnan(lo) else m - lo for m, (lo, _) in zip(means, cis)],
+                [0 if math.isnan(hi) else hi - m for m, (_, hi) in zip(means, cis)],
+            ]
             ax.errorbar(betas, means, yerr=err, marker="o", capsize=3, label=f"{task}, alpha={alpha:g}")
         ax.set_xscale("symlog", linthresh=0.5)
         ax.set_xlabel("beta (0: SAC-N)")
@@ -391,10 +452,16 @@ def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) 
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("multirun_dirs", type=Path, nargs="+")
-    parser.add_argument("--out", type=Path, default=None, help="where to write the plots (default: the first dir)")
-    parser.add_argument("--resamples", type=int, default=DEFAULT_RESAMPLES, help="bootstrap resamples (default %(default)s)")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="where to write the plots (default: the first dir)"
+    )
+    parser.add_argument(
+        "--resamples", type=int, default=DEFAULT_RESAMPLES, help="bootstrap resamples (default %(default)s)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="the bootstrap's seed (default %(default)s)")
     args = parser.parse_args(argv)
     for directory in args.multirun_dirs:
@@ -406,7 +473,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     jobs = collect_jobs(*args.multirun_dirs)
     if not jobs:
-        print(f"error: no Hydra job directories (with .hydra/config.yaml) under {', '.join(map(str, args.multirun_dirs))}", file=sys.stderr)
+        print(
+            f"error: no Hydra job directories (with .hydra/config.yaml) under {', '.join(map(str, args.multirun_dirs))}",
+            file=sys.stderr,
+        )
         return 2
     print(format_table(jobs, resamples=args.resamples, seed=args.seed))
     for path in plot_report(jobs, args.out or args.multirun_dirs[0], seed=args.seed):

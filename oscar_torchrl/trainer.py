@@ -17,6 +17,7 @@ Checkpoints hold everything a resume needs (:class:`~oscar_torchrl.run_state.Run
 owns the round trip), so a resumed run on CPU ends with the same metrics as an
 uninterrupted one.
 """
+
 from __future__ import annotations
 
 import json
@@ -33,19 +34,28 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from .algorithms import Agent, get_algorithm
 from .checkpoint import CheckpointDir
 from .config import ConfigError, check_against_data, check_config
 from .data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
 from .data.scores import normalize_return
 from .data.sources import DatasetNotFound, resolve_dataset
 from .evaluation import evaluate_policy, make_eval_env
-from .algorithms import Agent, get_algorithm
 from .faults import fault_point
 from .manifold import StateVAE, fit_state_vae, perturb_states
 from .recording import MetricsRecorder, make_torchrl_logger
 from .run_state import RunState
 
-__all__ = ["run", "hydra_entry", "load_dataset", "fit_vae", "build_ood", "make_agent", "make_update_step", "train"]
+__all__ = [
+    "run",
+    "hydra_entry",
+    "load_dataset",
+    "fit_vae",
+    "build_ood",
+    "make_agent",
+    "make_update_step",
+    "train",
+]
 
 log = logging.getLogger("oscar_torchrl")
 
@@ -74,13 +84,20 @@ def load_dataset(cfg: DictConfig) -> Dataset:
     """D from ``dataset.source`` (a path, D4RL's cache or URL, Minari, or the bundled files),
     checked and optionally standardized."""
     resolved = resolve_dataset(
-        cfg.env.name, cfg.dataset.name, source=cfg.dataset.source, path=cfg.dataset.path,
-        minari_id=cfg.dataset.minari_id, d4rl_url=cfg.dataset.d4rl_url, progress=cfg.progress,
+        cfg.env.name,
+        cfg.dataset.name,
+        source=cfg.dataset.source,
+        path=cfg.dataset.path,
+        minari_id=cfg.dataset.minari_id,
+        d4rl_url=cfg.dataset.d4rl_url,
+        progress=cfg.progress,
     )
     data = resolved.data
     action = data.get("action")
     if action.abs().max() > 1 + 1e-3:
-        raise ConfigError(f"{resolved.description}: actions must lie in [-1, 1], found values up to {action.abs().max():.4g}")
+        raise ConfigError(
+            f"{resolved.description}: actions must lie in [-1, 1], found values up to {action.abs().max():.4g}"
+        )
     data.set("action", action.clamp(-1, 1))
     mean = std = None
     if cfg.dataset.normalize_states:
@@ -91,8 +108,12 @@ def load_dataset(cfg: DictConfig) -> Dataset:
     log.info("dataset: %s", resolved.description)
     log.info(
         "states: %s; scores normalized with %s's references (%g, %g)",
-        "standardized with the dataset's mean and std, eps 1e-3 (alpha is in standardized units)" if mean is not None else "raw",
-        resolved.score_reference, resolved.ref_min_score, resolved.ref_max_score,
+        "standardized with the dataset's mean and std, eps 1e-3 (alpha is in standardized units)"
+        if mean is not None
+        else "raw",
+        resolved.score_reference,
+        resolved.ref_min_score,
+        resolved.ref_max_score,
     )
     return Dataset(data, resolved.description, resolved.ref_min_score, resolved.ref_max_score, mean, std)
 
@@ -100,7 +121,9 @@ def load_dataset(cfg: DictConfig) -> Dataset:
 # ---- phase 2: the VAE (Alg. 1, lines 2-5) ----------------------------------------------------
 
 
-def fit_vae(cfg: DictConfig, states: torch.Tensor, recorder: MetricsRecorder, device, progress: bool) -> StateVAE:
+def fit_vae(
+    cfg: DictConfig, states: torch.Tensor, recorder: MetricsRecorder, device, progress: bool
+) -> StateVAE:
     bar = tqdm(total=cfg.vae.steps, desc="VAE", disable=not progress, dynamic_ncols=True)
     every = max(1, cfg.vae.steps // 20)
 
@@ -113,8 +136,15 @@ def fit_vae(cfg: DictConfig, states: torch.Tensor, recorder: MetricsRecorder, de
             recorder.record(step, "vae", {f"vae_{k}": v for k, v in losses.items()})
 
     vae = fit_state_vae(
-        states, steps=cfg.vae.steps, batch_size=cfg.vae.batch_size, lr=cfg.vae.lr, seed=cfg.seed,
-        device=device, callback=callback, latent_dim=cfg.vae.latent_dim, hidden=list(cfg.vae.hidden),
+        states,
+        steps=cfg.vae.steps,
+        batch_size=cfg.vae.batch_size,
+        lr=cfg.vae.lr,
+        seed=cfg.seed,
+        device=device,
+        callback=callback,
+        latent_dim=cfg.vae.latent_dim,
+        hidden=list(cfg.vae.hidden),
     )
     bar.close()
     return vae
@@ -132,20 +162,29 @@ def build_ood(cfg: DictConfig, states: torch.Tensor, vae: StateVAE, ood_seed: in
     d_ood = make_ood_buffer(ood_states, cfg.train.batch_size, device=device)
     fault_point("ood_build")
     distance = (ood_states - states).norm(dim=-1)
+
     def mean_reconstruction_error(x: torch.Tensor) -> float:
         with torch.no_grad():
             return torch.cat([(c - vae(c)).pow(2).sum(-1) for c in x.split(cfg.ood.chunk_size)]).mean().item()
 
     stats = {
-        "min": distance.min().item(), "mean": distance.mean().item(),
-        "median": distance.median().item(), "max": distance.max().item(),
-        "recon_error_data": mean_reconstruction_error(states), "recon_error_ood": mean_reconstruction_error(ood_states),
+        "min": distance.min().item(),
+        "mean": distance.mean().item(),
+        "median": distance.median().item(),
+        "max": distance.max().item(),
+        "recon_error_data": mean_reconstruction_error(states),
+        "recon_error_ood": mean_reconstruction_error(ood_states),
     }
     log.info(
         "D_ood: %d states at l2 distance min %.6g / mean %.6g / median %.6g / max %.6g; "
         "VAE reconstruction error D %.4g vs D_ood %.4g",
-        len(d_ood), stats["min"], stats["mean"], stats["median"], stats["max"],
-        stats["recon_error_data"], stats["recon_error_ood"],
+        len(d_ood),
+        stats["min"],
+        stats["mean"],
+        stats["median"],
+        stats["max"],
+        stats["recon_error_data"],
+        stats["recon_error_ood"],
     )
     return d_ood, stats
 
@@ -187,10 +226,17 @@ def train(
     algorithm = get_algorithm(cfg.algo.name)
     update = make_update_step(agent, cfg)
     hyperparameters = {
-        name: value for name, value in zip(("ood_alpha", "beta"), algorithm.summary_hyperparameters(cfg).values())
+        name: value
+        for name, value in zip(("ood_alpha", "beta"), algorithm.summary_hyperparameters(cfg).values())
         if value is not None
     }
-    bar = tqdm(total=cfg.train.steps, initial=state.step, desc=algorithm.name, disable=not cfg.progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=cfg.train.steps,
+        initial=state.step,
+        desc=algorithm.name,
+        disable=not cfg.progress,
+        dynamic_ncols=True,
+    )
     interval_start, interval_steps = time.perf_counter(), 0
     if state.step == cfg.train.steps == 0:
         evaluate(cfg, agent, env, recorder, state)
@@ -236,8 +282,11 @@ def evaluate(cfg: DictConfig, agent: Agent, env, recorder: MetricsRecorder, stat
     fault_point("eval")
     returns = torch.tensor(
         evaluate_policy(
-            agent.policy, env, cfg.eval.episodes,
-            max_steps=cfg.env.max_episode_steps, seed=cfg.seed + state.step,
+            agent.policy,
+            env,
+            cfg.eval.episodes,
+            max_steps=cfg.env.max_episode_steps,
+            seed=cfg.seed + state.step,
         )
     )
     mean = returns.mean().item()
@@ -256,7 +305,9 @@ def save_checkpoint(checkpoints: CheckpointDir, agent: Agent, state: RunState) -
     """Writes a checkpoint, unless a parameter is NaN or inf: a non-finite one never replaces a good one."""
     for name, tensor in agent.loss.state_dict().items():
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
-            raise TrainingDiverged(f"{name} is NaN or inf at step {state.step}; stopped, the last good checkpoint is kept")
+            raise TrainingDiverged(
+                f"{name} is NaN or inf at step {state.step}; stopped, the last good checkpoint is kept"
+            )
     checkpoints.save(state.checkpoint(agent), state.step)
 
 
@@ -281,7 +332,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     except OSError as err:
         raise ConfigError(f"output dir {run_dir} cannot be written: {err.strerror or err}") from None
     try:
-        cfg.env.gym_id  # resolved from evaluation.GYM_IDS unless overridden
+        OmegaConf.to_container(cfg.env, resolve=True)  # gym_id: evaluation.GYM_IDS unless overridden
     except Exception as err:  # noqa: BLE001 - omegaconf wraps the resolver's KeyError
         raise ConfigError(f"env.name={cfg.env.name!r}: {str(err).splitlines()[0]}") from None
     device = resolve_device(cfg.device)
@@ -291,11 +342,16 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         torch.set_num_threads(cfg.num_threads)
     checkpoints = CheckpointDir(run_dir / "checkpoints", keep=cfg.checkpoint.keep)
     if checkpoints.paths() and not cfg.resume:
-        raise ConfigError(f"{run_dir} already holds checkpoints: pass resume=true to continue it, or choose another hydra.run.dir")
+        raise ConfigError(
+            f"{run_dir} already holds checkpoints: pass resume=true to continue it, or choose another hydra.run.dir"
+        )
     checkpoints.remove_partial_writes()
     resumed = checkpoints.load_latest(map_location=device) if cfg.resume else None
     if cfg.resume and resumed is None:
-        log.info("resume=true but %s holds no usable checkpoint: starting from the beginning", checkpoints.directory)
+        log.info(
+            "resume=true but %s holds no usable checkpoint: starting from the beginning",
+            checkpoints.directory,
+        )
 
     # 1. D
     algorithm = get_algorithm(cfg.algo.name)
@@ -305,7 +361,8 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     env_obs_dim = env.observation_spec["observation"].shape[-1]
     if env_obs_dim != states.shape[-1] or env.action_spec.shape[-1] != dataset.data.get("action").shape[-1]:
         raise ConfigError(
-            f"{dataset.description}: states of dim {states.shape[-1]} and actions of dim {dataset.data.get('action').shape[-1]} "
+            f"{dataset.description}: states of dim {states.shape[-1]} and actions of dim "
+            f"{dataset.data.get('action').shape[-1]} "
             f"do not match {cfg.env.gym_id} ({env_obs_dim} and {env.action_spec.shape[-1]})"
         )
     check_against_data(cfg, states.shape[-1], states.shape[0])
@@ -356,9 +413,13 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         "final_normalized_score": state.last_score,
         "best_normalized_score": state.best_score,
         "steps": state.step,
-        "ood_distance": {key: ood_stats[key] for key in ("min", "mean", "median", "max")} if ood_stats else None,
+        "ood_distance": {key: ood_stats[key] for key in ("min", "mean", "median", "max")}
+        if ood_stats
+        else None,
         "ood_reconstruction_error": (
-            {"data": ood_stats["recon_error_data"], "ood": ood_stats["recon_error_ood"]} if ood_stats else None
+            {"data": ood_stats["recon_error_data"], "ood": ood_stats["recon_error_ood"]}
+            if ood_stats
+            else None
         ),
         "dataset": dataset.description,
         "normalize_states": bool(cfg.dataset.normalize_states),
@@ -369,7 +430,11 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     if device.type == "cuda":
         summary["peak_gpu_memory_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    log.info("done: final normalized score %.1f (best %.1f)", summary["final_normalized_score"], summary["best_normalized_score"])
+    log.info(
+        "done: final normalized score %.1f (best %.1f)",
+        summary["final_normalized_score"],
+        summary["best_normalized_score"],
+    )
     return summary
 
 

@@ -1,4 +1,5 @@
 """OODStateTransform: a TorchRL Transform that pushes states off the data manifold (Eq. 2)."""
+
 from __future__ import annotations
 
 from collections.abc import Sequence

@@ -1,3 +1,4 @@
+import math
 import os
 import subprocess
 import sys
@@ -45,8 +46,22 @@ def ted():
 def run_train(*overrides, env=None, timeout=300):
     """train.py as a user runs it: a subprocess in the repository root; ``env`` adds variables."""
     return subprocess.run(
-        [sys.executable, str(ROOT / "train.py"), *overrides], cwd=ROOT, capture_output=True, text=True,
-        timeout=timeout, env={**os.environ, **(env or {})},
+        [sys.executable, str(ROOT / "train.py"), *overrides],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
+
+
+def run_report(*args):
+    """``python -m oscar_torchrl.sweep_report ARGS`` as a user runs it."""
+    return subprocess.run(
+        [sys.executable, "-m", "oscar_torchrl.sweep_report", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
     )
 
 
@@ -56,3 +71,35 @@ def write_raw(path, **arrays):
         for key, value in arrays.items():
             f.create_dataset(key, data=value)
     return path
+
+
+def slow_conservative_term(loss, data, states, samples):
+    """Eq. 8's form per critic, one state and one sample at a time, in float64:
+
+    mean_s log (1/M) sum_j exp(Q_k(s, a_j) - log w_j) - mean_D Q_k(s, a).
+
+    ``states`` (B_s, S) are where the samples are evaluated; ``samples`` is a list of
+    (actions (n, B_s, A), log w (n, B_s)) groups, M their total count.
+    """
+    result = []
+    for k in range(loss.num_qvalue_nets):
+        critic = loss.qvalue_network
+
+        def q(s, a, k=k, critic=critic):
+            with loss.qvalue_network_params[k].to_module(critic):
+                td = TensorDict({"observation": s[None], "action": a[None]}, [1])
+                return critic(td)["state_action_value"].double().item()
+
+        per_state = []
+        for i in range(states.shape[0]):
+            terms = [
+                math.exp(q(states[i], actions[j, i]) - float(log_w[j, i]))
+                for actions, log_w in samples
+                for j in range(actions.shape[0])
+            ]
+            per_state.append(math.log(sum(terms) / len(terms)))
+        q_data = (
+            sum(q(data["observation"][i], data["action"][i]) for i in range(data.shape[0])) / data.shape[0]
+        )
+        result.append(sum(per_state) / len(per_state) - q_data)
+    return torch.tensor(result, dtype=torch.float64)

@@ -1,10 +1,11 @@
 """The baselines behind algo=: CQL(H) against a slow reference, SAC-N against SACLoss, and
 TD3+BC's and IQL's settings reaching TorchRL's losses."""
+
 import math
 
 import pytest
 import torch
-from conftest import ROOT, make_ted
+from conftest import ROOT, make_ted, slow_conservative_term
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 from torchrl.data import Bounded
@@ -44,38 +45,25 @@ def make_batch(seed=0):
     )
 
 
-def slow_cql_h(loss, data, uniform_action, policy_action, policy_log_prob, next_action=None, next_log_prob=None):
-    """CQL(H) per critic on D's states, one state and one sample at a time, in float64:
-
-    mean_s log (1/M) sum_j exp(Q(s, a_j) - log w_j) - mean_D Q(s, a), with M = 2N (or 3N with the
-    next-state samples, which are drawn at s' but evaluated at s)."""
-    log_u = -ACT * math.log(2.0)  # U(a) = 1/2^|A| on [-1, 1]^|A|
-    obs = data["observation"]
-    result = []
-    for k in range(loss.num_qvalue_nets):
-        critic = loss.qvalue_network
-
-        def q(s, a):
-            with loss.qvalue_network_params[k].to_module(critic):
-                return critic(TensorDict({"observation": s[None], "action": a[None]}, [1]))["state_action_value"].double().item()
-
-        per_state = []
-        for i in range(obs.shape[0]):
-            terms = [math.exp(q(obs[i], uniform_action[j, i]) - log_u) for j in range(N)]
-            terms += [math.exp(q(obs[i], policy_action[j, i]) - policy_log_prob[j, i].item()) for j in range(N)]
-            if next_action is not None:
-                terms += [math.exp(q(obs[i], next_action[j, i]) - next_log_prob[j, i].item()) for j in range(N)]
-            per_state.append(math.log(sum(terms) / len(terms)))
-        q_data = sum(q(obs[i], data["action"][i]) for i in range(obs.shape[0])) / obs.shape[0]
-        result.append(sum(per_state) / len(per_state) - q_data)
-    return torch.tensor(result, dtype=torch.float64)
+def slow_cql_h(
+    loss, data, uniform_action, policy_action, policy_log_prob, next_action=None, next_log_prob=None
+):
+    """CQL(H) per critic at D's states: M = 2N samples, or 3N with the next-state ones (drawn at s', evaluated at s)."""
+    log_u = torch.full(policy_log_prob.shape, -ACT * math.log(2.0))  # U(a) = 1/2^|A| on [-1, 1]^|A|
+    samples = [(uniform_action, log_u), (policy_action, policy_log_prob)]
+    if next_action is not None:
+        samples.append((next_action, next_log_prob))
+    return slow_conservative_term(loss, data, data["observation"], samples)
 
 
 @pytest.mark.parametrize("next_state_actions", [False, True])
 def test_cql_conservative_term_matches_a_slow_reference_on_the_datasets_states(next_state_actions):
     torch.manual_seed(0)
     loss = CQLHLoss(
-        make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), beta=5.0, num_random=N,
+        make_actor(OBS, SPEC, (16, 16)),
+        make_critic(OBS, ACT, (16, 16)),
+        beta=5.0,
+        num_random=N,
         next_state_actions=next_state_actions,
     )
     loss.make_value_estimator(gamma=0.9)
@@ -100,7 +88,13 @@ def test_cql_with_and_without_next_state_actions_differ_and_push_down_policy_act
     values = {}
     for flag in (False, True):
         torch.manual_seed(0)
-        loss = CQLHLoss(make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), beta=1.0, num_random=N, next_state_actions=flag)
+        loss = CQLHLoss(
+            make_actor(OBS, SPEC, (16, 16)),
+            make_critic(OBS, ACT, (16, 16)),
+            beta=1.0,
+            num_random=N,
+            next_state_actions=flag,
+        )
         loss.make_value_estimator(gamma=0.9)
         torch.manual_seed(1)
         values[flag] = loss(data.clone())["loss_conservative"]
@@ -112,7 +106,12 @@ def test_sac_n_is_sacloss_with_n_critics():
     assert cfg.loss.beta == 0 and cfg.loss.num_qvalue_nets == 3 and not get_algorithm("sac-n").uses_ood_states
     torch.manual_seed(0)
     agent = get_algorithm("sac-n").make_agent(cfg, OBS, SPEC, "cpu")
-    sac = SACLoss(make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), num_qvalue_nets=3, loss_function="l2")
+    sac = SACLoss(
+        make_actor(OBS, SPEC, (16, 16)),
+        make_critic(OBS, ACT, (16, 16)),
+        num_qvalue_nets=3,
+        loss_function="l2",
+    )
     sac.make_value_estimator(gamma=cfg.loss.gamma)
     for name in ("actor_network_params", "qvalue_network_params", "target_qvalue_network_params"):
         getattr(sac, name).data.copy_(getattr(agent.loss, name).data)
@@ -151,7 +150,9 @@ def test_td3bc_settings_reach_torchrls_loss():
 
 
 def test_td3bc_updates_the_actor_and_targets_every_policy_delay_steps():
-    cfg = compose_cfg("algo=td3bc", "td3bc.policy_delay=3", "train.actor_hidden=[16]", "train.critic_hidden=[16]")
+    cfg = compose_cfg(
+        "algo=td3bc", "td3bc.policy_delay=3", "train.actor_hidden=[16]", "train.critic_hidden=[16]"
+    )
     algo = get_algorithm("td3bc")
     agent = algo.make_agent(cfg, OBS, SPEC, "cpu")
     update = algo.make_update_step(agent, cfg)
@@ -161,7 +162,9 @@ def test_td3bc_updates_the_actor_and_targets_every_policy_delay_steps():
     for step in (1, 2):
         out = update(make_batch(step), step)
         assert "loss_actor" not in out.keys()
-    assert (agent.loss.actor_network_params == actor).all() and (agent.loss.target_qvalue_network_params == target_q).all()
+    assert (agent.loss.actor_network_params == actor).all() and (
+        agent.loss.target_qvalue_network_params == target_q
+    ).all()
     assert not (agent.loss.qvalue_network_params == critic).all()
     out = update(make_batch(3), 3)
     assert "loss_actor" in out.keys() and "lmbd" in out.keys()

@@ -1,8 +1,16 @@
 """D and D_ood replay buffers, and the joint per-step batch (Algorithm 1, lines 6, 8-9)."""
+
 import pytest
 import torch
 
-from oscar_torchrl import OODStateTransform, OSCARBatchSampler, StateVAE, make_dataset_buffer, make_ood_buffer, perturb_states
+from oscar_torchrl import (
+    OODStateTransform,
+    OSCARBatchSampler,
+    StateVAE,
+    make_dataset_buffer,
+    make_ood_buffer,
+    perturb_states,
+)
 from oscar_torchrl.data import TED_KEYS
 
 
@@ -16,12 +24,20 @@ def test_dataset_buffer_holds_the_ted_layout(ted):
 
 def test_ood_buffer_has_one_perturbed_state_per_dataset_state(ted):
     vae = StateVAE(5, latent_dim=2)
-    d_ood = make_ood_buffer(perturb_states(vae, ted["observation"], 0.02, generator=torch.Generator().manual_seed(0)), batch_size=8)
+    d_ood = make_ood_buffer(
+        perturb_states(vae, ted["observation"], 0.02, generator=torch.Generator().manual_seed(0)),
+        batch_size=8,
+    )
     assert len(d_ood) == ted.shape[0]
     stored = d_ood[:]
     source = ted["observation"][stored["ood", "source_index"]]
-    torch.testing.assert_close((stored["ood", "observation"] - source).norm(dim=-1), torch.full((ted.shape[0],), 0.02))
-    again = make_ood_buffer(perturb_states(vae, ted["observation"], 0.02, generator=torch.Generator().manual_seed(0)), batch_size=8)
+    torch.testing.assert_close(
+        (stored["ood", "observation"] - source).norm(dim=-1), torch.full((ted.shape[0],), 0.02)
+    )
+    again = make_ood_buffer(
+        perturb_states(vae, ted["observation"], 0.02, generator=torch.Generator().manual_seed(0)),
+        batch_size=8,
+    )
     assert torch.equal(again[:]["ood", "observation"], stored["ood", "observation"])
 
 
@@ -41,9 +57,13 @@ def test_joint_batch_draws_d_and_d_ood_independently(ted):
 
 
 def test_on_the_fly_mode_perturbs_each_sampled_batch(ted):
-    rb = make_dataset_buffer(ted, batch_size=16, ood_transform=OODStateTransform(StateVAE(5, latent_dim=2), alpha=0.02))
+    rb = make_dataset_buffer(
+        ted, batch_size=16, ood_transform=OODStateTransform(StateVAE(5, latent_dim=2), alpha=0.02)
+    )
     batch = OSCARBatchSampler(rb).sample()
-    torch.testing.assert_close((batch["ood", "observation"] - batch["observation"]).norm(dim=-1), torch.full((16,), 0.02))
+    torch.testing.assert_close(
+        (batch["ood", "observation"] - batch["observation"]).norm(dim=-1), torch.full((16,), 0.02)
+    )
 
 
 def test_batch_larger_than_dataset_is_a_clear_error(ted):

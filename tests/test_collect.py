@@ -1,4 +1,5 @@
 """The D4RL-style dataset generator on a tiny budget."""
+
 import pytest
 import torch
 from omegaconf import OmegaConf
@@ -29,8 +30,17 @@ def hopper_files(tmp_path_factory):
     out_dir = tmp_path_factory.mktemp("gen")
     cfg = OmegaConf.structured(
         CollectConfig(
-            env="hopper", dataset="all", sac_steps=750, init_random_steps=300, rollout_steps=600,
-            frames_per_batch=200, eval_every=400, eval_episodes=1, hidden=[32, 32], medium_score=1.0, out_dir=str(out_dir),
+            env="hopper",
+            dataset="all",
+            sac_steps=750,
+            init_random_steps=300,
+            rollout_steps=600,
+            frames_per_batch=200,
+            eval_every=400,
+            eval_episodes=1,
+            hidden=[32, 32],
+            medium_score=1.0,
+            out_dir=str(out_dir),
         )
     )
     return collect(cfg)
@@ -45,7 +55,9 @@ def test_every_type_is_written_in_d4rl_layout(hopper_files):
         metadata = load_d4rl_metadata(path)
         assert metadata["env_id"] == "Hopper-v5" and metadata["dataset_type"] == kind
         assert metadata["transitions"] == data.shape[0]
-        assert "not one of D4RL's files" in metadata["note"] and metadata["generator"].startswith("oscar_torchrl ")
+        assert "not one of D4RL's files" in metadata["note"] and metadata["generator"].startswith(
+            "oscar_torchrl "
+        )
         assert isinstance(metadata["behaviour_return"], float)
     sizes = {kind: load_d4rl_hdf5(p).shape[0] for kind, p in hopper_files.items()}
     assert sizes["random"] == sizes["medium"] == sizes["expert"] == sizes["medium-expert"] == 600
@@ -57,7 +69,11 @@ def test_every_type_is_written_in_d4rl_layout(hopper_files):
 
 
 def test_timeouts_at_the_1000_step_limit(tmp_path):
-    cfg = OmegaConf.structured(CollectConfig(env="halfcheetah", dataset="random", rollout_steps=2500, hidden=[16], out=str(tmp_path / "r.hdf5")))
+    cfg = OmegaConf.structured(
+        CollectConfig(
+            env="halfcheetah", dataset="random", rollout_steps=2500, hidden=[16], out=str(tmp_path / "r.hdf5")
+        )
+    )
     data = load_d4rl_hdf5(collect(cfg)["random"])
     lengths = check_episodes(data)
     assert lengths.tolist() == [1000, 1000, 500]
@@ -80,7 +96,15 @@ def test_behaviour_return_counts_complete_episodes_only():
     truncated[[999, 1999]] = True
     terminated = torch.zeros(n, 1, dtype=torch.bool)
     data = TensorDict(
-        {"next": {"reward": torch.ones(n, 1), "terminated": terminated, "truncated": truncated, "done": truncated.clone()}}, [n]
+        {
+            "next": {
+                "reward": torch.ones(n, 1),
+                "terminated": terminated,
+                "truncated": truncated,
+                "done": truncated.clone(),
+            }
+        },
+        [n],
     )
     assert mean_episode_return(cut_episode(data)) == 1000.0
     terminated[2099] = True  # a terminated short episode counts

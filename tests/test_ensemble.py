@@ -1,4 +1,5 @@
 """CriticEnsemble: the fused-matmul paths against vmap over the functional critic, for values and gradients."""
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -7,7 +8,13 @@ from torch import nn
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives.utils import _vmap_func
 
-from oscar_torchrl.ensemble import CriticEnsemble, LinearLayer, batched_relu_mlp, per_critic_relu_mlp, relu_mlp_layers
+from oscar_torchrl.ensemble import (
+    CriticEnsemble,
+    LinearLayer,
+    batched_relu_mlp,
+    per_critic_relu_mlp,
+    relu_mlp_layers,
+)
 
 OBS, ACT, K = 4, 2, 3
 
@@ -26,12 +33,18 @@ def stacked(critic, k=K, seed=0):
 
 def reference(critic, inputs, params):
     """vmap over the functional critic: the generic path, written out here."""
-    return _vmap_func(critic, (None, 0), randomness="error")(inputs, params).get("state_action_value").squeeze(-1)
+    return (
+        _vmap_func(critic, (None, 0), randomness="error")(inputs, params)
+        .get("state_action_value")
+        .squeeze(-1)
+    )
 
 
 def make_inputs(b=7, extra=False):
     g = torch.Generator().manual_seed(1)
-    td = TensorDict({"observation": torch.randn(b, OBS, generator=g), "action": torch.rand(b, ACT, generator=g)}, [b])
+    td = TensorDict(
+        {"observation": torch.randn(b, OBS, generator=g), "action": torch.rand(b, ACT, generator=g)}, [b]
+    )
     if extra:
         td["goal"] = torch.randn(b, 3, generator=g)
     return td
@@ -40,11 +53,22 @@ def make_inputs(b=7, extra=False):
 @pytest.mark.parametrize("bias_last_layer", [True, False])
 @pytest.mark.parametrize("device_path", ["per_critic", "batched", "dispatch"])
 def test_fast_paths_match_vmap_for_values_and_gradients(bias_last_layer, device_path):
-    critic = ValueOperator(MLP(in_features=OBS + ACT, out_features=1, num_cells=[16, 16], bias_last_layer=bias_last_layer,
-                               activation_class=nn.ReLU),
-                           in_keys=["observation", "action"])
+    critic = ValueOperator(
+        MLP(
+            in_features=OBS + ACT,
+            out_features=1,
+            num_cells=[16, 16],
+            bias_last_layer=bias_last_layer,
+            activation_class=nn.ReLU,
+        ),
+        in_keys=["observation", "action"],
+    )
     layers = relu_mlp_layers(critic)
-    assert layers == [LinearLayer("0", True, True), LinearLayer("2", True, True), LinearLayer("4", bias_last_layer, False)]
+    assert layers == [
+        LinearLayer("0", True, True),
+        LinearLayer("2", True, True),
+        LinearLayer("4", bias_last_layer, False),
+    ]
     params = stacked(critic)
     ensemble = CriticEnsemble(critic, "state_action_value")
     inputs = make_inputs()
@@ -57,12 +81,18 @@ def test_fast_paths_match_vmap_for_values_and_gradients(bias_last_layer, device_
     assert fast.shape == (K, 7)
     torch.testing.assert_close(fast, slow)
     for name in ("0", "4"):
-        grads = [torch.autograd.grad(q.sum(), params["module", name, "weight"], retain_graph=True)[0] for q in (fast, slow)]
+        grads = [
+            torch.autograd.grad(q.sum(), params["module", name, "weight"], retain_graph=True)[0]
+            for q in (fast, slow)
+        ]
         torch.testing.assert_close(*grads)
 
 
 def test_extra_inputs_take_the_fast_path_in_the_critics_key_order():
-    critic = ValueOperator(MLP(in_features=OBS + 3 + ACT, out_features=1, num_cells=[8], activation_class=nn.ReLU), in_keys=["observation", "goal", "action"])
+    critic = ValueOperator(
+        MLP(in_features=OBS + 3 + ACT, out_features=1, num_cells=[8], activation_class=nn.ReLU),
+        in_keys=["observation", "goal", "action"],
+    )
     params = stacked(critic)
     ensemble = CriticEnsemble(critic, "state_action_value")
     assert ensemble.fast
@@ -76,7 +106,13 @@ def test_extra_inputs_take_the_fast_path_in_the_critics_key_order():
 @pytest.mark.parametrize(
     "module",
     [
-        MLP(in_features=OBS + ACT, out_features=1, num_cells=[8], norm_class=nn.LayerNorm, norm_kwargs={"normalized_shape": 8}),
+        MLP(
+            in_features=OBS + ACT,
+            out_features=1,
+            num_cells=[8],
+            norm_class=nn.LayerNorm,
+            norm_kwargs={"normalized_shape": 8},
+        ),
         MLP(in_features=OBS + ACT, out_features=1, num_cells=[8], activation_class=nn.Tanh),
         MLP(in_features=OBS + ACT, out_features=2, num_cells=[8], activation_class=nn.ReLU),
     ],
@@ -93,5 +129,7 @@ def test_other_critics_fall_back_to_vmap(module):
 
 
 def test_a_plain_module_is_not_mistaken_for_an_mlp():
-    critic = TensorDictModule(nn.Linear(OBS + ACT, 1), in_keys=["observation", "action"], out_keys=["state_action_value"])
+    critic = TensorDictModule(
+        nn.Linear(OBS + ACT, 1), in_keys=["observation", "action"], out_keys=["state_action_value"]
+    )
     assert relu_mlp_layers(critic) is None

@@ -1,11 +1,18 @@
 """D4RL-format HDF5 I/O and normalized scores."""
+
 import h5py
 import numpy as np
 import pytest
 import torch
 from conftest import write_raw
 
-from oscar_torchrl import D4RLFormatError, load_d4rl_hdf5, load_d4rl_metadata, normalized_score, save_d4rl_hdf5
+from oscar_torchrl import (
+    D4RLFormatError,
+    load_d4rl_hdf5,
+    load_d4rl_metadata,
+    normalized_score,
+    save_d4rl_hdf5,
+)
 
 
 def raw_d4rl(n=10, obs_dim=3, act_dim=2, seed=0):
@@ -68,21 +75,44 @@ def corrupt_cases(tmp_path):
         write_raw(tmp_path / "missing.hdf5", **{k: v for k, v in raw.items() if k != "timeouts"}),
         "missing key.*timeouts",
     )
-    cases["mismatched lengths"] = (write_raw(tmp_path / "len.hdf5", **{**raw, "rewards": raw["rewards"][:-1]}), "mismatched lengths")
+    cases["mismatched lengths"] = (
+        write_raw(tmp_path / "len.hdf5", **{**raw, "rewards": raw["rewards"][:-1]}),
+        "mismatched lengths",
+    )
     for bad in ("nan", "inf"):
         obs = raw["observations"].copy()
         obs[3, 1] = float(bad)
-        cases[bad] = (write_raw(tmp_path / f"{bad}.hdf5", **{**raw, "observations": obs}), "NaN or inf.*row 3")
+        cases[bad] = (
+            write_raw(tmp_path / f"{bad}.hdf5", **{**raw, "observations": obs}),
+            "NaN or inf.*row 3",
+        )
     rewards = raw["rewards"].copy()
     rewards[2] = np.inf
-    cases["inf reward"] = (write_raw(tmp_path / "infrew.hdf5", **{**raw, "rewards": rewards}), "'rewards' holds")
-    cases["wrong rank"] = (write_raw(tmp_path / "rank.hdf5", **{**raw, "observations": raw["observations"].ravel()}), "rank 2")
+    cases["inf reward"] = (
+        write_raw(tmp_path / "infrew.hdf5", **{**raw, "rewards": rewards}),
+        "'rewards' holds",
+    )
+    cases["wrong rank"] = (
+        write_raw(tmp_path / "rank.hdf5", **{**raw, "observations": raw["observations"].ravel()}),
+        "rank 2",
+    )
     cases["missing file"] = (tmp_path / "nope.hdf5", "no such file")
     cases["directory"] = (tmp_path, "is a directory")
     return cases
 
 
-CASES = ["not HDF5", "truncated", "missing key", "mismatched lengths", "nan", "inf", "inf reward", "wrong rank", "missing file", "directory"]
+CASES = [
+    "not HDF5",
+    "truncated",
+    "missing key",
+    "mismatched lengths",
+    "nan",
+    "inf",
+    "inf reward",
+    "wrong rank",
+    "missing file",
+    "directory",
+]
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -105,8 +135,11 @@ def test_save_replaces_atomically_and_leaves_no_temporary_file(tmp_path, ted):
 def test_normalized_score_uses_d4rls_references():
     assert normalized_score("halfcheetah", -280.178953) == pytest.approx(0.0)
     assert normalized_score("halfcheetah-medium-replay-v2", 12135.0) == pytest.approx(100.0)
-    assert normalized_score("Hopper-v5", (3234.3 - 20.272305) / 2 ) == pytest.approx(50.0, abs=1e-9)
+    assert normalized_score("Hopper-v5", (3234.3 - 20.272305) / 2) == pytest.approx(50.0, abs=1e-9)
     np.testing.assert_allclose(normalized_score("walker2d", [1.629008, 4592.3]), [0.0, 100.0])
-    assert torch.allclose(normalized_score("walker2d-expert-v2", torch.tensor([4592.3])), torch.tensor([100.0], dtype=torch.float64))
+    assert torch.allclose(
+        normalized_score("walker2d-expert-v2", torch.tensor([4592.3])),
+        torch.tensor([100.0], dtype=torch.float64),
+    )
     with pytest.raises(ValueError, match="no D4RL reference"):
         normalized_score("ant", 1.0)

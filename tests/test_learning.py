@@ -1,11 +1,21 @@
 """A small learning check: with beta > 0, Q on OOD states falls below Q on the data (Eq. 8's purpose)."""
+
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.objectives import SoftUpdate
 
-from oscar_torchrl import OSCARBatchSampler, OSCARLoss, fit_state_vae, make_actor, make_critic, make_dataset_buffer, make_ood_buffer, perturb_states
+from oscar_torchrl import (
+    OSCARBatchSampler,
+    OSCARLoss,
+    fit_state_vae,
+    make_actor,
+    make_critic,
+    make_dataset_buffer,
+    make_ood_buffer,
+    perturb_states,
+)
 
 OBS, LATENT, ACT = 4, 2, 1
 
@@ -23,7 +33,13 @@ def tiny_offline_problem(n=2000, seed=0):
         {
             "observation": coords @ basis.T,
             "action": action,
-            "next": {"observation": next_coords @ basis.T, "reward": reward, "done": false, "terminated": false, "truncated": false},
+            "next": {
+                "observation": next_coords @ basis.T,
+                "reward": reward,
+                "done": false,
+                "terminated": false,
+                "truncated": false,
+            },
         },
         [n],
     )
@@ -32,7 +48,10 @@ def tiny_offline_problem(n=2000, seed=0):
 def train(data, d_ood, beta, steps=1500, seed=0):
     torch.manual_seed(seed)
     loss = OSCARLoss(
-        make_actor(OBS, Bounded(-1.0, 1.0, (ACT,)), (32, 32)), make_critic(OBS, ACT, (32, 32)), beta=beta, num_random=4
+        make_actor(OBS, Bounded(-1.0, 1.0, (ACT,)), (32, 32)),
+        make_critic(OBS, ACT, (32, 32)),
+        beta=beta,
+        num_random=4,
     )
     loss.make_value_estimator(gamma=0.9)
     updater = SoftUpdate(loss, tau=0.01)
@@ -53,7 +72,10 @@ def train(data, d_ood, beta, steps=1500, seed=0):
 def problem():
     data = tiny_offline_problem()
     vae = fit_state_vae(data["observation"], steps=1000, latent_dim=LATENT, hidden=(32, 32))
-    d_ood = make_ood_buffer(perturb_states(vae, data["observation"], 0.3, generator=torch.Generator().manual_seed(0)), batch_size=64)
+    d_ood = make_ood_buffer(
+        perturb_states(vae, data["observation"], 0.3, generator=torch.Generator().manual_seed(0)),
+        batch_size=64,
+    )
     return data, d_ood
 
 
@@ -62,6 +84,8 @@ def test_conservative_term_pushes_ood_q_below_data_q(problem):
     q_data_0, q_ood_0 = train(data, d_ood, beta=0.0)
     q_data_1, q_ood_1 = train(data, d_ood, beta=1.0)
     gap_0, gap_1 = q_data_0 - q_ood_0, q_data_1 - q_ood_1
-    print(f"beta=0: q_data={q_data_0:.3f} q_ood={q_ood_0:.3f}; beta=1: q_data={q_data_1:.3f} q_ood={q_ood_1:.3f}")
+    print(
+        f"beta=0: q_data={q_data_0:.3f} q_ood={q_ood_0:.3f}; beta=1: q_data={q_data_1:.3f} q_ood={q_ood_1:.3f}"
+    )
     assert gap_1 > 0
     assert gap_1 > gap_0 + 0.5

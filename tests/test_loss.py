@@ -1,8 +1,10 @@
 """OSCARLoss against the paper's maths (Eq. 3, 8, 9) and TorchRL's SACLoss."""
+
 import math
 
 import pytest
 import torch
+from conftest import slow_conservative_term
 from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.objectives import SACLoss, SoftUpdate
@@ -13,7 +15,14 @@ OBS, ACT, B, N = 4, 2, 12, 3
 SPEC = Bounded(-1.0, 1.0, (ACT,))
 
 
-def make_batch(seed=0, b=B, obs_key="observation", action_key="action", ood_key=("ood", "observation"), reward_key="reward"):
+def make_batch(
+    seed=0,
+    b=B,
+    obs_key="observation",
+    action_key="action",
+    ood_key=("ood", "observation"),
+    reward_key="reward",
+):
     g = torch.Generator().manual_seed(seed)
     terminated = torch.zeros(b, 1, dtype=torch.bool)
     terminated[::5] = True
@@ -35,7 +44,9 @@ def make_batch(seed=0, b=B, obs_key="observation", action_key="action", ood_key=
 
 def make_loss(beta=0.5, seed=0, **kw):
     torch.manual_seed(seed)
-    loss = OSCARLoss(make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), beta=beta, num_random=N, **kw)
+    loss = OSCARLoss(
+        make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), beta=beta, num_random=N, **kw
+    )
     loss.make_value_estimator(gamma=0.9)
     return loss
 
@@ -65,7 +76,11 @@ def test_each_loss_term_reaches_only_its_own_parameters():
     def touched(term):
         loss.zero_grad(set_to_none=True)
         out[term].backward(retain_graph=True)
-        return {name.split(".")[0] for name, p in loss.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
+        return {
+            name.split(".")[0]
+            for name, p in loss.named_parameters()
+            if p.grad is not None and p.grad.abs().sum() > 0
+        }
 
     assert touched("loss_qvalue") == {"qvalue_network_params"}
     assert touched("loss_conservative") == {"qvalue_network_params"}  # log-probs detached: no actor gradient
@@ -76,7 +91,12 @@ def test_each_loss_term_reaches_only_its_own_parameters():
 def test_beta_zero_is_exactly_sac_with_three_critics():
     oscar = make_loss(beta=0.0)
     torch.manual_seed(0)
-    sac = SACLoss(make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), num_qvalue_nets=3, loss_function="l2")
+    sac = SACLoss(
+        make_actor(OBS, SPEC, (16, 16)),
+        make_critic(OBS, ACT, (16, 16)),
+        num_qvalue_nets=3,
+        loss_function="l2",
+    )
     sac.make_value_estimator(gamma=0.9)
     for name in ("actor_network_params", "qvalue_network_params", "target_qvalue_network_params"):
         getattr(sac, name).data.copy_(getattr(oscar, name).data)
@@ -91,25 +111,10 @@ def test_beta_zero_is_exactly_sac_with_three_critics():
 
 
 def slow_eq8(loss, data, uniform_action, policy_action, policy_log_prob):
-    """Eq. 8 per critic, one state and one sample at a time, in float64."""
-    log_u = -ACT * math.log(2.0)  # U(a) = 1/2^|A| on [-1, 1]^|A|
-    ood = data["ood", "observation"]
-    result = []
-    for k in range(loss.num_qvalue_nets):
-        critic = loss.qvalue_network
-
-        def q(s, a):
-            with loss.qvalue_network_params[k].to_module(critic):
-                return critic(TensorDict({"observation": s[None], "action": a[None]}, [1]))["state_action_value"].double().item()
-
-        per_state = []
-        for i in range(ood.shape[0]):
-            terms = [math.exp(q(ood[i], uniform_action[j, i]) - log_u) for j in range(N)]
-            terms += [math.exp(q(ood[i], policy_action[j, i]) - policy_log_prob[j, i].item()) for j in range(N)]
-            per_state.append(math.log(sum(terms) / (2 * N)))
-        q_data = sum(q(data["observation"][i], data["action"][i]) for i in range(data.shape[0])) / data.shape[0]
-        result.append(sum(per_state) / len(per_state) - q_data)
-    return torch.tensor(result, dtype=torch.float64)
+    """Eq. 8 per critic at the OOD states: N uniform actions (U(a) = 1/2^|A| on [-1, 1]^|A|), N policy ones."""
+    log_u = torch.full(policy_log_prob.shape, -ACT * math.log(2.0))
+    samples = [(uniform_action, log_u), (policy_action, policy_log_prob)]
+    return slow_conservative_term(loss, data, data["ood", "observation"], samples)
 
 
 def test_conservative_term_matches_a_slow_reference_of_eq8():
@@ -126,7 +131,9 @@ def test_conservative_term_matches_a_slow_reference_of_eq8():
     # and the vectorised penalty on the same draws
     torch.manual_seed(11)
     loss.td_target(data.clone())
-    q_data, q_uniform, q_policy, log_prob = loss.critic_values(data["observation"], data["action"], data["ood", "observation"])
+    q_data, q_uniform, q_policy, log_prob = loss.critic_values(
+        data["observation"], data["action"], data["ood", "observation"]
+    )
     torch.testing.assert_close(log_prob, samples[2])
     penalty = loss.conservative_penalty(q_data, q_uniform, q_policy, log_prob)
     torch.testing.assert_close(penalty.double(), reference, rtol=1e-5, atol=1e-5)
@@ -164,7 +171,12 @@ def test_set_keys_renames_are_honoured():
     renamed = make_batch(obs_key="obs", action_key="act", ood_key=("perturbed", "obs"), reward_key="rew")
     torch.manual_seed(0)
     actor = make_actor(OBS, SPEC, (16, 16), observation_key="obs")
-    loss = OSCARLoss(actor, make_critic(OBS, ACT, (16, 16), observation_key="obs", action_key="act"), beta=0.5, num_random=N)
+    loss = OSCARLoss(
+        actor,
+        make_critic(OBS, ACT, (16, 16), observation_key="obs", action_key="act"),
+        beta=0.5,
+        num_random=N,
+    )
     loss.set_keys(observation="obs", action="act", ood_observation=("perturbed", "obs"), reward="rew")
     loss.make_value_estimator(gamma=0.9)
     reference = make_loss()
@@ -223,7 +235,14 @@ def test_beta_zero_runs_on_plain_sac_data_and_still_reports_q_ood():
     assert "q_ood" not in loss(data).keys()
 
 
-@pytest.mark.parametrize("kw, match", [({"beta": -1}, "beta"), ({"num_random": 0}, "num_random"), ({"loss_function": "huber"}, "loss_function")])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"beta": -1}, "beta"),
+        ({"num_random": 0}, "num_random"),
+        ({"loss_function": "huber"}, "loss_function"),
+    ],
+)
 def test_bad_arguments(kw, match):
     with pytest.raises(ValueError, match=match):
         OSCARLoss(make_actor(OBS, SPEC, (8,)), make_critic(OBS, ACT, (8,)), **kw)
@@ -247,12 +266,19 @@ def test_users_own_modules_plug_in():
     from tensordict.nn import NormalParamExtractor, TensorDictModule
     from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
-    net = torch.nn.Sequential(MLP(in_features=OBS, out_features=2 * ACT, num_cells=[8]), NormalParamExtractor())
+    net = torch.nn.Sequential(
+        MLP(in_features=OBS, out_features=2 * ACT, num_cells=[8]), NormalParamExtractor()
+    )
     actor = ProbabilisticActor(
         TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
-        in_keys=["loc", "scale"], spec=SPEC, distribution_class=TanhNormal, return_log_prob=True,
+        in_keys=["loc", "scale"],
+        spec=SPEC,
+        distribution_class=TanhNormal,
+        return_log_prob=True,
     )
-    critic = ValueOperator(MLP(in_features=OBS + ACT, out_features=1, num_cells=[8]), in_keys=["observation", "action"])
+    critic = ValueOperator(
+        MLP(in_features=OBS + ACT, out_features=1, num_cells=[8]), in_keys=["observation", "action"]
+    )
     loss = OSCARLoss(actor, critic, num_qvalue_nets=2)
     loss.make_value_estimator(gamma=0.99)
     out = loss(make_batch())
@@ -276,12 +302,18 @@ def goal_modules(goal_dim=3):
     from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
     params = TensorDictSequential(
-        TensorDictModule(MLP(in_features=OBS + goal_dim, out_features=2 * ACT, num_cells=[16]), in_keys=["observation", "goal"], out_keys=["param"]),
+        TensorDictModule(
+            MLP(in_features=OBS + goal_dim, out_features=2 * ACT, num_cells=[16]),
+            in_keys=["observation", "goal"],
+            out_keys=["param"],
+        ),
         TensorDictModule(NormalParamExtractor(), in_keys=["param"], out_keys=["loc", "scale"]),
     )
     actor = ProbabilisticActor(params, in_keys=["loc", "scale"], spec=SPEC, distribution_class=TanhNormal)
-    critic = ValueOperator(MLP(in_features=OBS + goal_dim + ACT, out_features=1, num_cells=[16], activation_class=torch.nn.ReLU),
-                           in_keys=["observation", "goal", "action"])
+    critic = ValueOperator(
+        MLP(in_features=OBS + goal_dim + ACT, out_features=1, num_cells=[16], activation_class=torch.nn.ReLU),
+        in_keys=["observation", "goal", "action"],
+    )
     return actor, critic
 
 
@@ -323,7 +355,10 @@ def test_a_goal_conditioned_actor_and_critic_train_and_ood_states_keep_their_goa
 @pytest.mark.parametrize(
     "spec",
     [
-        "OneHot(4)", "Categorical(4)", "MultiOneHot([2, 3])", "Binary(3)",
+        "OneHot(4)",
+        "Categorical(4)",
+        "MultiOneHot([2, 3])",
+        "Binary(3)",
         "Bounded(0, 3, (1,), dtype=torch.int64)",
     ],
 )
@@ -340,10 +375,15 @@ def test_a_discrete_policy_behind_a_bounded_spec_is_refused():
     from torchrl.modules import MLP, OneHotCategorical, ProbabilisticActor
 
     actor = ProbabilisticActor(
-        TensorDictModule(MLP(in_features=OBS, out_features=4, num_cells=[8]), in_keys=["observation"], out_keys=["logits"]),
-        in_keys=["logits"], distribution_class=OneHotCategorical,
+        TensorDictModule(
+            MLP(in_features=OBS, out_features=4, num_cells=[8]), in_keys=["observation"], out_keys=["logits"]
+        ),
+        in_keys=["logits"],
+        distribution_class=OneHotCategorical,
     )
-    with pytest.raises(ValueError, match="continuous actions only: the actor's distribution is OneHotCategorical"):
+    with pytest.raises(
+        ValueError, match="continuous actions only: the actor's distribution is OneHotCategorical"
+    ):
         OSCARLoss(actor, make_critic(OBS, 4, (8,)), action_spec=Bounded(0.0, 1.0, (4,)))
 
 
@@ -372,10 +412,20 @@ def test_sub_losses_return_loss_and_metadata_and_forward_is_their_assembly():
     loss_conservative, c_meta = loss.conservative_loss(data.clone())
     loss_actor, a_meta = loss.actor_loss(data.clone())
     loss_alpha, alpha_meta = loss.alpha_loss(a_meta)
-    for value, key in ((loss_qvalue, "loss_qvalue"), (loss_conservative, "loss_conservative"), (loss_actor, "loss_actor"), (loss_alpha, "loss_alpha")):
+    for value, key in (
+        (loss_qvalue, "loss_qvalue"),
+        (loss_conservative, "loss_conservative"),
+        (loss_actor, "loss_actor"),
+        (loss_alpha, "loss_alpha"),
+    ):
         torch.testing.assert_close(value, out[key], msg=key)
     torch.testing.assert_close(loss_qvalue + loss_conservative + loss_actor + loss_alpha, total(out))
-    assert set(q_meta) >= {"td_error", "q_data"} and "q_ood" in c_meta and "entropy" in a_meta and alpha_meta == {}
+    assert (
+        set(q_meta) >= {"td_error", "q_data"}
+        and "q_ood" in c_meta
+        and "entropy" in a_meta
+        and alpha_meta == {}
+    )
     torch.testing.assert_close(c_meta["q_ood"], out["q_ood"])
     # the actor alone: a delayed policy update touches only the actor's parameters
     loss.zero_grad(set_to_none=True)
@@ -389,7 +439,9 @@ def test_sub_losses_return_loss_and_metadata_and_forward_is_their_assembly():
 def test_dtype_and_dim_errors_are_one_line_naming_the_key_and_the_fix():
     loss = make_loss()
     data = make_batch().double()
-    with pytest.raises(TypeError, match=r"'observation' is torch.float64 but the networks are torch.float32: cast the data") as err:
+    with pytest.raises(
+        TypeError, match=r"'observation' is torch.float64 but the networks are torch.float32: cast the data"
+    ) as err:
         loss(data)
     assert "\n" not in str(err.value)
     wrong_dim = make_batch()
@@ -397,9 +449,16 @@ def test_dtype_and_dim_errors_are_one_line_naming_the_key_and_the_fix():
     with pytest.raises(ValueError, match=r"'next', 'observation'\) has dim 4 but 'observation' has dim 5"):
         loss(wrong_dim)
     everywhere = TensorDict(
-        {key: torch.randn(B, OBS + 1) if value.shape[-1] == OBS else value for key, value in make_batch().items(True, True)}, [B]
+        {
+            key: torch.randn(B, OBS + 1) if value.shape[-1] == OBS else value
+            for key, value in make_batch().items(True, True)
+        },
+        [B],
     )
-    with pytest.raises(ValueError, match=r"first layer takes 6 \('observation' has dim 5\): build the networks for this state dim"):
+    with pytest.raises(
+        ValueError,
+        match=r"first layer takes 6 \('observation' has dim 5\): build the networks for this state dim",
+    ):
         loss(everywhere)
     wrong_action = make_batch()
     wrong_action["action"] = torch.rand(B, ACT + 1)

@@ -1,4 +1,5 @@
 """The manifold maths: the VAE (Alg. 1 l.5), its Jacobian (Eq. 1) and the null-space perturbation (Eq. 2)."""
+
 import math
 
 import pytest
@@ -82,7 +83,11 @@ def test_decoder_jacobian_matches_autograd_per_state():
 def test_closed_form_relu_jacobian_matches_jacfwd():
     torch.manual_seed(2)
     mlp = torch.nn.Sequential(
-        torch.nn.Linear(5, 32), torch.nn.ReLU(), torch.nn.Linear(32, 16), torch.nn.ReLU(), torch.nn.Linear(16, 9)
+        torch.nn.Linear(5, 32),
+        torch.nn.ReLU(),
+        torch.nn.Linear(32, 16),
+        torch.nn.ReLU(),
+        torch.nn.Linear(16, 9),
     )
     x = torch.randn(64, 5)
     expected = torch.func.vmap(torch.func.jacfwd(mlp))(x)
@@ -111,11 +116,15 @@ def _tanh_decoder_vae(state_dim=8):
 
 def _bias_free_vae():
     vae = StateVAE(8, latent_dim=3)
-    vae.decoder = torch.nn.Sequential(torch.nn.Linear(3, 16, bias=False), torch.nn.ReLU(), torch.nn.Linear(16, 8))
+    vae.decoder = torch.nn.Sequential(
+        torch.nn.Linear(3, 16, bias=False), torch.nn.ReLU(), torch.nn.Linear(16, 8)
+    )
     return vae
 
 
-@pytest.mark.parametrize("make_vae", [_tanh_decoder_vae, _bias_free_vae, lambda: ScaledDecodeVAE(8, latent_dim=3)])
+@pytest.mark.parametrize(
+    "make_vae", [_tanh_decoder_vae, _bias_free_vae, lambda: ScaledDecodeVAE(8, latent_dim=3)]
+)
 def test_other_decoders_fall_back_to_jacfwd(make_vae):
     torch.manual_seed(3)
     vae = make_vae()
@@ -124,7 +133,9 @@ def test_other_decoders_fall_back_to_jacfwd(make_vae):
     jac = decoder_jacobian(vae, states)
     for i in range(4):
         z = vae.encode(states[i : i + 1])[0][0]
-        torch.testing.assert_close(jac[i], torch.autograd.functional.jacobian(vae.decode, z), rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(
+            jac[i], torch.autograd.functional.jacobian(vae.decode, z), rtol=1e-5, atol=1e-6
+        )
 
 
 def test_ill_conditioned_jacobian_is_still_projected_out():
@@ -251,5 +262,6 @@ def test_compiled_jacobian_matches_eager():
     vae = _tanh_decoder_vae(9).eval().requires_grad_(False)  # the fallback, the only path that compiles
     states = torch.randn(300, 9)  # 2 full chunks of 128 and a padded one
     torch.testing.assert_close(
-        decoder_jacobian(vae, states, chunk_size=128, compile=True), decoder_jacobian(vae, states, chunk_size=128)
+        decoder_jacobian(vae, states, chunk_size=128, compile=True),
+        decoder_jacobian(vae, states, chunk_size=128),
     )

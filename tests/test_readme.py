@@ -1,4 +1,5 @@
 """The README's TorchRL-loop snippet runs as written."""
+
 import re
 from pathlib import Path
 
@@ -26,14 +27,18 @@ def test_snippet_trains_on_a_d4rl_file(tmp_path, capsys):
     exec(compile(readme_snippet(), "README.md", "exec"), namespace)
     actor = namespace["train_oscar"](str(path), vae_steps=20, steps=3)
     assert "q_ood" in capsys.readouterr().out
-    from tensordict import TensorDict
     import torch
+    from tensordict import TensorDict
 
     out = actor(TensorDict({"observation": torch.randn(4, 6)}, [4]))
     assert out["action"].shape == (4, 2) and out["action"].abs().max() <= 1
 
 
 def test_ci_runs_the_readmes_test_command():
-    readme_commands = [line for line in README.read_text().splitlines() if "pytest" in line and line.startswith("python -m venv")]
+    readme_commands = [
+        line
+        for line in README.read_text().splitlines()
+        if "pytest" in line and line.startswith("python -m venv")
+    ]
     ci = (README.parent / ".ci" / "run").read_text()
     assert len(readme_commands) == 1 and readme_commands[0] in ci.splitlines()

@@ -1,4 +1,5 @@
 """Reliability: bad inputs get one clear line, kills lose nothing, numerical faults are caught."""
+
 import hashlib
 import json
 from pathlib import Path
@@ -13,14 +14,29 @@ from oscar_torchrl import save_d4rl_hdf5
 from oscar_torchrl.recording import METRIC_FIELDS
 
 TINY = [
-    "env=hopper", "dataset=medium", "vae.steps=40", "train.steps=120", "eval.every=60", "eval.episodes=1",
-    "train.log_every=30", "checkpoint.every=60", "train.actor_hidden=[32,32]", "train.critic_hidden=[32,32]",
-    "loss.num_random=4", "train.batch_size=64", "num_threads=1", "progress=false",
+    "env=hopper",
+    "dataset=medium",
+    "vae.steps=40",
+    "train.steps=120",
+    "eval.every=60",
+    "eval.episodes=1",
+    "train.log_every=30",
+    "checkpoint.every=60",
+    "train.actor_hidden=[32,32]",
+    "train.critic_hidden=[32,32]",
+    "loss.num_random=4",
+    "train.batch_size=64",
+    "num_threads=1",
+    "progress=false",
 ]
 
 
 def tree_digest(directory: Path) -> dict[str, str]:
-    return {str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(directory.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(directory.rglob("*"))
+        if p.is_file()
+    }
 
 
 def raw_hopper(n=400):
@@ -83,17 +99,32 @@ CATALOGUE = {
     "mismatched lengths": (["dataset.path={lengths}"], "mismatched lengths"),
     "NaN observations": (["dataset.path={nan_obs}"], "'observations' holds 1 NaN or inf values"),
     "inf rewards": (["dataset.path={inf_reward}"], "'rewards' holds 1 NaN or inf values"),
-    "observation dim": (["dataset.path={obs_dim}"], "states of dim 10 and actions of dim 3 do not match Hopper-v5 (11 and 3)"),
-    "actions outside [-1, 1]": (["dataset.path={wide_actions}"], "actions must lie in [-1, 1], found values up to 2.5"),
+    "observation dim": (
+        ["dataset.path={obs_dim}"],
+        "states of dim 10 and actions of dim 3 do not match Hopper-v5 (11 and 3)",
+    ),
+    "actions outside [-1, 1]": (
+        ["dataset.path={wide_actions}"],
+        "actions must lie in [-1, 1], found values up to 2.5",
+    ),
     "alpha <= 0": (["ood.alpha=0"], "ood.alpha must be > 0"),
     "beta < 0": (["loss.beta=-0.5"], "loss.beta must be >= 0"),
     "num_random = 0": (["loss.num_random=0"], "loss.num_random must be >= 1"),
-    "latent_dim >= state dim": (["vae.latent_dim=11"], "vae.latent_dim must be between 1 and the state dim - 1 (10), got 11"),
-    "batch larger than the dataset": (["train.batch_size=401"], "train.batch_size=401 is larger than the dataset (400 transitions)"),
+    "latent_dim >= state dim": (
+        ["vae.latent_dim=11"],
+        "vae.latent_dim must be between 1 and the state dim - 1 (10), got 11",
+    ),
+    "batch larger than the dataset": (
+        ["train.batch_size=401"],
+        "train.batch_size=401 is larger than the dataset (400 transitions)",
+    ),
     "unwritable output dir": (["hydra.run.dir={a_file}/run"], "cannot be written: Not a directory"),
     "typo": (["loss.betta=1"], "Could not override 'loss.betta'"),
     "unknown algo": (["algo=bcq"], "Could not find 'algo/bcq'"),
-    "td3bc policy delay 0": (["algo=td3bc", "td3bc.policy_delay=0"], "td3bc.policy_delay must be >= 1, got 0"),
+    "td3bc policy delay 0": (
+        ["algo=td3bc", "td3bc.policy_delay=0"],
+        "td3bc.policy_delay must be >= 1, got 0",
+    ),
     "iql expectile 1": (["algo=iql", "iql.expectile=1"], "iql.expectile must be in (0, 1), got 1"),
     "wrong type": (["loss.beta=abc"], "loss.beta"),
 }
@@ -123,7 +154,9 @@ def test_bad_input_catalogue(case, files, earlier_run):
 def test_resume_from_a_corrupt_checkpoint_falls_back_and_says_so(tmp_path, files):
     run_dir = tmp_path / "run"
     args = [*TINY, f"dataset.path={files['good']}", f"hydra.run.dir={run_dir}"]
-    assert train(*args, env={"OSCAR_FAULT": "train_step:100"}).returncode != 0  # killed after the step-60 checkpoint
+    assert (
+        train(*args, env={"OSCAR_FAULT": "train_step:100"}).returncode != 0
+    )  # killed after the step-60 checkpoint
     checkpoints = sorted((run_dir / "checkpoints").glob("step_*.pt"))
     assert [p.name for p in checkpoints] == ["step_000000000.pt", "step_000000060.pt"]
     checkpoints[-1].write_bytes(checkpoints[-1].read_bytes()[:1000])  # corrupt the newest
@@ -182,12 +215,20 @@ def test_a_baseline_killed_mid_interval_resumes_bit_identically(algo, tmp_path, 
 
     assert rows(killed) == rows(straight)
     a, b = (json.loads((d / "summary.json").read_text()) for d in (straight, killed))
-    assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
+    assert {k: v for k, v in a.items() if k != "wall_time_s"} == {
+        k: v for k, v in b.items() if k != "wall_time_s"
+    }
 
 
 def test_divergence_stops_with_the_loss_and_step_and_keeps_the_good_checkpoint(tmp_path, files):
     run_dir = tmp_path / "run"
-    result = train(*TINY, f"dataset.path={files['good']}", "train.critic_lr=1e30", "train.actor_lr=1e30", f"hydra.run.dir={run_dir}")
+    result = train(
+        *TINY,
+        f"dataset.path={files['good']}",
+        "train.critic_lr=1e30",
+        "train.actor_lr=1e30",
+        f"hydra.run.dir={run_dir}",
+    )
     assert result.returncode == 2
     error = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
     assert len(error) == 1 and "loss_" in error[0] and "step" in error[0], result.stderr[-2000:]
@@ -199,5 +240,18 @@ def test_divergence_stops_with_the_loss_and_step_and_keeps_the_good_checkpoint(t
 
 def test_keeps_the_last_k_checkpoints(tmp_path, files):
     run_dir = tmp_path / "run"
-    assert train(*TINY, f"dataset.path={files['good']}", "checkpoint.every=30", "checkpoint.keep=3", f"hydra.run.dir={run_dir}").returncode == 0
-    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["step_000000060.pt", "step_000000090.pt", "step_000000120.pt"]
+    assert (
+        train(
+            *TINY,
+            f"dataset.path={files['good']}",
+            "checkpoint.every=30",
+            "checkpoint.keep=3",
+            f"hydra.run.dir={run_dir}",
+        ).returncode
+        == 0
+    )
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == [
+        "step_000000060.pt",
+        "step_000000090.pt",
+        "step_000000120.pt",
+    ]

@@ -1,4 +1,5 @@
 """The dataset resolver: path, D4RL cache, D4RL download (a real HTTP server on 127.0.0.1), Minari, bundled."""
+
 import http.server
 import json
 import threading
@@ -77,10 +78,14 @@ def test_path_branch(tmp_path):
 
 
 def test_cache_branch(data_dir):
-    cached = save_d4rl_hdf5(make_ted(n=40, obs_dim=11, act_dim=3), data_dir / "d4rl" / "hopper_medium-v2.hdf5")
+    cached = save_d4rl_hdf5(
+        make_ted(n=40, obs_dim=11, act_dim=3), data_dir / "d4rl" / "hopper_medium-v2.hdf5"
+    )
     resolved = resolve_dataset("hopper", "medium", d4rl_url="http://127.0.0.1:9/none")
     assert resolved.source == "d4rl" and resolved.data.shape == (40,)
-    assert "D4RL hopper_medium-v2 from the cache" in resolved.description and str(cached) in resolved.description
+    assert (
+        "D4RL hopper_medium-v2 from the cache" in resolved.description and str(cached) in resolved.description
+    )
 
 
 def test_download_branch_into_the_cache(server, d4rl_bytes, data_dir):
@@ -125,7 +130,15 @@ def test_nothing_found_is_a_clear_error(server):
     assert "no bundled dataset for walker2d-random" in message and "\n" not in message
 
 
-@pytest.mark.parametrize("env, dataset_type", [("halfcheetah", "medium-replay"), ("halfcheetah", "medium"), ("hopper", "medium-replay"), ("walker2d", "medium-replay")])
+@pytest.mark.parametrize(
+    "env, dataset_type",
+    [
+        ("halfcheetah", "medium-replay"),
+        ("halfcheetah", "medium"),
+        ("hopper", "medium-replay"),
+        ("walker2d", "medium-replay"),
+    ],
+)
 def test_bundled_files_load_and_match_the_env(env, dataset_type):
     from oscar_torchrl.collect import GYM_IDS
     from oscar_torchrl.data.hdf5 import load_d4rl_metadata
@@ -165,10 +178,23 @@ def test_minari_episodes_are_trimmed_and_aligned(tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     rng = np.random.default_rng(0)
     episodes = [
-        (rng.standard_normal((5, 11)).astype(np.float32), rng.uniform(-1, 1, (4, 3)).astype(np.float32), True),
-        (rng.standard_normal((4, 11)).astype(np.float32), rng.uniform(-1, 1, (3, 3)).astype(np.float32), False),
+        (
+            rng.standard_normal((5, 11)).astype(np.float32),
+            rng.uniform(-1, 1, (4, 3)).astype(np.float32),
+            True,
+        ),
+        (
+            rng.standard_normal((4, 11)).astype(np.float32),
+            rng.uniform(-1, 1, (3, 3)).astype(np.float32),
+            False,
+        ),
     ]
-    write_minari(tmp_path / "minari", "mujoco/hopper/medium-v0", episodes, {"ref_min_score": -1.0, "ref_max_score": 9.0})
+    write_minari(
+        tmp_path / "minari",
+        "mujoco/hopper/medium-v0",
+        episodes,
+        {"ref_min_score": -1.0, "ref_max_score": 9.0},
+    )
     data, _ = load_minari("mujoco/hopper/medium-v0")
     assert data.shape == (7,)
     assert torch.equal(data["observation"][:4], torch.as_tensor(episodes[0][0][:-1]))
@@ -179,7 +205,10 @@ def test_minari_episodes_are_trimmed_and_aligned(tmp_path, monkeypatch):
 
     resolved = resolve_dataset("hopper", "medium", source="minari", minari_id="mujoco/hopper/medium-v0")
     assert (resolved.ref_min_score, resolved.ref_max_score, resolved.score_reference) == (-1.0, 9.0, "Minari")
-    assert "Minari mujoco/hopper/medium-v0" in resolved.description and "Minari's references" in resolved.description
+    assert (
+        "Minari mujoco/hopper/medium-v0" in resolved.description
+        and "Minari's references" in resolved.description
+    )
 
 
 def test_minari_without_references_uses_d4rls_and_says_so(tmp_path, monkeypatch):

@@ -1,15 +1,19 @@
 """The sweep report's statistics against hand-computed cases, and its table on synthetic job dirs."""
+
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import yaml
-from conftest import ROOT
+from conftest import run_report
 
 from oscar_torchrl.sweep_report import (
-    aggregate, bootstrap_ci, collect_jobs, format_table, iqm, plot_report, probability_of_improvement,
+    aggregate,
+    bootstrap_ci,
+    collect_jobs,
+    format_table,
+    iqm,
+    probability_of_improvement,
 )
 
 
@@ -38,7 +42,10 @@ def test_bootstrap_interval_of_three_seeds():
 def test_stratified_bootstrap_resamples_within_each_task():
     # two tasks whose runs never mix: every resample keeps 3 runs near 0 and 3 near 100, so the
     # pooled IQM (the middle 3 of 6 sorted values... 25% cut = 1 each side) stays between them
-    low, high = bootstrap_ci([[0.0, 1.0, 2.0], [100.0, 101.0, 102.0]], lambda *s, axis=-1: iqm(np.concatenate(s, axis=axis), axis=axis))
+    low, high = bootstrap_ci(
+        [[0.0, 1.0, 2.0], [100.0, 101.0, 102.0]],
+        lambda *s, axis=-1: iqm(np.concatenate(s, axis=axis), axis=axis),
+    )
     assert 1.0 <= low <= high <= 101.0
 
 
@@ -46,24 +53,38 @@ def test_probability_of_improvement_by_hand():
     assert probability_of_improvement([[1.0, 3.0]], [[2.0, 2.0]]) == pytest.approx(0.5)
     assert probability_of_improvement([[1.0, 2.0]], [[2.0, 0.0]]) == pytest.approx((0 + 1 + 0.5 + 1) / 4)
     # averaged over tasks: 1 on the first, 0 on the second
-    assert probability_of_improvement([[5.0, 6.0], [0.0, 0.5]], [[1.0, 2.0], [3.0, 4.0]]) == pytest.approx(0.5)
+    assert probability_of_improvement([[5.0, 6.0], [0.0, 0.5]], [[1.0, 2.0], [3.0, 4.0]]) == pytest.approx(
+        0.5
+    )
 
 
-def write_job(root, name, algo, task, seed, last, best=None, curve=(), overrides=(), error=None, ood=False, beta=0.5):
+def write_job(
+    root, name, algo, task, seed, last, best=None, curve=(), overrides=(), error=None, ood=False, beta=0.5
+):
     job = root / name
     (job / ".hydra").mkdir(parents=True)
     env, dataset = task.split("-", 1)
-    config = {"algo": {"name": algo}, "env": {"name": env}, "dataset": {"name": dataset}, "seed": seed,
-              "ood": {"alpha": 0.01}, "loss": {"beta": beta}}
+    config = {
+        "algo": {"name": algo},
+        "env": {"name": env},
+        "dataset": {"name": dataset},
+        "seed": seed,
+        "ood": {"alpha": 0.01},
+        "loss": {"beta": beta},
+    }
     (job / ".hydra" / "config.yaml").write_text(yaml.safe_dump(config))
-    (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"algo={algo}", f"seed={seed}", *overrides]))
+    (job / ".hydra" / "overrides.yaml").write_text(
+        yaml.safe_dump([f"algo={algo}", f"seed={seed}", *overrides])
+    )
     if error:
         (job / "error.txt").write_text(error + "\n")
         return
     summary = {"final_normalized_score": last, "best_normalized_score": best if best is not None else last}
     if ood:
-        summary.update(ood_distance={"min": 0.01, "mean": 0.01, "median": 0.01, "max": 0.01},
-                       ood_reconstruction_error={"data": 1.0, "ood": 1.5})
+        summary.update(
+            ood_distance={"min": 0.01, "mean": 0.01, "median": 0.01, "max": 0.01},
+            ood_reconstruction_error={"data": 1.0, "ood": 1.5},
+        )
     (job / "summary.json").write_text(json.dumps(summary))
     rows = ["step,kind,normalized_score"] + [f"{s},eval,{v}" for s, v in curve]
     (job / "metrics.csv").write_text("\n".join(rows) + "\n")
@@ -71,15 +92,30 @@ def write_job(root, name, algo, task, seed, last, best=None, curve=(), overrides
 
 @pytest.fixture
 def sweep(tmp_path):
-    scores = {("oscar", "hopper-medium"): [50.0, 60.0, 70.0], ("cql", "hopper-medium"): [40.0, 45.0, 48.0],
-              ("oscar", "walker2d-medium"): [80.0, 82.0, 84.0], ("cql", "walker2d-medium"): [85.0, 90.0, 95.0]}
+    scores = {
+        ("oscar", "hopper-medium"): [50.0, 60.0, 70.0],
+        ("cql", "hopper-medium"): [40.0, 45.0, 48.0],
+        ("oscar", "walker2d-medium"): [80.0, 82.0, 84.0],
+        ("cql", "walker2d-medium"): [85.0, 90.0, 95.0],
+    }
     i = 0
     for (algo, task), values in scores.items():
         for seed, value in enumerate(values):
-            write_job(tmp_path, str(i), algo, task, seed, value, best=value + 5, curve=[(100, value / 2), (200, value)],
-                      ood=algo == "oscar")
+            write_job(
+                tmp_path,
+                str(i),
+                algo,
+                task,
+                seed,
+                value,
+                best=value + 5,
+                curve=[(100, value / 2), (200, value)],
+                ood=algo == "oscar",
+            )
             i += 1
-    write_job(tmp_path, str(i), "cql", "walker2d-medium", 3, None, error="loss.num_random must be >= 1, got 0")
+    write_job(
+        tmp_path, str(i), "cql", "walker2d-medium", 3, None, error="loss.num_random must be >= 1, got 0"
+    )
     return tmp_path
 
 
@@ -107,11 +143,17 @@ def test_table_aggregate_and_failures(sweep):
 
 def test_swept_keys_split_groups_and_the_command_line_report(sweep, tmp_path):
     for seed in range(2):
-        write_job(sweep, f"b5-{seed}", "oscar", "hopper-medium", seed, 10.0 + seed, overrides=["loss.beta=5"], beta=5.0)
-    report = subprocess.run(
-        [sys.executable, "-m", "oscar_torchrl.sweep_report", str(sweep), "--out", str(tmp_path / "plots"), "--resamples", "500"],
-        capture_output=True, text=True, cwd=ROOT,
-    )
+        write_job(
+            sweep,
+            f"b5-{seed}",
+            "oscar",
+            "hopper-medium",
+            seed,
+            10.0 + seed,
+            overrides=["loss.beta=5"],
+            beta=5.0,
+        )
+    report = run_report(sweep, "--out", tmp_path / "plots", "--resamples", "500")
     assert report.returncode == 0, report.stderr
     assert "oscar loss.beta=5" in report.stdout
     for name in ("learning_curves.png", "aggregate_iqm.png", "score_vs_beta.png"):
@@ -119,7 +161,7 @@ def test_swept_keys_split_groups_and_the_command_line_report(sweep, tmp_path):
 
 
 def test_bad_arguments_are_one_line(tmp_path):
-    report = subprocess.run([sys.executable, "-m", "oscar_torchrl.sweep_report", str(tmp_path / "nope")], capture_output=True, text=True, cwd=ROOT)
+    report = run_report(tmp_path / "nope")
     assert report.returncode == 2 and report.stderr.startswith("error: ") and "Traceback" not in report.stderr
-    report = subprocess.run([sys.executable, "-m", "oscar_torchrl.sweep_report", str(tmp_path)], capture_output=True, text=True, cwd=ROOT)
+    report = run_report(tmp_path)
     assert report.returncode == 2 and "no Hydra job directories" in report.stderr

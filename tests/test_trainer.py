@@ -1,7 +1,8 @@
 """The Hydra trainer end to end, on tiny budgets: outputs, errors, resume and sweeps."""
+
 import csv
-import math
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -9,23 +10,36 @@ import time
 
 import pytest
 import torch
-from conftest import ROOT, make_ted
+from conftest import ROOT, make_ted, run_report
 from conftest import run_train as train
 from hydra import compose, initialize_config_dir
 
 from oscar_torchrl import save_d4rl_hdf5
 
 TINY = [
-    "env=hopper", "dataset=medium", "vae.steps=50", "train.steps=200", "eval.every=100", "eval.episodes=2",
-    "train.log_every=50", "checkpoint.every=100", "train.actor_hidden=[32,32]", "train.critic_hidden=[32,32]",
-    "loss.num_random=4", "train.batch_size=64", "num_threads=1",
+    "env=hopper",
+    "dataset=medium",
+    "vae.steps=50",
+    "train.steps=200",
+    "eval.every=100",
+    "eval.episodes=2",
+    "train.log_every=50",
+    "checkpoint.every=100",
+    "train.actor_hidden=[32,32]",
+    "train.critic_hidden=[32,32]",
+    "loss.num_random=4",
+    "train.batch_size=64",
+    "num_threads=1",
 ]
 
 
 @pytest.fixture(scope="module")
 def hopper_file(tmp_path_factory):
     """A small Hopper-shaped D4RL-format file: 11-dim states, 3-dim actions."""
-    return save_d4rl_hdf5(make_ted(n=1000, obs_dim=11, act_dim=3, episode_len=200), tmp_path_factory.mktemp("data") / "tiny-hopper.hdf5")
+    return save_d4rl_hdf5(
+        make_ted(n=1000, obs_dim=11, act_dim=3, episode_len=200),
+        tmp_path_factory.mktemp("data") / "tiny-hopper.hdf5",
+    )
 
 
 def read_csv(path):
@@ -47,12 +61,25 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     kinds = [r["kind"] for r in rows]
     assert kinds.count("train") == 4 and kinds.count("eval") == 2 and "vae" in kinds
     train_row = next(r for r in rows if r["kind"] == "train")
-    for column in ("loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha", "q_data", "q_ood", "conservative_gap", "alpha", "steps_per_s"):
+    for column in (
+        "loss_qvalue",
+        "loss_conservative",
+        "loss_actor",
+        "loss_alpha",
+        "q_data",
+        "q_ood",
+        "conservative_gap",
+        "alpha",
+        "steps_per_s",
+    ):
         assert train_row[column] != "", column
     assert float(train_row["ood_alpha"]) == 0.01
 
     assert list((run_dir / "torchrl_logs").rglob("*.csv")), "torchrl's CSVLogger wrote nothing"
-    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["step_000000100.pt", "step_000000200.pt"]
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == [
+        "step_000000100.pt",
+        "step_000000200.pt",
+    ]
 
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["steps"] == 200
@@ -63,13 +90,15 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     assert float(last_eval["normalized_score"]) == pytest.approx(summary["final_normalized_score"], rel=1e-5)
 
     # the score comes from real GymEnv episodes: replaying the final policy gives the same return
-    from oscar_torchrl.evaluation import evaluate_policy, make_eval_env
     from oscar_torchrl import OSCARLoss, make_actor, make_critic
+    from oscar_torchrl.evaluation import evaluate_policy, make_eval_env
 
     env = make_eval_env("Hopper-v5")
     loss = OSCARLoss(make_actor(11, env.action_spec, (32, 32)), make_critic(11, 3, (32, 32)), num_random=4)
     loss.make_value_estimator(gamma=0.99)
-    loss.load_state_dict(torch.load(run_dir / "checkpoints" / "step_000000200.pt", weights_only=False)["loss"])
+    loss.load_state_dict(
+        torch.load(run_dir / "checkpoints" / "step_000000200.pt", weights_only=False)["loss"]
+    )
     returns = evaluate_policy(loss.actor_network, env, 2, seed=0 + 200)
     assert sum(returns) / 2 == pytest.approx(summary["final_return"], rel=1e-5)
     expected_score = 100 * (summary["final_return"] + 20.272305) / (3234.3 + 20.272305)
@@ -79,11 +108,15 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     from oscar_torchrl.plot_ood import ood_embedding
 
     embedding = ood_embedding(run_dir, samples=50)
-    torch.testing.assert_close((embedding["ood"] - embedding["data"]).norm(dim=-1), torch.full((50,), 0.01), rtol=1e-4, atol=0)
+    torch.testing.assert_close(
+        (embedding["ood"] - embedding["data"]).norm(dim=-1), torch.full((50,), 0.01), rtol=1e-4, atol=0
+    )
     assert embedding["data_2d"].shape == embedding["ood_2d"].shape == (50, 2)
     plotted = subprocess.run(
         [sys.executable, "-m", "oscar_torchrl.plot_ood", str(run_dir), "--samples", "50", "--alpha", "1"],
-        capture_output=True, text=True, cwd=ROOT,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
     )
     assert plotted.returncode == 0, plotted.stderr
     assert (run_dir / "ood_embedding.png").read_bytes()[:4] == b"\x89PNG" and "alpha=1" in plotted.stdout
@@ -99,21 +132,40 @@ def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins(
         override = compose("config", overrides=["dataset=medium-expert", "loss.beta=0.5"])
         assert (override.ood.alpha, override.loss.beta) == (0.005, 0.5)
         default = compose("config")
-        assert (default.env.gym_id, default.dataset.name, default.ood.alpha, default.loss.beta) == ("HalfCheetah-v5", "medium-replay", 0.01, 0.5)
-        assert (default.train.steps, default.eval.every, default.eval.episodes, default.loss.num_qvalue_nets) == (1_000_000, 5000, 10, 3)
+        assert (default.env.gym_id, default.dataset.name, default.ood.alpha, default.loss.beta) == (
+            "HalfCheetah-v5",
+            "medium-replay",
+            0.01,
+            0.5,
+        )
+        assert (
+            default.train.steps,
+            default.eval.every,
+            default.eval.episodes,
+            default.loss.num_qvalue_nets,
+        ) == (1_000_000, 5000, 10, 3)
         for env, gym_id in (("hopper", "Hopper-v5"), ("walker2d", "Walker2d-v5")):
             assert compose("config", overrides=[f"env={env}"]).env.gym_id == gym_id
 
 
 def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file):
-    overrides = [*TINY, f"dataset.path={hopper_file}", "train.steps=400", "eval.every=100", "checkpoint.every=100", "progress=false"]
+    overrides = [
+        *TINY,
+        f"dataset.path={hopper_file}",
+        "train.steps=400",
+        "eval.every=100",
+        "checkpoint.every=100",
+        "progress=false",
+    ]
     straight = tmp_path / "straight"
     assert train(*overrides, f"hydra.run.dir={straight}").returncode == 0
 
     killed = tmp_path / "killed"
     process = subprocess.Popen(
         [sys.executable, str(ROOT / "train.py"), *overrides, f"hydra.run.dir={killed}"],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     deadline = time.time() + 240
     while not (killed / "checkpoints" / "step_000000200.pt").exists():
@@ -131,15 +183,27 @@ def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file):
     b = json.loads((killed / "summary.json").read_text())
     for key in ("final_return", "final_normalized_score", "best_normalized_score", "steps", "ood_distance"):
         assert a[key] == b[key], key
-    evals = lambda d: [(r["step"], r["return"]) for r in read_csv(d / "metrics.csv") if r["kind"] == "eval"]  # noqa: E731
-    losses = lambda d: [(r["step"], r["loss_qvalue"], r["q_ood"]) for r in read_csv(d / "metrics.csv") if r["kind"] == "train"]  # noqa: E731
+
+    def evals(d):
+        return [(r["step"], r["return"]) for r in read_csv(d / "metrics.csv") if r["kind"] == "eval"]
+
+    def losses(d):
+        return [
+            (r["step"], r["loss_qvalue"], r["q_ood"])
+            for r in read_csv(d / "metrics.csv")
+            if r["kind"] == "train"
+        ]
+
     assert evals(straight) == evals(killed)
     assert losses(straight) == losses(killed)
 
 
 def test_rerun_into_a_run_dir_without_resume_is_refused(tmp_path, hopper_file):
     run_dir = tmp_path / "run"
-    assert train(*TINY, f"dataset.path={hopper_file}", "train.steps=0", f"hydra.run.dir={run_dir}").returncode == 0
+    assert (
+        train(*TINY, f"dataset.path={hopper_file}", "train.steps=0", f"hydra.run.dir={run_dir}").returncode
+        == 0
+    )
     before = (run_dir / "summary.json").read_text()
     again = train(*TINY, f"dataset.path={hopper_file}", "train.steps=0", f"hydra.run.dir={run_dir}")
     assert again.returncode == 2 and "resume=true" in again.stderr
@@ -153,8 +217,15 @@ def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_c
     sweep_dir = tmp_path / "sweep"
     overrides = [o for o in TINY if not o.startswith(("env=", "dataset="))]
     result = train(
-        "-m", "hydra/launcher=joblib", *overrides, "+task=hopper-medium-replay", "progress=false",
-        f"algo={','.join(ALGOS)}", "seed=0,1", f"hydra.sweep.dir={sweep_dir}", timeout=900,
+        "-m",
+        "hydra/launcher=joblib",
+        *overrides,
+        "+task=hopper-medium-replay",
+        "progress=false",
+        f"algo={','.join(ALGOS)}",
+        "seed=0,1",
+        f"hydra.sweep.dir={sweep_dir}",
+        timeout=900,
     )
     assert result.returncode == 0, result.stderr[-3000:]
     summaries = {}
@@ -166,24 +237,44 @@ def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_c
             headers.add(tuple(next(csv.reader(handle))))
         assert "bundled" in summary["dataset"] and summary["steps"] == 200
     assert set(summaries) == {(algo, seed) for algo in ALGOS for seed in (0, 1)}
-    assert len({tuple(sorted(s)) for s in summaries.values()}) == 1, "summary.json fields differ between algos"
+    assert len({tuple(sorted(s)) for s in summaries.values()}) == 1, (
+        "summary.json fields differ between algos"
+    )
     assert len(headers) == 1, "metrics.csv columns differ between algos"
     assert summaries["oscar", 0]["ood_distance"] is not None and summaries["cql", 0]["ood_distance"] is None
-    assert (summaries["cql", 0]["beta"], summaries["sac-n", 0]["beta"], summaries["td3bc", 0]["beta"]) == (5.0, 0.0, None)
-    assert summaries["td3bc", 0]["normalize_states"] is True
-    rows = {algo: read_csv(next(p for p in sweep_dir.glob("*/metrics.csv") if json.loads((p.parent / "summary.json").read_text())["algo"] == algo)) for algo in ALGOS}
-    assert not [r for r in rows["cql"] if r["kind"] == "vae"] and [r for r in rows["oscar"] if r["kind"] == "vae"]
-    train_rows = {algo: next(r for r in rows[algo] if r["kind"] == "train") for algo in ALGOS}
-    assert train_rows["iql"]["loss_value"] != "" and train_rows["td3bc"]["bc_loss"] != "" and train_rows["cql"]["loss_conservative"] != ""
-
-    report = subprocess.run(
-        [sys.executable, "-m", "oscar_torchrl.sweep_report", str(sweep_dir), "--out", str(tmp_path / "plots"), "--resamples", "500"],
-        capture_output=True, text=True, cwd=ROOT,
+    assert (summaries["cql", 0]["beta"], summaries["sac-n", 0]["beta"], summaries["td3bc", 0]["beta"]) == (
+        5.0,
+        0.0,
+        None,
     )
+    assert summaries["td3bc", 0]["normalize_states"] is True
+    rows = {
+        algo: read_csv(
+            next(
+                p
+                for p in sweep_dir.glob("*/metrics.csv")
+                if json.loads((p.parent / "summary.json").read_text())["algo"] == algo
+            )
+        )
+        for algo in ALGOS
+    }
+    assert not [r for r in rows["cql"] if r["kind"] == "vae"] and [
+        r for r in rows["oscar"] if r["kind"] == "vae"
+    ]
+    train_rows = {algo: next(r for r in rows[algo] if r["kind"] == "train") for algo in ALGOS}
+    assert (
+        train_rows["iql"]["loss_value"] != ""
+        and train_rows["td3bc"]["bc_loss"] != ""
+        and train_rows["cql"]["loss_conservative"] != ""
+    )
+
+    report = run_report(sweep_dir, "--out", tmp_path / "plots", "--resamples", "500")
     assert report.returncode == 0, report.stderr
     lines = report.stdout.splitlines()
     for algo in ALGOS:
-        row = next(line for line in lines if line.startswith("hopper-medium-replay") and line.split()[1] == algo)
+        row = next(
+            line for line in lines if line.startswith("hopper-medium-replay") and line.split()[1] == algo
+        )
         assert row.split()[-1] == "2", row
     assert "aggregate over tasks" in report.stdout and "P(oscar > algo)" in report.stdout
     for name in ("learning_curves.png", "aggregate_iqm.png"):
@@ -193,11 +284,19 @@ def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_c
 def test_a_failing_job_does_not_lose_the_others(tmp_path, hopper_file):
     sweep_dir = tmp_path / "sweep"
     overrides = [o for o in TINY if not o.startswith("loss.num_random")]
-    result = train("-m", *overrides, f"dataset.path={hopper_file}", "train.steps=50", "progress=false", "loss.num_random=4,0", f"hydra.sweep.dir={sweep_dir}")
+    result = train(
+        "-m",
+        *overrides,
+        f"dataset.path={hopper_file}",
+        "train.steps=50",
+        "progress=false",
+        "loss.num_random=4,0",
+        f"hydra.sweep.dir={sweep_dir}",
+    )
     assert result.returncode != 0
     assert (sweep_dir / "0" / "summary.json").exists()
     assert "num_random" in (sweep_dir / "1" / "error.txt").read_text()
-    report = subprocess.run([sys.executable, "-m", "oscar_torchrl.sweep_report", str(sweep_dir)], capture_output=True, text=True, cwd=ROOT)
+    report = run_report(sweep_dir)
     assert report.returncode == 0
     assert "failed jobs:" in report.stdout and "loss.num_random must be >= 1" in report.stdout
 
@@ -214,7 +313,11 @@ def test_quick_preset_composes():
 
 def test_missing_dataset_says_what_was_tried(tmp_path):
     result = train(
-        *TINY, "env=walker2d", "dataset=random", "dataset.d4rl_url=http://127.0.0.1:9", f"hydra.run.dir={tmp_path / 'run'}",
+        *TINY,
+        "env=walker2d",
+        "dataset=random",
+        "dataset.d4rl_url=http://127.0.0.1:9",
+        f"hydra.run.dir={tmp_path / 'run'}",
         env={"OSCAR_DATA_DIR": str(tmp_path / "cache")},
     )
     assert result.returncode == 2
@@ -225,8 +328,15 @@ def test_missing_dataset_says_what_was_tried(tmp_path):
 
 def test_compile_true_works_on_cpu(tmp_path, hopper_file):
     result = train(
-        *TINY, f"dataset.path={hopper_file}", "compile=true", "train.steps=20", "eval.every=20", "eval.episodes=1",
-        "train.log_every=10", f"hydra.run.dir={tmp_path / 'run'}", timeout=600,
+        *TINY,
+        f"dataset.path={hopper_file}",
+        "compile=true",
+        "train.steps=20",
+        "eval.every=20",
+        "eval.episodes=1",
+        "train.log_every=10",
+        f"hydra.run.dir={tmp_path / 'run'}",
+        timeout=600,
     )
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
@@ -236,8 +346,17 @@ def test_compile_true_works_on_cpu(tmp_path, hopper_file):
 def test_multirun_with_the_submitit_local_launcher(tmp_path, hopper_file):
     sweep_dir = tmp_path / "sweep"
     result = train(
-        "-m", "hydra/launcher=submitit_local", *TINY, f"dataset.path={hopper_file}", "train.steps=20", "eval.every=20",
-        "eval.episodes=1", "progress=false", "seed=0,1", f"hydra.sweep.dir={sweep_dir}", timeout=600,
+        "-m",
+        "hydra/launcher=submitit_local",
+        *TINY,
+        f"dataset.path={hopper_file}",
+        "train.steps=20",
+        "eval.every=20",
+        "eval.episodes=1",
+        "progress=false",
+        "seed=0,1",
+        f"hydra.sweep.dir={sweep_dir}",
+        timeout=600,
     )
     assert result.returncode == 0, result.stderr[-3000:]
     seeds = sorted(json.loads(p.read_text())["seed"] for p in sweep_dir.glob("*/summary.json"))
@@ -246,7 +365,15 @@ def test_multirun_with_the_submitit_local_launcher(tmp_path, hopper_file):
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="the CUDA-graph path needs a GPU")
 def test_cudagraph_step_runs_and_resumes_on_cuda(tmp_path, hopper_file):
-    args = [*TINY, f"dataset.path={hopper_file}", "device=cuda", "cudagraphs=true", "train.steps=40", "checkpoint.every=20", f"hydra.run.dir={tmp_path / 'run'}"]
+    args = [
+        *TINY,
+        f"dataset.path={hopper_file}",
+        "device=cuda",
+        "cudagraphs=true",
+        "train.steps=40",
+        "checkpoint.every=20",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    ]
     result = train(*args, env={"OSCAR_FAULT": "train_step:30"})
     assert result.returncode == -9
     resumed = train(*args, "resume=true")
@@ -254,14 +381,27 @@ def test_cudagraph_step_runs_and_resumes_on_cuda(tmp_path, hopper_file):
 
 
 def test_cudagraphs_on_cpu_is_a_clear_error(tmp_path, hopper_file):
-    result = train(*TINY, f"dataset.path={hopper_file}", "device=cpu", "cudagraphs=true", f"hydra.run.dir={tmp_path / 'run'}")
+    result = train(
+        *TINY,
+        f"dataset.path={hopper_file}",
+        "device=cpu",
+        "cudagraphs=true",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    )
     assert result.returncode == 2 and "cudagraphs=true needs a CUDA device" in result.stderr
 
 
 def test_standardized_states_reach_the_eval_env_too(tmp_path, hopper_file):
     run_dir = tmp_path / "run"
-    result = train(*TINY, f"dataset.path={hopper_file}", "dataset.normalize_states=true", "train.steps=20", "eval.every=20",
-                   "eval.episodes=1", f"hydra.run.dir={run_dir}")
+    result = train(
+        *TINY,
+        f"dataset.path={hopper_file}",
+        "dataset.normalize_states=true",
+        "train.steps=20",
+        "eval.every=20",
+        "eval.episodes=1",
+        f"hydra.run.dir={run_dir}",
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     assert "standardized with the dataset's mean and std" in result.stdout
     assert json.loads((run_dir / "summary.json").read_text())["normalize_states"] is True
@@ -279,8 +419,12 @@ def test_eval_env_standardizes_like_the_dataset():
     torch.testing.assert_close(env.reset()["observation"], (first - mean) / std)
 
 
-@pytest.mark.skipif(__import__("importlib").util.find_spec("tensorboard") is not None, reason="tensorboard is installed")
+@pytest.mark.skipif(
+    __import__("importlib").util.find_spec("tensorboard") is not None, reason="tensorboard is installed"
+)
 def test_a_logger_without_its_package_is_a_clear_error(tmp_path, hopper_file):
-    result = train(*TINY, f"dataset.path={hopper_file}", "logger=tensorboard", f"hydra.run.dir={tmp_path / 'run'}")
+    result = train(
+        *TINY, f"dataset.path={hopper_file}", "logger=tensorboard", f"hydra.run.dir={tmp_path / 'run'}"
+    )
     assert result.returncode == 2 and "logger=tensorboard needs the tensorboard package" in result.stderr
     assert not (tmp_path / "run" / "config.yaml").exists()

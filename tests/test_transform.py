@@ -1,4 +1,5 @@
 """OODStateTransform: on TensorDicts, in replay buffers and in environments."""
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -30,7 +31,9 @@ def test_generator_makes_it_reproducible_and_global_rng_is_used_otherwise():
     def run(**kw):
         return OODStateTransform(vae, **kw)(TensorDict({"observation": obs}, [20]))["ood", "observation"]
 
-    assert torch.equal(run(generator=torch.Generator().manual_seed(0)), run(generator=torch.Generator().manual_seed(0)))
+    assert torch.equal(
+        run(generator=torch.Generator().manual_seed(0)), run(generator=torch.Generator().manual_seed(0))
+    )
     torch.manual_seed(1)
     a = run()
     torch.manual_seed(1)
@@ -82,14 +85,26 @@ def test_states_that_do_not_fit_the_vae_get_one_line_naming_the_key_and_the_fix(
     vae = StateVAE(6)
     transform = OODStateTransform(vae)
     cases = [
-        (lambda: transform(TensorDict({"observation": torch.ones(3, 6, dtype=torch.int64)}, [3])),
-         TypeError, "OODStateTransform, key 'observation': states are torch.int64; OOD states need floating-point states"),
-        (lambda: transform(TensorDict({"observation": torch.ones(3, 5)}, [3])),
-         ValueError, "OODStateTransform, key 'observation': states have dim 5 but the VAE was fitted on 6-dim states"),
-        (lambda: decoder_jacobian(vae, torch.randn(3, 6, dtype=torch.float64)),
-         TypeError, "decoder_jacobian: states are torch.float64 but the VAE is torch.float32: pass states.to(torch.float32)"),
-        (lambda: perturb_states(vae, torch.randn(3, 17), 0.01),
-         ValueError, "perturb_states: states have dim 17 but the VAE was fitted on 6-dim states"),
+        (
+            lambda: transform(TensorDict({"observation": torch.ones(3, 6, dtype=torch.int64)}, [3])),
+            TypeError,
+            "OODStateTransform, key 'observation': states are torch.int64; OOD states need floating-point states",
+        ),
+        (
+            lambda: transform(TensorDict({"observation": torch.ones(3, 5)}, [3])),
+            ValueError,
+            "OODStateTransform, key 'observation': states have dim 5 but the VAE was fitted on 6-dim states",
+        ),
+        (
+            lambda: decoder_jacobian(vae, torch.randn(3, 6, dtype=torch.float64)),
+            TypeError,
+            "decoder_jacobian: states are torch.float64 but the VAE is torch.float32: pass states.to(torch.float32)",
+        ),
+        (
+            lambda: perturb_states(vae, torch.randn(3, 17), 0.01),
+            ValueError,
+            "perturb_states: states have dim 17 but the VAE was fitted on 6-dim states",
+        ),
     ]
     for call, error, message in cases:
         with pytest.raises(error) as err:

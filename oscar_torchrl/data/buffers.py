@@ -10,6 +10,7 @@ Users who do not want to store D_ood append an :class:`OODStateTransform` to D's
 buffer instead (``make_dataset_buffer(..., ood_transform=t)``): every sampled
 batch then carries fresh OOD states of its own transitions.
 """
+
 from __future__ import annotations
 
 from collections.abc import Iterator
@@ -19,7 +20,6 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
-
 from torchrl.envs.transforms import Transform
 
 __all__ = ["OOD_KEY", "TED_KEYS", "make_dataset_buffer", "make_ood_buffer", "OSCARBatchSampler"]

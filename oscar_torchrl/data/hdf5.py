@@ -9,6 +9,7 @@ The TED layout is one row per transition: ``observation``, ``action`` and under
 ``truncated`` (N, 1). A timeout is a truncation, not a terminal: ``terminated``
 comes from ``terminals`` only, so bootstrapping goes on through a timeout.
 """
+
 from __future__ import annotations
 
 import os
@@ -43,7 +44,14 @@ def _read_array(file: h5py.File, key: str, path) -> np.ndarray:
 
 
 def _check(path, arrays: Mapping[str, np.ndarray]) -> int:
-    ranks = {"observations": 2, "actions": 2, "next_observations": 2, "rewards": 1, "terminals": 1, "timeouts": 1}
+    ranks = {
+        "observations": 2,
+        "actions": 2,
+        "next_observations": 2,
+        "rewards": 1,
+        "terminals": 1,
+        "timeouts": 1,
+    }
     for key, array in arrays.items():
         rank = ranks[key]
         if rank == 1 and array.ndim == 2 and array.shape[1] == 1:
@@ -70,7 +78,9 @@ def _check(path, arrays: Mapping[str, np.ndarray]) -> int:
         bad = ~np.isfinite(arrays[key])
         if bad.any():
             row = int(np.argwhere(bad)[0][0])
-            raise D4RLFormatError(path, f"'{key}' holds {int(bad.sum())} NaN or inf values (first at row {row})")
+            raise D4RLFormatError(
+                path, f"'{key}' holds {int(bad.sum())} NaN or inf values (first at row {row})"
+            )
     return n
 
 
@@ -122,7 +132,9 @@ def load_d4rl_hdf5(path: str | os.PathLike) -> TensorDict:
         keep = ~timeouts.squeeze(-1)
         keep[-1] = bool(terminals[-1])
         if not keep.any():
-            raise D4RLFormatError(path, "no transition has a next state (no next_observations, every step a timeout)")
+            raise D4RLFormatError(
+                path, "no transition has a next state (no next_observations, every step a timeout)"
+            )
     data = TensorDict(
         {
             "observation": obs,

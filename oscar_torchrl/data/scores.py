@@ -1,4 +1,5 @@
 """D4RL normalized scores: 100 * (return - REF_MIN) / (REF_MAX - REF_MIN)."""
+
 from __future__ import annotations
 
 import re
@@ -22,9 +23,7 @@ def env_family(env_name: str) -> str:
     for family in D4RL_REF_SCORES:
         if key.startswith(family):
             return family
-    raise ValueError(
-        f"no D4RL reference scores for env {env_name!r}; known: {sorted(D4RL_REF_SCORES)}"
-    )
+    raise ValueError(f"no D4RL reference scores for env {env_name!r}; known: {sorted(D4RL_REF_SCORES)}")
 
 
 def normalize_return(returns, ref_min: float, ref_max: float):

@@ -12,6 +12,7 @@ reference scores to normalize with.
    interrupted or corrupt download leaves nothing behind;
 3. the dataset bundled with the package for that env and type.
 """
+
 from __future__ import annotations
 
 import json
@@ -58,7 +59,9 @@ class DatasetNotFound(ValueError):
 @dataclass
 class ResolvedDataset:
     data: TensorDict
-    description: str  # e.g. "bundled halfcheetah-medium-replay-v5 (D4RL-style, generated; 100,000 transitions)"
+    description: (
+        str  # e.g. "bundled halfcheetah-medium-replay-v5 (D4RL-style, generated; 100,000 transitions)"
+    )
     source: str
     ref_min_score: float
     ref_max_score: float
@@ -90,7 +93,13 @@ def download(url: str, destination: Path, timeout: float = 30.0, progress: bool 
             expected = response.headers.get("Content-Length")
             expected = int(expected) if expected is not None else None
             received = 0
-            with tqdm(total=expected, unit="B", unit_scale=True, desc=f"download {destination.name}", disable=not progress) as bar:
+            with tqdm(
+                total=expected,
+                unit="B",
+                unit_scale=True,
+                desc=f"download {destination.name}",
+                disable=not progress,
+            ) as bar:
                 while chunk := response.read(1 << 20):
                     out.write(chunk)
                     received += len(chunk)
@@ -108,14 +117,20 @@ def _references(env: str) -> tuple[float, float]:
 def _from_file(path: Path, description: str, source: str, env: str) -> ResolvedDataset:
     data = load_d4rl_hdf5(path)
     low, high = _references(env)
-    return ResolvedDataset(data, description.format(n=data.shape[0]), source, low, high, metadata=load_d4rl_metadata(path))
+    return ResolvedDataset(
+        data, description.format(n=data.shape[0]), source, low, high, metadata=load_d4rl_metadata(path)
+    )
 
 
-def _from_d4rl(env: str, dataset_type: str, base_url: str, tried: list[str], progress: bool) -> ResolvedDataset | None:
+def _from_d4rl(
+    env: str, dataset_type: str, base_url: str, tried: list[str], progress: bool
+) -> ResolvedDataset | None:
     name = d4rl_file_name(env, dataset_type)
     cached = cache_dir() / "d4rl" / name
     if cached.is_file():
-        return _from_file(cached, f"D4RL {name[:-5]} from the cache {cached} ({{n:,}} transitions)", "d4rl", env)
+        return _from_file(
+            cached, f"D4RL {name[:-5]} from the cache {cached} ({{n:,}} transitions)", "d4rl", env
+        )
     tried.append(f"no D4RL file in the cache ({cached})")
     url = f"{base_url.rstrip('/')}/{name}"
     try:
@@ -131,7 +146,9 @@ def _from_bundled(env: str, dataset_type: str, tried: list[str]) -> ResolvedData
     if path is None:
         tried.append(f"no bundled dataset for {env}-{dataset_type}")
         return None
-    return _from_file(path, f"bundled {path.stem} (D4RL-style, generated; {{n:,}} transitions)", "bundled", env)
+    return _from_file(
+        path, f"bundled {path.stem} (D4RL-style, generated; {{n:,}} transitions)", "bundled", env
+    )
 
 
 def load_minari(dataset_id: str, root: str | os.PathLike | None = None) -> tuple[TensorDict, dict]:
@@ -151,18 +168,24 @@ def load_minari(dataset_id: str, root: str | os.PathLike | None = None) -> tuple
     metadata: dict = {}
     if (data_dir / "metadata.json").is_file():
         metadata = json.loads((data_dir / "metadata.json").read_text())
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "next_obs", "action", "reward", "terminated", "truncated")}
+    parts: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("obs", "next_obs", "action", "reward", "terminated", "truncated")
+    }
     try:
         with h5py.File(path, "r") as file:
             for key, value in file.attrs.items():
                 metadata.setdefault(key, value.item() if isinstance(value, np.generic) else value)
-            episodes = sorted((k for k in file if k.startswith("episode_")), key=lambda k: int(k.split("_")[1]))
+            episodes = sorted(
+                (k for k in file if k.startswith("episode_")), key=lambda k: int(k.split("_")[1])
+            )
             for key in episodes:
                 episode = file[key]
                 obs = episode["observations"][()]
                 steps = episode["actions"].shape[0]
                 if obs.shape[0] != steps + 1:
-                    raise D4RLFormatError(path, f"{key} has {obs.shape[0]} observations for {steps} actions (expected T+1)")
+                    raise D4RLFormatError(
+                        path, f"{key} has {obs.shape[0]} observations for {steps} actions (expected T+1)"
+                    )
                 parts["obs"].append(obs[:-1])
                 parts["next_obs"].append(obs[1:])
                 parts["action"].append(episode["actions"][()])
@@ -215,10 +238,16 @@ def resolve_dataset(
         raise DatasetNotFound("dataset.source=path needs dataset.path=/path/to/file.hdf5")
     if source == "minari":
         if not minari_id:
-            raise DatasetNotFound("dataset.source=minari needs dataset.minari_id, e.g. mujoco/halfcheetah/medium-v0")
+            raise DatasetNotFound(
+                "dataset.source=minari needs dataset.minari_id, e.g. mujoco/halfcheetah/medium-v0"
+            )
         data, metadata = load_minari(minari_id)
         if "ref_min_score" in metadata and "ref_max_score" in metadata:
-            low, high, reference = float(metadata["ref_min_score"]), float(metadata["ref_max_score"]), "Minari"
+            low, high, reference = (
+                float(metadata["ref_min_score"]),
+                float(metadata["ref_max_score"]),
+                "Minari",
+            )
         else:
             (low, high), reference = _references(env), "D4RL"
         description = (
@@ -236,7 +265,8 @@ def resolve_dataset(
             log.info("dataset: falling back to the bundled file: %s", "; ".join(tried))
     if resolved is None:
         raise DatasetNotFound(
-            f"no dataset for {env}-{dataset_type}: " + "; ".join(tried)
+            f"no dataset for {env}-{dataset_type}: "
+            + "; ".join(tried)
             + ". Fix: pass dataset.path=/path/to/file.hdf5, put D4RL's file in the cache dir"
             f" ({cache_dir() / 'd4rl'}), or use dataset.source=bundled with a bundled env and type"
         )
