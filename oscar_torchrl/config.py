@@ -144,7 +144,9 @@ class Config:
     compile: bool = False
     cudagraphs: bool = False  # capture the update step in a CUDA graph (CUDA only)
     logger: str = "csv"  # csv | tensorboard | wandb
-    resume: bool = False
+    # false: refuse a run dir that holds checkpoints; true: continue from its newest good one;
+    # auto: continue if it holds one, start if it holds none (what a requeued job needs)
+    resume: str = "false"
     progress: bool = True
 
 
@@ -206,10 +208,51 @@ def check_config(cfg) -> None:
             cfg.logger in ("csv", "tensorboard", "wandb"),
             f"logger must be csv, tensorboard or wandb, got {cfg.logger!r}",
         ),
+        (resume_mode(cfg) in RESUME_MODES, f"resume must be false, true or auto, got {cfg.resume!r}"),
     ]
     for ok, message in checks:
         if not ok:
             raise ConfigError(message)
+
+
+RESUME_MODES = ("false", "true", "auto")
+# keys a resumed run may change: they steer the run's length, output and speed, not its results
+RESUMABLE_CHANGES = (
+    "resume",
+    "progress",
+    "logger",
+    "num_threads",
+    "checkpoint.every",
+    "checkpoint.keep",
+    "train.steps",
+)
+
+
+def resume_mode(cfg) -> str:
+    """``resume`` as one of RESUME_MODES (a command-line ``resume=true`` arrives as "True")."""
+    return str(cfg.resume).lower()
+
+
+def check_resumable(saved, current, run_dir) -> None:
+    """Refuses to continue a run dir whose config.yaml differs from ``current`` in a key that changes results."""
+
+    def leaves(node, prefix=""):
+        if isinstance(node, dict):
+            for key, value in node.items():
+                yield from leaves(value, f"{prefix}{key}.")
+        else:
+            yield prefix[:-1], node
+
+    old = dict(leaves(OmegaConf.to_container(saved, resolve=True)))
+    new = dict(leaves(OmegaConf.to_container(current, resolve=True)))
+    for key in sorted(old.keys() | new.keys()):
+        if key in RESUMABLE_CHANGES or key.startswith("hydra."):
+            continue
+        if old.get(key) != new.get(key):
+            raise ConfigError(
+                f"{run_dir} holds a run with {key}={old.get(key)!r}, not {new.get(key)!r}: resume it with the "
+                f"same settings, or choose another hydra.run.dir"
+            )
 
 
 def check_against_data(cfg, state_dim: int, num_transitions: int) -> None:

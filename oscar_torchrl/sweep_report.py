@@ -6,7 +6,8 @@ Jobs are grouped by (env, dataset, algo, and any swept key such as ood.alpha or
 loss.beta). Per group it prints the **last** evaluation's normalized score (mean
 over seeds, 95% percentile-bootstrap CI), the best evaluation's score (mean
 over seeds; higher than the last, and not what the field reports as the
-result), the number of seeds and the failed jobs. Then, per algorithm across
+result), the number of seeds, the failed jobs, and the jobs a signal
+interrupted that have not been resumed yet (listed apart: they are not failures). Then, per algorithm across
 all tasks, the interquartile mean (IQM) of the last scores with a 95%
 stratified-bootstrap CI, and the probability that OSCAR improves on each
 baseline, computed as rliable computes them (Agarwal et al., 2021):
@@ -69,10 +70,15 @@ class Job:
     summary: dict | None = None
     error: str | None = None
     curve: list[tuple[int, float]] = field(default_factory=list)
+    interrupted: str | None = None  # the line of a job stopped by a signal and not yet resumed
 
     @property
     def failed(self) -> bool:
-        return self.summary is None
+        return self.summary is None and self.interrupted is None
+
+    @property
+    def done(self) -> bool:
+        return self.summary is not None
 
     @property
     def algo(self) -> str:
@@ -128,9 +134,13 @@ def collect_jobs(*directories: Path) -> list[Job]:
         for config_path in sorted(Path(directory).glob("**/.hydra/config.yaml")):
             job_dir = config_path.parent.parent
             summary_path, error_path = job_dir / "summary.json", job_dir / "error.txt"
+            interrupted_path = job_dir / "interrupted.txt"
             summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
+            interrupted = error = None
             if summary is not None:
-                error = None
+                pass
+            elif interrupted_path.exists():
+                interrupted = interrupted_path.read_text().strip().splitlines()[0]
             elif error_path.exists():
                 error = error_path.read_text().strip().splitlines()[0]
             else:
@@ -142,6 +152,7 @@ def collect_jobs(*directories: Path) -> list[Job]:
                     overrides=_read_overrides(config_path.parent / "overrides.yaml"),
                     summary=summary,
                     error=error,
+                    interrupted=interrupted,
                     curve=_read_curve(job_dir / "metrics.csv"),
                 )
             )
@@ -246,7 +257,7 @@ def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> li
     """Per algorithm label: IQM of the last scores over all its tasks, and P(OSCAR > it)."""
     scores: dict[str, dict[str, list[float]]] = defaultdict(dict)
     for (task, name), group in group_jobs(jobs).items():
-        done = [job.last_score for job in group if not job.failed]
+        done = [job.last_score for job in group if job.done]
         if done:
             scores[name][task] = done
     results = []
@@ -290,20 +301,22 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
     task_width = max([len(task) for task, _ in groups] + [4])
     lines = [
         f"{'task':<{task_width}}  {'algo':<{width}}  {'last score (mean [95% CI])':>27}  "
-        f"{'best score':>10}  {'seeds':>5}  failed"
+        f"{'best score':>10}  {'seeds':>5}  failed  interrupted"
     ]
     for (task, name), group in groups.items():
-        done = [job for job in group if not job.failed]
-        failed = len(group) - len(done)
+        done = [job for job in group if job.done]
+        failed = sum(job.failed for job in group)
+        interrupted = sum(job.interrupted is not None for job in group)
         if done:
             last = [job.last_score for job in done]
             low, high = bootstrap_ci([last], _mean, resamples=resamples, seed=seed)
             cell = f"{np.mean(last):6.1f} {_interval(low, high)}"
             best = f"{np.mean([job.best_score for job in done]):10.1f}"
         else:
-            cell, best = "FAILED", ""
+            cell, best = ("FAILED" if failed else "INTERRUPTED"), ""
         lines.append(
-            f"{task:<{task_width}}  {name:<{width}}  {cell:>27}  {best:>10}  {len(done):>5}  {failed or ''}"
+            f"{task:<{task_width}}  {name:<{width}}  {cell:>27}  {best:>10}  {len(done):>5}  "
+            f"{failed or '':>6}  {interrupted or ''}".rstrip()
         )
 
     results = aggregate(jobs, resamples=resamples, seed=seed)
@@ -350,6 +363,13 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
         lines += [
             f"  {job.directory} ({label(job, [])} {job.task}, seed={job.seed}): {job.error}"
             for job in failures
+        ]
+    stopped = [job for job in jobs if job.interrupted is not None]
+    if stopped:
+        lines += ["", "interrupted jobs, not yet resumed (resume=auto continues each from its checkpoint):"]
+        lines += [
+            f"  {job.directory} ({job.algo} {job.task}, seed={job.seed}): {job.interrupted}"
+            for job in stopped
         ]
     return "\n".join(lines)
 
@@ -423,7 +443,7 @@ def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) 
         plt.close(fig)
 
     # OSCAR's beta ablation (Table 3): sac-n is OSCAR at beta = 0
-    family = [job for job in jobs if job.algo in ("oscar", "sac-n") and not job.failed]
+    family = [job for job in jobs if job.algo in ("oscar", "sac-n") and job.done]
     lines = defaultdict(lambda: defaultdict(list))
     for job in family:
         lines[(job.task, job.alpha)][job.beta].append(job.last_score)

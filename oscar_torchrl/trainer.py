@@ -35,14 +35,16 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from .algorithms import Agent, get_algorithm
+from .atomic import atomic_write_text
 from .checkpoint import CheckpointDir
-from .config import ConfigError, check_against_data, check_config
+from .config import ConfigError, check_against_data, check_config, check_resumable, resume_mode
 from .data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
 from .data.scores import normalize_return
 from .data.sources import DatasetNotFound, resolve_dataset
 from .evaluation import evaluate_policy, make_eval_env
 from .faults import fault_point
 from .manifold import StateVAE, fit_state_vae, perturb_states
+from .preemption import EXIT_INTERRUPTED, RunInterrupted, StopSignals
 from .recording import MetricsRecorder, make_torchrl_logger
 from .run_state import RunState
 
@@ -59,6 +61,7 @@ __all__ = [
 
 log = logging.getLogger("oscar_torchrl")
 
+INTERRUPTED_FILE = "interrupted.txt"  # an interrupted run's line, until it is resumed
 STATE_STD_EPS = 1e-3
 USER_ERRORS = (ConfigError, D4RLFormatError, DatasetNotFound)
 
@@ -122,13 +125,20 @@ def load_dataset(cfg: DictConfig) -> Dataset:
 
 
 def fit_vae(
-    cfg: DictConfig, states: torch.Tensor, recorder: MetricsRecorder, device, progress: bool
+    cfg: DictConfig,
+    states: torch.Tensor,
+    recorder: MetricsRecorder,
+    device,
+    progress: bool,
+    stop: StopSignals | None = None,
 ) -> StateVAE:
     bar = tqdm(total=cfg.vae.steps, desc="VAE", disable=not progress, dynamic_ncols=True)
     every = max(1, cfg.vae.steps // 20)
 
     def callback(step: int, losses: dict) -> None:
         bar.update(1)
+        if stop is not None:
+            stop.check(None)  # nothing to checkpoint yet: the fit is lost, a resume starts again
         if step == cfg.vae.steps // 2:
             fault_point("vae_fit")
         if step % every == 0 or step == cfg.vae.steps:
@@ -221,8 +231,13 @@ def train(
     recorder: MetricsRecorder,
     checkpoints: CheckpointDir,
     state: RunState,
+    stop: StopSignals,
 ) -> RunState:
-    """Runs the gradient steps from ``state.step`` to ``train.steps``; returns the final state."""
+    """Runs the gradient steps from ``state.step`` to ``train.steps``; returns the final state.
+
+    A stop signal ends the step (and the evaluation) in progress, then writes a
+    checkpoint at that step and raises RunInterrupted.
+    """
     algorithm = get_algorithm(cfg.algo.name)
     update = make_update_step(agent, cfg)
     hyperparameters = {
@@ -274,6 +289,9 @@ def train(
             bar.set_postfix(score=f"{state.last_score:.1f}")
         if step % cfg.checkpoint.every == 0 or step == cfg.train.steps:
             save_checkpoint(checkpoints, agent, state)
+        elif stop.requested:
+            save_checkpoint(checkpoints, agent, state)
+        stop.check(step)
     bar.close()
     return state
 
@@ -322,9 +340,14 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
-    """Algorithm 1, top to bottom. Returns the summary that is also written to summary.json."""
+def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = None) -> dict:
+    """Algorithm 1, top to bottom. Returns the summary that is also written to summary.json.
+
+    ``stop`` (entered by :func:`hydra_entry`) turns SIGTERM, SIGUSR2 and SIGINT into a
+    checkpoint at the next safe point and :class:`~oscar_torchrl.preemption.RunInterrupted`.
+    """
     start_time = time.time()
+    stop = stop if stop is not None else StopSignals()  # not entered: never requested
     check_config(cfg)
     run_dir = Path(run_dir)
     try:
@@ -341,15 +364,20 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     if cfg.num_threads is not None:
         torch.set_num_threads(cfg.num_threads)
     checkpoints = CheckpointDir(run_dir / "checkpoints", keep=cfg.checkpoint.keep)
-    if checkpoints.paths() and not cfg.resume:
+    mode = resume_mode(cfg)
+    if checkpoints.paths() and mode == "false":
         raise ConfigError(
-            f"{run_dir} already holds checkpoints: pass resume=true to continue it, or choose another hydra.run.dir"
+            f"{run_dir} already holds checkpoints: pass resume=auto (or true) to continue it, "
+            f"or choose another hydra.run.dir"
         )
+    if checkpoints.paths() and (run_dir / "config.yaml").exists():
+        check_resumable(OmegaConf.load(run_dir / "config.yaml"), cfg, run_dir)
     checkpoints.remove_partial_writes()
-    resumed = checkpoints.load_latest(map_location=device) if cfg.resume else None
-    if cfg.resume and resumed is None:
+    resumed = checkpoints.load_latest(map_location=device) if mode != "false" else None
+    if mode != "false" and resumed is None:
         log.info(
-            "resume=true but %s holds no usable checkpoint: starting from the beginning",
+            "resume=%s: %s holds no usable checkpoint, starting from the beginning",
+            mode,
             checkpoints.directory,
         )
 
@@ -369,6 +397,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     logger = make_torchrl_logger(cfg.logger, run_dir, f"{algorithm.name}-{cfg.env.name}-{cfg.dataset.name}")
     # every input is checked: from here on the run writes
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    (run_dir / INTERRUPTED_FILE).unlink(missing_ok=True)
     recorder = MetricsRecorder(run_dir / "metrics.csv", logger)
     if resumed is not None:
         recorder.truncate_after(resumed["step"])
@@ -386,7 +415,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         if resumed is not None:
             state.vae = RunState.vae_from_checkpoint(resumed, device)
         else:
-            state.vae = fit_vae(cfg, states, recorder, device, cfg.progress)
+            state.vae = fit_vae(cfg, states, recorder, device, cfg.progress, stop)
 
         # 3. D_ood, rebuilt bit for bit from its seed on resume
         if resumed is not None:
@@ -402,9 +431,10 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         state.restore(agent, resumed)
     else:
         save_checkpoint(checkpoints, agent, state)
+    stop.check(state.step)  # a signal while D_ood was built: the step-0 checkpoint holds the VAE
 
     # 5. training, with evaluation and checkpoints
-    state = train(cfg, agent, sampler, env, recorder, checkpoints, state)
+    state = train(cfg, agent, sampler, env, recorder, checkpoints, state, stop)
     env.close()
 
     summary = {
@@ -429,7 +459,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     }
     if device.type == "cuda":
         summary["peak_gpu_memory_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
     log.info(
         "done: final normalized score %.1f (best %.1f)",
         summary["final_normalized_score"],
@@ -438,23 +468,42 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     return summary
 
 
+def resume_command(run_dir: Path, overrides: list[str]) -> str:
+    """The command line that continues ``run_dir``: the same overrides, resume=auto."""
+    kept = [o for o in overrides if not o.startswith(("resume=", "hydra.run.dir="))]
+    return " ".join(["python train.py", *kept, "resume=auto", f"hydra.run.dir={run_dir}"])
+
+
 def hydra_entry(cfg: DictConfig) -> float:
-    """train.py's body: runs in Hydra's output dir and turns user errors into one line."""
+    """train.py's body: runs in Hydra's output dir and turns user errors into one line.
+
+    Exit codes: 0 done, 2 a user error (or a divergence), 75 interrupted by a stop
+    signal (resumable: the line printed says how), anything else a bug.
+    """
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
-    try:
-        return run(cfg, run_dir)["final_normalized_score"]
-    except Exception as err:
-        user_error = isinstance(err, USER_ERRORS + (TrainingDiverged,))
-        message = str(err).splitlines()[0] if user_error else f"{type(err).__name__}: {err}".splitlines()[0]
-        if hydra_cfg.mode == RunMode.MULTIRUN:
-            # the other jobs go on; the sweep report reads this line
-            (run_dir / "error.txt").write_text(message + "\n")
-            raise
-        if not user_error:
-            raise
-        print(f"error: {message}", file=sys.stderr)
-        sys.exit(2)
+    with StopSignals() as stop:
+        try:
+            return run(cfg, run_dir, stop)["final_normalized_score"]
+        except RunInterrupted as err:
+            message = f"{err}, resume with {resume_command(run_dir, list(hydra_cfg.overrides.task))}"
+            atomic_write_text(run_dir / INTERRUPTED_FILE, message + "\n")  # the sweep report reads it
+            print(message, file=sys.stderr, flush=True)
+            stop.hand_on(err.signum)  # submitit's handler requeues the job from here
+            sys.exit(EXIT_INTERRUPTED)
+        except Exception as err:
+            user_error = isinstance(err, USER_ERRORS + (TrainingDiverged,))
+            message = (
+                str(err).splitlines()[0] if user_error else f"{type(err).__name__}: {err}".splitlines()[0]
+            )
+            if hydra_cfg.mode == RunMode.MULTIRUN:
+                # the other jobs go on; the sweep report reads this line
+                (run_dir / "error.txt").write_text(message + "\n")
+                raise
+            if not user_error:
+                raise
+            print(f"error: {message}", file=sys.stderr)
+            sys.exit(2)

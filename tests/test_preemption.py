@@ -1,0 +1,217 @@
+"""Stop signals (SIGTERM, SIGUSR2, SIGINT): a checkpoint at the interrupted step, exit code 75,
+resume=auto ending exactly like an uninterrupted run, and submitit requeueing the job."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+from conftest import ROOT, make_ted, run_report
+from conftest import run_train as train
+
+from oscar_torchrl import save_d4rl_hdf5
+from oscar_torchrl.preemption import EXIT_INTERRUPTED
+from oscar_torchrl.recording import METRIC_FIELDS
+
+TINY = [
+    "env=hopper", "dataset=medium", "vae.steps=40", "train.steps=120", "eval.every=60", "eval.episodes=1",
+    "train.log_every=40", "checkpoint.every=60", "train.actor_hidden=[32,32]", "train.critic_hidden=[32,32]",
+    "loss.num_random=4", "train.batch_size=64", "num_threads=1", "progress=false",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def data_file(tmp_path_factory):
+    return save_d4rl_hdf5(
+        make_ted(n=400, obs_dim=11, act_dim=3, episode_len=100), tmp_path_factory.mktemp("d") / "h.hdf5"
+    )
+
+
+def rows(run_dir):
+    """metrics.csv without the wall-clock speed column."""
+    kept = []
+    for line in (run_dir / "metrics.csv").read_text().splitlines():
+        fields = line.split(",")
+        fields[METRIC_FIELDS.index("steps_per_s")] = ""
+        kept.append(tuple(fields))
+    return kept
+
+
+def summary(run_dir):
+    return {k: v for k, v in json.loads((run_dir / "summary.json").read_text()).items() if k != "wall_time_s"}
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory, data_file):
+    run_dir = tmp_path_factory.mktemp("straight") / "run"
+    assert train(*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}").returncode == 0
+    return run_dir
+
+
+def check_interrupted(result, run_dir, step):
+    assert result.returncode == EXIT_INTERRUPTED, result.stderr[-3000:]
+    assert "Traceback" not in result.stderr and "leaked semaphore" not in result.stderr, result.stderr[-3000:]
+    lines = [line for line in result.stderr.splitlines() if line.startswith("interrupted ")]
+    assert len(lines) == 1, result.stderr[-3000:]
+    where = f"at step {step:,}" if step is not None else "before the first checkpoint"
+    assert lines[0].startswith(f"interrupted {where} by SIGTERM: "), lines[0]
+    assert "resume with python train.py " in lines[0] and f"resume=auto hydra.run.dir={run_dir}" in lines[0]
+    assert (run_dir / "interrupted.txt").read_text().strip() == lines[0]
+    assert not (run_dir / "summary.json").exists()
+
+
+@pytest.mark.parametrize(
+    "point, step", [("vae_fit", None), ("ood_build", 0), ("eval", 60), ("train_step:75", 75)]
+)
+def test_sigterm_in_any_phase_leaves_a_run_that_resume_auto_finishes_exactly(
+    point, step, tmp_path, data_file, straight
+):
+    run_dir = tmp_path / "run"
+    args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}"]
+    result = train(*args, env={"OSCAR_FAULT": point, "OSCAR_FAULT_SIGNAL": "SIGTERM"})
+    check_interrupted(result, run_dir, step)
+    checkpoints = (
+        sorted(p.name for p in (run_dir / "checkpoints").glob("step_*.pt")) if step is not None else []
+    )
+    if step is not None:
+        assert checkpoints[-1] == f"step_{step:09d}.pt"  # the interrupted step, not the last periodic one
+        torch.load(run_dir / "checkpoints" / checkpoints[-1], weights_only=False)
+    resumed = train(*args, "resume=auto")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert not (run_dir / "interrupted.txt").exists()
+    assert rows(run_dir) == rows(straight)
+    assert summary(run_dir) == summary(straight)
+
+
+def test_a_real_sigterm_mid_interval_then_resume_auto(tmp_path, data_file, straight):
+    """A scheduler's SIGTERM from outside, between two log steps."""
+    run_dir = tmp_path / "run"
+    args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}"]
+    # the same run, given a longer budget so that the signal lands while it trains (train.steps may
+    # change on resume; checkpoint.every=1000 leaves no periodic checkpoint before the signal)
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / "train.py"), *args, "train.steps=2000", "checkpoint.every=1000"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.time() + 120
+    metrics = run_dir / "metrics.csv"
+    while time.time() < deadline and not (metrics.exists() and ",train," in metrics.read_text()):
+        time.sleep(0.02)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=120)
+    result = subprocess.CompletedProcess(process.args, process.returncode, "", stderr)
+    line = next(line for line in stderr.splitlines() if line.startswith("interrupted at step "))
+    step = int(line.split()[3].replace(",", ""))
+    assert 40 < step < 120, line  # after the first log row, before the straight run's end
+    check_interrupted(result, run_dir, step)
+    assert sorted(p.name for p in (run_dir / "checkpoints").glob("step_*.pt")) == [
+        "step_000000000.pt",
+        f"step_{step:09d}.pt",
+    ]
+    # resume with the original budget: exactly the uninterrupted run (train.steps may change on resume)
+    resumed = train(*args, "resume=auto")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert rows(run_dir) == rows(straight) and summary(run_dir) == summary(straight)
+
+
+def test_resume_auto_starts_fresh_without_checkpoints_and_refuses_a_different_config(
+    tmp_path, data_file, straight
+):
+    run_dir = tmp_path / "run"
+    args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}"]
+    assert train(*args, "resume=auto").returncode == 0  # nothing there: an ordinary run
+    assert summary(run_dir) == summary(straight)
+    before = (run_dir / "summary.json").read_text()
+    changed = train(*args, "resume=auto", "loss.beta=1")
+    assert changed.returncode == 2 and "Traceback" not in changed.stderr
+    assert f"error: {run_dir} holds a run with loss.beta=0.5, not 1.0" in changed.stderr
+    assert (run_dir / "summary.json").read_text() == before
+    again = train(*args, "resume=auto", "progress=true")  # not a result: continues (and is done)
+    assert again.returncode == 0, again.stderr[-2000:]
+    refused = train(*args)  # resume=false keeps its meaning
+    assert refused.returncode == 2 and "already holds checkpoints" in refused.stderr
+
+
+def test_a_second_signal_exits_at_once_and_leaves_nothing_broken(tmp_path, data_file):
+    run_dir = tmp_path / "run"
+    args = [
+        *TINY,
+        f"dataset.path={data_file}",
+        f"hydra.run.dir={run_dir}",
+        "train.steps=3000",
+        "eval.every=3000",
+    ]
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / "train.py"), *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    metrics = run_dir / "metrics.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (metrics.exists() and ",train," in metrics.read_text()):
+        time.sleep(0.02)
+    process.send_signal(signal.SIGTERM)
+    process.send_signal(signal.SIGINT)
+    process.communicate(timeout=120)
+    assert process.returncode == EXIT_INTERRUPTED
+    for checkpoint in (run_dir / "checkpoints").glob("step_*.pt"):
+        torch.load(checkpoint, weights_only=False)
+    resumed = train(*args, "resume=auto", "train.steps=200")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+
+
+def test_submitit_local_requeues_an_interrupted_job_which_resumes_and_finishes(tmp_path, data_file, straight):
+    sweep_dir = tmp_path / "sweep"
+    args = [
+        *TINY,
+        f"dataset.path={data_file}",
+        "train.steps=1500",
+        "checkpoint.every=1000",
+        "eval.every=1000",
+    ]
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / "train.py"), "-m", "hydra/launcher=submitit_local", *args, "seed=0",
+         f"hydra.sweep.dir={sweep_dir}"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    metrics = sweep_dir / "0" / "metrics.csv"
+    deadline = time.time() + 180
+    while time.time() < deadline and not (metrics.exists() and ",train," in metrics.read_text()):
+        time.sleep(0.05)
+    # the job's own process (submitit's task), as Slurm would signal it before a time limit
+    tasks = subprocess.run(
+        ["pgrep", "-f", f"submitit.core._submit {sweep_dir}"], capture_output=True, text=True
+    )
+    pids = [int(p) for p in tasks.stdout.split()]
+    assert len(pids) == 1, tasks
+    os.kill(pids[0], signal.SIGUSR2)
+    _, stderr = process.communicate(timeout=300)
+    assert process.returncode == 0, stderr[-3000:]
+    logs = "".join(p.read_text() for p in sweep_dir.glob(".submitit/*/*_log.*"))
+    assert "interrupted at step " in logs and "by SIGUSR2: checkpoint written" in logs, logs[-3000:]
+    assert "Requeued job" in logs
+    job = sweep_dir / "0"
+    assert len(list(sweep_dir.glob("*/summary.json"))) == 1 and not (job / "interrupted.txt").exists()
+    keys = [(r[0], r[1]) for r in rows(job)[1:]]
+    assert len(keys) == len(set(keys)), "duplicated metric rows"
+    assert json.loads((job / "summary.json").read_text())["steps"] == 1500
+    assert "resume=auto" in (job / ".hydra" / "overrides.yaml").read_text()
+
+
+def test_the_report_lists_interrupted_jobs_apart_from_failed_ones(tmp_path, data_file):
+    sweep_dir = tmp_path / "sweep"
+    result = train(
+        "-m", *TINY, f"dataset.path={data_file}", "seed=0", f"hydra.sweep.dir={sweep_dir}",
+        env={"OSCAR_FAULT": "train_step:75", "OSCAR_FAULT_SIGNAL": "SIGTERM"},
+    )  # fmt: skip
+    assert result.returncode == EXIT_INTERRUPTED
+    report = run_report(sweep_dir)
+    assert report.returncode == 0, report.stderr
+    assert "interrupted jobs, not yet resumed" in report.stdout and "failed jobs:" not in report.stdout
+    assert "INTERRUPTED" in report.stdout and "interrupted at step 75 by SIGTERM" in report.stdout
