@@ -428,3 +428,32 @@ def test_a_logger_without_its_package_is_a_clear_error(tmp_path, hopper_file):
     )
     assert result.returncode == 2 and "logger=tensorboard needs the tensorboard package" in result.stderr
     assert not (tmp_path / "run" / "config.yaml").exists()
+
+
+def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper_file):
+    from oscar_torchrl.algorithms import get_algorithm
+    from oscar_torchrl.evaluation import evaluate_policy, make_eval_env
+
+    run_dir = tmp_path / "run"
+    result = train(
+        *TINY, "algo=iql", f"dataset.path={hopper_file}", "progress=false", f"hydra.run.dir={run_dir}"
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "iql: training rewards scaled by 1000 / (max - min episode return)" in result.stdout + result.stderr
+    summary = json.loads((run_dir / "summary.json").read_text())
+    # replaying the final policy in the env gives the reported return: evaluation is unscaled
+    cfg = compose_trainer_config("algo=iql", *TINY, f"dataset.path={hopper_file}")
+    env = make_eval_env("Hopper-v5")
+    agent = get_algorithm("iql").make_agent(cfg, 11, env.action_spec, "cpu")
+    checkpoint = torch.load(run_dir / "checkpoints" / "step_000000200.pt", weights_only=False)
+    agent.loss.load_state_dict(checkpoint["loss"])
+    returns = evaluate_policy(agent.policy, env, 2, seed=0 + 200)
+    assert sum(returns) / 2 == pytest.approx(summary["final_return"], rel=1e-5)
+
+
+def compose_trainer_config(*overrides):
+    from oscar_torchrl.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
