@@ -80,6 +80,8 @@ class Algorithm:
     loss_keys: tuple[str, ...]
     #: the detached diagnostics recorded beside them in metrics.csv
     diagnostics: tuple[str, ...] = ()
+    #: the update-step options it honours, of compile, precision (bf16) and cudagraphs
+    speedups: tuple[str, ...] = ("compile", "precision")
 
     @property
     def train_metrics(self) -> tuple[str, ...]:
@@ -121,6 +123,7 @@ class OSCAR(Algorithm):
 
     name = "oscar"
     uses_ood_states = True
+    speedups = ("compile", "precision", "cudagraphs")
     loss_class = OSCARLoss
     loss_keys = tuple(key for key in OSCARLoss.default_out_keys if key.startswith("loss_"))
     diagnostics = tuple(key for key in OSCARLoss.default_out_keys if not key.startswith("loss_"))
@@ -202,6 +205,7 @@ class TD3BC(Algorithm):
     """torchrl's TD3BCLoss; the actor and the target networks are updated every ``td3bc.policy_delay`` steps."""
 
     name = "td3bc"
+    speedups = ()  # its step calls TD3BCLoss's sub-losses directly, eagerly, in fp32
     loss_keys = ("loss_qvalue", "loss_actor")
     diagnostics = ("bc_loss", "lmbd", "q_data")
 
@@ -279,12 +283,17 @@ class IQL(Algorithm):
 
 
 def episode_returns(data: TensorDict) -> torch.Tensor:
-    """The undiscounted return of each episode in D, split where ``("next", "done")`` is set.
+    """The undiscounted return of each episode in D.
 
-    A trailing segment with no done flag counts as an episode too.
+    An episode ends where ``("next", "done")`` is set or, as in IQL's own code, where
+    the next transition does not start from this one's next state (the loader drops a
+    file's timeout rows when it stores no next observations, so those episodes end
+    without a done flag). A trailing segment counts as an episode too.
     """
     reward = data.get(("next", "reward")).reshape(-1).double()
-    done = data.get(("next", "done")).reshape(-1)
+    done = data.get(("next", "done")).reshape(-1).clone()
+    observation, next_observation = data.get("observation"), data.get(("next", "observation"))
+    done[:-1] |= (next_observation[:-1] != observation[1:]).any(-1)
     episode = torch.cumsum(done.long(), 0) - done.long()  # the index of each transition's episode
     return torch.zeros(int(episode[-1]) + 1, dtype=torch.float64).index_add_(0, episode, reward)
 

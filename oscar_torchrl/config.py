@@ -168,6 +168,10 @@ def check_config(cfg) -> None:
             cfg.algo.name in ALGORITHMS,
             f"algo.name must be one of {', '.join(ALGORITHMS)}, got {cfg.algo.name!r}",
         ),
+        (
+            cfg.algo.name != "sac-n" or cfg.loss.beta == 0,
+            f"algo=sac-n is OSCAR with beta = 0 and no D_ood, got loss.beta={cfg.loss.beta}: use algo=oscar for beta > 0",
+        ),
         (cfg.td3bc.policy_delay >= 1, f"td3bc.policy_delay must be >= 1, got {cfg.td3bc.policy_delay}"),
         (cfg.td3bc.noise_clip >= 0, f"td3bc.noise_clip must be >= 0, got {cfg.td3bc.noise_clip}"),
         (0 < cfg.iql.expectile < 1, f"iql.expectile must be in (0, 1), got {cfg.iql.expectile}"),
@@ -213,6 +217,17 @@ def check_config(cfg) -> None:
     for ok, message in checks:
         if not ok:
             raise ConfigError(message)
+    algorithm = ALGORITHMS[cfg.algo.name]
+    for option, used in (
+        ("compile", cfg.compile),
+        ("precision", cfg.train.precision != "fp32"),
+        ("cudagraphs", cfg.cudagraphs),
+    ):
+        if used and option not in algorithm.speedups:
+            name = "train.precision" if option == "precision" else option
+            raise ConfigError(
+                f"algo={algorithm.name} does not support {name}={cfg.get(option, cfg.train.precision)}"
+            )
 
 
 RESUME_MODES = ("false", "true", "auto")
@@ -245,7 +260,8 @@ def check_resumable(saved, current, run_dir) -> None:
 
     old = dict(leaves(OmegaConf.to_container(saved, resolve=True)))
     new = dict(leaves(OmegaConf.to_container(current, resolve=True)))
-    for key in sorted(old.keys() | new.keys()):
+    # a key only one side has is one an older or newer version of the schema added or dropped
+    for key in sorted(old.keys() & new.keys()):
         if key in RESUMABLE_CHANGES or key.startswith("hydra."):
             continue
         if old.get(key) != new.get(key):

@@ -77,8 +77,9 @@ class OSCARLoss(LossModule):
     a pipeline can step the actor on its own (delayed policy updates, a
     behaviour-cloning warm-up); :meth:`forward` assembles them, evaluating the
     critic ensemble once for the TD and conservative terms together. Called in
-    that order from the same RNG state, the sub-losses give exactly forward's
-    entries.
+    that order from the same RNG state (and ``alpha_loss`` given the batch as its
+    ``mask_tensordict``, for prioritized weights), the sub-losses give forward's
+    entries, up to floating-point rounding.
 
     With ``beta=0`` the losses are exactly TorchRL's ``SACLoss(loss_function="l2")``
     with ``num_qvalue_nets`` critics (the paper's beta = 0 ablation); the OOD
@@ -591,8 +592,13 @@ class OSCARLoss(LossModule):
         current-policy actions (w = pi(a|s), detached); M = 2N.
         """
         uniform_action, policy_action, policy_log_prob = self.sample_ood_actions(inputs)
-        log_weight = torch.cat([self.uniform_log_prob.expand_as(policy_log_prob), policy_log_prob.detach()])
-        return torch.cat([uniform_action, policy_action]), log_weight
+        return torch.cat([uniform_action, policy_action]), self._uniform_and_policy_log_weights(
+            policy_log_prob
+        )
+
+    def _uniform_and_policy_log_weights(self, policy_log_prob: Tensor) -> Tensor:
+        """log w of N uniform samples (log U(a)) then N policy samples (log pi, detached): (2N, B)."""
+        return torch.cat([self.uniform_log_prob.expand_as(policy_log_prob), policy_log_prob.detach()])
 
     @staticmethod
     def weighted_logsumexp_penalty(q_data: Tensor, q_samples: Tensor, log_weight: Tensor) -> Tensor:
@@ -629,7 +635,7 @@ class OSCARLoss(LossModule):
         Returns:
             (K,) Eq. 8 per critic.
         """
-        log_weight = torch.cat([self.uniform_log_prob.expand_as(policy_log_prob), policy_log_prob.detach()])
+        log_weight = self._uniform_and_policy_log_weights(policy_log_prob)
         return self.weighted_logsumexp_penalty(q_data, torch.cat([q_uniform, q_policy], dim=1), log_weight)
 
     def _data_and_sample_values(
@@ -817,8 +823,8 @@ class CQLHLoss(OSCARLoss):
     actions drawn at the next state s', evaluated at s and weighted by
     pi(a'|s') (detached), as in reference CQL, d3rlpy and CORL; M is then 3N.
     Those implementations leave out the constant log M, which changes the
-    reported value but no gradient. ``q_ood`` then reports Q at the dataset's
-    states with policy actions.
+    reported value but no gradient. ``q_ood`` reports Q at the dataset's states
+    with current-policy actions (there are no OOD states).
 
     Keyword Args:
         next_state_actions: add the N next-state policy samples (default False).

@@ -36,7 +36,7 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     from .checkpoint import CheckpointDir
     from .config import ConfigError
     from .manifold import StateVAE, perturb_states
-    from .trainer import load_dataset
+    from .trainer import load_dataset, resolve_device
 
     config_path = run_dir / "config.yaml"
     if not config_path.exists():
@@ -48,14 +48,17 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
         raise ConfigError(f"{run_dir} holds no readable checkpoint")
     if checkpoint.get("vae") is None:
         raise ConfigError(f"{run_dir} was trained with algo={algo}, which builds no VAE or D_ood")
-    vae = StateVAE(**checkpoint["vae_config"])
+    # the run's device: D_ood's directions were drawn from a generator there
+    device = resolve_device(cfg.device)
+    vae = StateVAE(**checkpoint["vae_config"]).to(device)
     vae.load_state_dict(checkpoint["vae"])
     vae.eval()
-    states = load_dataset(cfg).data.get("observation")
+    states = load_dataset(cfg).data.get("observation").to(device)
     alpha = cfg.ood.alpha if alpha is None else alpha
     # the whole of D_ood from its seed, so that each drawn pair is the run's own (v scaled to alpha)
-    generator = torch.Generator().manual_seed(checkpoint["ood_seed"])
-    ood = perturb_states(vae, states, alpha, generator=generator, chunk_size=cfg.ood.chunk_size)
+    generator = torch.Generator(device=device).manual_seed(checkpoint["ood_seed"])
+    ood = perturb_states(vae, states, alpha, generator=generator, chunk_size=cfg.ood.chunk_size).cpu()
+    states, vae = states.cpu(), vae.cpu()
     pick = torch.randperm(states.shape[0], generator=torch.Generator().manual_seed(seed))[
         : min(samples, states.shape[0])
     ]

@@ -4,8 +4,10 @@ before a time limit or on preemption) and SIGINT.
 :class:`StopSignals` turns the first such signal into a request that the trainer
 honours at its next safe point: after the gradient step, evaluation or D_ood build
 in progress, it writes a checkpoint at that step and raises :class:`RunInterrupted`.
-A second signal exits at once; every file is written atomically, so nothing is
-left half-written. When the signal's previous handler was a Python callable
+A second signal exits at once: checkpoints, summaries and metrics rewrites are
+atomic (a cut-short checkpoint write leaves only a temporary file, removed on
+resume) and metrics rows are appended whole, then trimmed back to the checkpoint's
+step on resume, so nothing a resume reads is left half-written. When the signal's previous handler was a Python callable
 (submitit installs one for SIGUSR2, which checkpoints the job and requeues it), that
 handler is called after the checkpoint, so the scheduler's requeue goes on; the job
 it requeues (Hydra's submitit launcher hands on the same job) gets ``resume=auto``

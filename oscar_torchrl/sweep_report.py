@@ -42,6 +42,8 @@ import numpy as np
 from omegaconf import OmegaConf
 from scipy import stats
 
+from . import run_files
+
 __all__ = [
     "Job",
     "collect_jobs",
@@ -58,8 +60,21 @@ __all__ = [
 CONFIDENCE = 0.95
 DEFAULT_RESAMPLES = 10_000
 REFERENCE_ALGO = "oscar"
-# overrides that name the task, the algorithm or the seed, or only steer Hydra: never a "swept key"
-_NOT_SWEPT = ("seed", "algo", "env", "dataset", "task", "hydra", "num_threads", "progress", "device")
+# overrides that name the task, the algorithm or the seed, or steer the run without changing its
+# results (a requeued job gets resume=auto): never a "swept key"
+_NOT_SWEPT = (
+    "seed",
+    "algo",
+    "env",
+    "dataset",
+    "task",
+    "hydra",
+    "device",
+    "resume",
+    "progress",
+    "logger",
+    "num_threads",
+)
 
 
 @dataclass
@@ -133,8 +148,8 @@ def collect_jobs(*directories: Path) -> list[Job]:
     for directory in directories:
         for config_path in sorted(Path(directory).glob("**/.hydra/config.yaml")):
             job_dir = config_path.parent.parent
-            summary_path, error_path = job_dir / "summary.json", job_dir / "error.txt"
-            interrupted_path = job_dir / "interrupted.txt"
+            summary_path, error_path = job_dir / run_files.SUMMARY, job_dir / run_files.ERROR
+            interrupted_path = job_dir / run_files.INTERRUPTED
             summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
             interrupted = error = None
             if summary is not None:
@@ -153,7 +168,7 @@ def collect_jobs(*directories: Path) -> list[Job]:
                     summary=summary,
                     error=error,
                     interrupted=interrupted,
-                    curve=_read_curve(job_dir / "metrics.csv"),
+                    curve=_read_curve(job_dir / run_files.METRICS),
                 )
             )
     return jobs
@@ -162,7 +177,12 @@ def collect_jobs(*directories: Path) -> list[Job]:
 def swept_keys(jobs: Sequence[Job]) -> list[str]:
     """Overridden keys whose value differs between jobs (or that only some jobs override)."""
     keys = sorted(
-        {key for job in jobs for key in job.overrides if key.split(".")[0].split("/")[0] not in _NOT_SWEPT}
+        {
+            key
+            for job in jobs
+            for key in job.overrides
+            if key not in _NOT_SWEPT and key.split(".")[0].split("/")[0] not in _NOT_SWEPT
+        }
     )
     return [key for key in keys if len({job.overrides.get(key) for job in jobs}) > 1]
 
@@ -193,25 +213,29 @@ def bootstrap_ci(samples: Sequence[Sequence[float]], statistic, *, resamples=DEF
     """A 95% percentile-bootstrap interval of ``statistic(*samples, axis=-1)``.
 
     Each sample is resampled with replacement on its own: with one sample per
-    task this is rliable's stratified bootstrap. (nan, nan) when a sample has
-    fewer than two values, where no interval can be drawn.
+    task this is rliable's stratified bootstrap. A sample of one value resamples
+    to itself and is held fixed; (nan, nan) when no sample has two values, where
+    no interval can be drawn.
     """
     arrays = [np.asarray(s, dtype=np.float64) for s in samples]
-    if not arrays or any(a.size < 2 for a in arrays):
+    varying = [i for i, a in enumerate(arrays) if a.size >= 2]
+    if not varying:
         return math.nan, math.nan
     if all(np.all(a == a[0]) for a in arrays):
         point = float(statistic(*arrays, axis=-1))
         return point, point
+
+    def with_fixed(*resampled, axis=-1):
+        batch = resampled[0].shape[:-1]
+        full = [np.broadcast_to(a, (*batch, a.size)) for a in arrays]
+        for i, values in zip(varying, resampled):
+            full[i] = values
+        return statistic(*full, axis=axis)
+
     result = stats.bootstrap(
-        arrays,
-        statistic,
-        n_resamples=resamples,
-        confidence_level=CONFIDENCE,
-        method="percentile",
-        vectorized=True,
-        paired=False,
-        random_state=np.random.default_rng(seed),
-    )
+        [arrays[i] for i in varying], with_fixed, n_resamples=resamples, confidence_level=CONFIDENCE,
+        method="percentile", vectorized=True, paired=False, random_state=np.random.default_rng(seed),
+    )  # fmt: skip
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
@@ -412,7 +436,11 @@ def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) 
         ax.set_ylabel("normalized score")
     for ax in list(axes.flat)[len(tasks) :]:
         ax.axis("off")
-    handles, labels = axes.flat[0].get_legend_handles_labels()
+    legend = {}  # every algorithm once, whichever panels it appears in
+    for ax in axes.flat:
+        for handle, name in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(name, handle)
+    handles, labels = list(legend.values()), list(legend)
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize="small")
     fig.suptitle("learning curves: mean over seeds, 95% bootstrap CI", fontsize="medium")
     fig.tight_layout(rect=(0, 0.07, 1, 0.97))
@@ -499,7 +527,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     print(format_table(jobs, resamples=args.resamples, seed=args.seed))
-    for path in plot_report(jobs, args.out or args.multirun_dirs[0], seed=args.seed):
+    for path in plot_report(
+        jobs, args.out or args.multirun_dirs[0], resamples=args.resamples, seed=args.seed
+    ):
         print(f"wrote {path}")
     return 0
 

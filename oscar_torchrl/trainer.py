@@ -34,6 +34,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from . import run_files
 from .algorithms import Agent, get_algorithm
 from .atomic import atomic_write_text
 from .checkpoint import CheckpointDir
@@ -61,7 +62,6 @@ __all__ = [
 
 log = logging.getLogger("oscar_torchrl")
 
-INTERRUPTED_FILE = "interrupted.txt"  # an interrupted run's line, until it is resumed
 STATE_STD_EPS = 1e-3
 USER_ERRORS = (ConfigError, D4RLFormatError, DatasetNotFound)
 
@@ -240,10 +240,9 @@ def train(
     """
     algorithm = get_algorithm(cfg.algo.name)
     update = make_update_step(agent, cfg)
+    knobs = algorithm.summary_hyperparameters(cfg)
     hyperparameters = {
-        name: value
-        for name, value in zip(("ood_alpha", "beta"), algorithm.summary_hyperparameters(cfg).values())
-        if value is not None
+        name: knobs[key] for name, key in (("ood_alpha", "alpha"), ("beta", "beta")) if knobs[key] is not None
     }
     bar = tqdm(
         total=cfg.train.steps,
@@ -287,11 +286,11 @@ def train(
         if step % cfg.eval.every == 0 or step == cfg.train.steps:
             evaluate(cfg, agent, env, recorder, state)
             bar.set_postfix(score=f"{state.last_score:.1f}")
-        if step % cfg.checkpoint.every == 0 or step == cfg.train.steps:
+        signum = stop.signum  # read once: a signal from here on waits for the next step
+        if step % cfg.checkpoint.every == 0 or step == cfg.train.steps or signum is not None:
             save_checkpoint(checkpoints, agent, state)
-        elif stop.requested:
-            save_checkpoint(checkpoints, agent, state)
-        stop.check(step)
+        if signum is not None and step < cfg.train.steps:  # at the last step the run just finishes
+            raise RunInterrupted(signum, step)
     bar.close()
     return state
 
@@ -370,8 +369,8 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
             f"{run_dir} already holds checkpoints: pass resume=auto (or true) to continue it, "
             f"or choose another hydra.run.dir"
         )
-    if checkpoints.paths() and (run_dir / "config.yaml").exists():
-        check_resumable(OmegaConf.load(run_dir / "config.yaml"), cfg, run_dir)
+    if checkpoints.paths() and (run_dir / run_files.CONFIG).exists():
+        check_resumable(OmegaConf.load(run_dir / run_files.CONFIG), cfg, run_dir)
     checkpoints.remove_partial_writes()
     resumed = checkpoints.load_latest(map_location=device) if mode != "false" else None
     if mode != "false" and resumed is None:
@@ -396,9 +395,11 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
     check_against_data(cfg, states.shape[-1], states.shape[0])
     logger = make_torchrl_logger(cfg.logger, run_dir, f"{algorithm.name}-{cfg.env.name}-{cfg.dataset.name}")
     # every input is checked: from here on the run writes
-    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    (run_dir / INTERRUPTED_FILE).unlink(missing_ok=True)
-    recorder = MetricsRecorder(run_dir / "metrics.csv", logger)
+    (run_dir / run_files.CONFIG).write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    # an earlier attempt's outcome no longer holds: this attempt writes its own
+    for name in (run_files.INTERRUPTED, run_files.ERROR, run_files.SUMMARY):
+        (run_dir / name).unlink(missing_ok=True)
+    recorder = MetricsRecorder(run_dir / run_files.METRICS, logger)
     if resumed is not None:
         recorder.truncate_after(resumed["step"])
     else:
@@ -459,7 +460,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
     }
     if device.type == "cuda":
         summary["peak_gpu_memory_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
-    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
+    atomic_write_text(run_dir / run_files.SUMMARY, json.dumps(summary, indent=2))
     log.info(
         "done: final normalized score %.1f (best %.1f)",
         summary["final_normalized_score"],
@@ -478,7 +479,8 @@ def hydra_entry(cfg: DictConfig) -> float:
     """train.py's body: runs in Hydra's output dir and turns user errors into one line.
 
     Exit codes: 0 done, 2 a user error (or a divergence), 75 interrupted by a stop
-    signal (resumable: the line printed says how), anything else a bug.
+    signal (resumable: the line printed says how; under submitit, whose SIGUSR2 handler
+    requeues the job, submitit's own code), anything else a bug.
     """
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
@@ -490,7 +492,7 @@ def hydra_entry(cfg: DictConfig) -> float:
             return run(cfg, run_dir, stop)["final_normalized_score"]
         except RunInterrupted as err:
             message = f"{err}, resume with {resume_command(run_dir, list(hydra_cfg.overrides.task))}"
-            atomic_write_text(run_dir / INTERRUPTED_FILE, message + "\n")  # the sweep report reads it
+            atomic_write_text(run_dir / run_files.INTERRUPTED, message + "\n")  # the sweep report reads it
             print(message, file=sys.stderr, flush=True)
             stop.hand_on(err.signum)  # submitit's handler requeues the job from here
             sys.exit(EXIT_INTERRUPTED)
@@ -501,7 +503,8 @@ def hydra_entry(cfg: DictConfig) -> float:
             )
             if hydra_cfg.mode == RunMode.MULTIRUN:
                 # the other jobs go on; the sweep report reads this line
-                (run_dir / "error.txt").write_text(message + "\n")
+                (run_dir / run_files.ERROR).write_text(message + "\n")
+                (run_dir / run_files.INTERRUPTED).unlink(missing_ok=True)
                 raise
             if not user_error:
                 raise

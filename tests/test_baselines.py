@@ -185,6 +185,7 @@ def test_iql_settings_reach_torchrls_loss():
 
 def test_iql_scales_rewards_by_1000_over_the_spread_of_episode_returns():
     data = make_ted(n=48, episode_len=16)  # three episodes
+    data["observation"][1:] = data["next", "observation"][:-1]  # each transition starts where the last ended
     raw = data.get(("next", "reward")).clone()
     returns = torch.stack([raw[i : i + 16].double().sum() for i in (0, 16, 32)])
     torch.testing.assert_close(episode_returns(data), returns)
@@ -195,5 +196,16 @@ def test_iql_scales_rewards_by_1000_over_the_spread_of_episode_returns():
     # the other algorithms leave D as it is
     for name in ALGORITHMS.keys() - {"iql"}:
         other = make_ted(n=48, episode_len=16)
+        other["observation"][1:] = other["next", "observation"][:-1]
         assert get_algorithm(name).prepare_dataset(compose_cfg(f"algo={name}"), other) is None
         torch.testing.assert_close(other.get(("next", "reward")), raw)
+
+
+def test_iql_episodes_also_end_where_the_next_state_does_not_follow():
+    # two episodes whose boundary lost its done flag (a dropped timeout row)
+    data = make_ted(n=32, episode_len=16)
+    data["next", "done"][:] = False
+    data["observation"][1:] = data["next", "observation"][:-1]  # contiguous within...
+    data["observation"][16] = torch.randn(5)  # ...but not across the boundary
+    raw = data.get(("next", "reward")).double().reshape(-1)
+    torch.testing.assert_close(episode_returns(data), torch.stack([raw[:16].sum(), raw[16:].sum()]))

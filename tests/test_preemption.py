@@ -134,6 +134,23 @@ def test_resume_auto_starts_fresh_without_checkpoints_and_refuses_a_different_co
     assert again.returncode == 0, again.stderr[-2000:]
     refused = train(*args)  # resume=false keeps its meaning
     assert refused.returncode == 2 and "already holds checkpoints" in refused.stderr
+    # a longer resumed run that is interrupted no longer shows the shorter run's summary
+    longer = train(
+        *args,
+        "resume=auto",
+        "train.steps=200",
+        env={"OSCAR_FAULT": "train_step:150", "OSCAR_FAULT_SIGNAL": "SIGTERM"},
+    )
+    assert longer.returncode == EXIT_INTERRUPTED, longer.stderr[-2000:]
+    assert not (run_dir / "summary.json").exists() and (run_dir / "interrupted.txt").exists()
+
+
+def test_a_signal_at_the_last_step_lets_the_run_finish(tmp_path, data_file, straight):
+    run_dir = tmp_path / "run"
+    args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}"]
+    result = train(*args, env={"OSCAR_FAULT": "train_step:120", "OSCAR_FAULT_SIGNAL": "SIGTERM"})
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert summary(run_dir) == summary(straight) and not (run_dir / "interrupted.txt").exists()
 
 
 def test_a_second_signal_exits_at_once_and_leaves_nothing_broken(tmp_path, data_file):
@@ -215,3 +232,15 @@ def test_the_report_lists_interrupted_jobs_apart_from_failed_ones(tmp_path, data
     assert report.returncode == 0, report.stderr
     assert "interrupted jobs, not yet resumed" in report.stdout and "failed jobs:" not in report.stdout
     assert "INTERRUPTED" in report.stdout and "interrupted at step 75 by SIGTERM" in report.stdout
+    # the job's next attempt fails: it is a failure now, no longer "not yet resumed"
+    again = train(
+        "-m",
+        *TINY,
+        f"dataset.path={data_file}",
+        "seed=0",
+        "loss.num_random=0",
+        f"hydra.sweep.dir={sweep_dir}",
+    )
+    assert again.returncode != 0
+    report = run_report(sweep_dir)
+    assert "failed jobs:" in report.stdout and "interrupted jobs" not in report.stdout

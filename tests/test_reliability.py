@@ -121,6 +121,11 @@ CATALOGUE = {
     "unwritable output dir": (["hydra.run.dir={a_file}/run"], "cannot be written: Not a directory"),
     "typo": (["loss.betta=1"], "Could not override 'loss.betta'"),
     "unknown algo": (["algo=bcq"], "Could not find 'algo/bcq'"),
+    "sac-n with beta > 0": (
+        ["algo=sac-n", "loss.beta=0.5"],
+        "algo=sac-n is OSCAR with beta = 0 and no D_ood, got loss.beta=0.5",
+    ),
+    "td3bc compiled": (["algo=td3bc", "compile=true"], "algo=td3bc does not support compile=True"),
     "td3bc policy delay 0": (
         ["algo=td3bc", "td3bc.policy_delay=0"],
         "td3bc.policy_delay must be >= 1, got 0",

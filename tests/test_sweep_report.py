@@ -165,3 +165,18 @@ def test_bad_arguments_are_one_line(tmp_path):
     assert report.returncode == 2 and report.stderr.startswith("error: ") and "Traceback" not in report.stderr
     report = run_report(tmp_path)
     assert report.returncode == 2 and "no Hydra job directories" in report.stderr
+
+
+def test_a_single_seed_task_keeps_the_stratified_interval():
+    pooled = lambda *s, axis=-1: iqm(np.concatenate(s, axis=axis), axis=axis)  # noqa: E731
+    low, high = bootstrap_ci([[5.0], [0.0, 10.0, 20.0]], pooled, seed=0)
+    assert np.isfinite(low) and np.isfinite(high) and low < high
+
+
+def test_a_requeued_jobs_resume_override_does_not_split_its_group(tmp_path):
+    write_job(tmp_path, "0", "oscar", "hopper-medium", 0, 10.0)
+    write_job(tmp_path, "1", "oscar", "hopper-medium", 1, 12.0, overrides=["resume=auto"])
+    table = format_table(collect_jobs(tmp_path))
+    assert "resume=auto" not in table
+    row = next(line for line in table.splitlines() if line.startswith("hopper-medium"))
+    assert row.split()[1] == "oscar" and row.split()[-1] == "2"

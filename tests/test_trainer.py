@@ -439,7 +439,9 @@ def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper
         *TINY, "algo=iql", f"dataset.path={hopper_file}", "progress=false", f"hydra.run.dir={run_dir}"
     )
     assert result.returncode == 0, result.stderr[-3000:]
-    assert "iql: training rewards scaled by 1000 / (max - min episode return)" in result.stdout + result.stderr
+    assert (
+        "iql: training rewards scaled by 1000 / (max - min episode return)" in result.stdout + result.stderr
+    )
     summary = json.loads((run_dir / "summary.json").read_text())
     # replaying the final policy in the env gives the reported return: evaluation is unscaled
     cfg = compose_trainer_config("algo=iql", *TINY, f"dataset.path={hopper_file}")
@@ -457,3 +459,15 @@ def compose_trainer_config(*overrides):
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         return compose("config", overrides=list(overrides))
+
+
+def test_resuming_compares_only_the_keys_both_configs_have():
+    from omegaconf import OmegaConf
+
+    from oscar_torchrl.config import ConfigError, check_resumable
+
+    saved = OmegaConf.create({"loss": {"beta": 0.5}, "env": {"ref_min_score": 1.0}, "train": {"steps": 10}})
+    current = OmegaConf.create({"loss": {"beta": 0.5}, "algo": {"name": "oscar"}, "train": {"steps": 20}})
+    check_resumable(saved, current, "dir")  # schema additions and removals, and a longer budget, pass
+    with pytest.raises(ConfigError, match="dir holds a run with loss.beta=0.5, not 1"):
+        check_resumable(saved, OmegaConf.create({"loss": {"beta": 1}}), "dir")
