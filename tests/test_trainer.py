@@ -206,7 +206,7 @@ def test_rerun_into_a_run_dir_without_resume_is_refused(tmp_path, hopper_file):
     )
     before = (run_dir / "summary.json").read_text()
     again = train(*TINY, f"dataset.path={hopper_file}", "train.steps=0", f"hydra.run.dir={run_dir}")
-    assert again.returncode == 2 and "resume=true" in again.stderr
+    assert again.returncode == 2 and "resume=auto" in again.stderr
     assert (run_dir / "summary.json").read_text() == before
 
 
