@@ -278,12 +278,25 @@ class Aggregate:
 
 
 def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> list[Aggregate]:
-    """Per algorithm label: IQM of the last scores over all its tasks, and P(OSCAR > it)."""
+    """Per algorithm label: IQM of the last scores, and P(OSCAR > it), over the same tasks.
+
+    Labels that ran more than one task are compared over the tasks all of them ran
+    (an aggregate over different task sets compares nothing); a label that ran one
+    task only (an ablation) is taken over that task.
+    """
     scores: dict[str, dict[str, list[float]]] = defaultdict(dict)
     for (task, name), group in group_jobs(jobs).items():
         done = [job.last_score for job in group if job.done]
         if done:
             scores[name][task] = done
+    multi_task = [set(by_task) for by_task in scores.values() if len(by_task) > 1]
+    if multi_task:
+        shared = set.intersection(*multi_task)
+        scores = {
+            name: {t: v for t, v in by_task.items() if t in shared} if len(by_task) > 1 else by_task
+            for name, by_task in scores.items()
+        }
+        scores = {name: by_task for name, by_task in scores.items() if by_task}
     results = []
     for name, by_task in scores.items():
         samples = list(by_task.values())
@@ -345,9 +358,11 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
 
     results = aggregate(jobs, resamples=resamples, seed=seed)
     if results:
+        shared = sorted({t for r in results if len(r.tasks) > 1 for t in r.tasks})
         lines += [
             "",
-            "aggregate over tasks (IQM of the last scores, stratified bootstrap; P(improvement) as rliable's):",
+            f"aggregate over the {len(shared)} tasks every algorithm ran ({', '.join(shared)}; a one-task "
+            "ablation over its own): IQM of the last scores, stratified bootstrap; P(improvement) as rliable's",
         ]
         lines.append(
             f"{'algo':<{width}}  {'tasks':>5}  {'runs':>4}  {'IQM [95% CI]':>21}  P({REFERENCE_ALGO} > algo) [95% CI]"

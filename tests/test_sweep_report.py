@@ -180,3 +180,12 @@ def test_a_requeued_jobs_resume_override_does_not_split_its_group(tmp_path):
     assert "resume=auto" not in table
     row = next(line for line in table.splitlines() if line.startswith("hopper-medium"))
     assert row.split()[1] == "oscar" and row.split()[-1] == "2"
+
+
+def test_the_aggregate_compares_algorithms_over_the_tasks_all_of_them_ran(sweep):
+    # a third task that only oscar ran must not enter oscar's IQM
+    for seed in range(3):
+        write_job(sweep, f"extra-{seed}", "oscar", "ant-medium", seed, 1000.0)
+    results = {r.label: r for r in aggregate(collect_jobs(sweep))}
+    assert results["oscar"].tasks == ["hopper-medium", "walker2d-medium"]
+    assert results["oscar"].iqm == pytest.approx(73.0)

@@ -276,7 +276,10 @@ def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_c
             line for line in lines if line.startswith("hopper-medium-replay") and line.split()[1] == algo
         )
         assert row.split()[-1] == "2", row
-    assert "aggregate over tasks" in report.stdout and "P(oscar > algo)" in report.stdout
+    assert (
+        "aggregate over the 1 tasks every algorithm ran" in report.stdout
+        and "P(oscar > algo)" in report.stdout
+    )
     for name in ("learning_curves.png", "aggregate_iqm.png"):
         assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
 
