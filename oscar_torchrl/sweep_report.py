@@ -358,7 +358,9 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
 
     results = aggregate(jobs, resamples=resamples, seed=seed)
     if results:
-        shared = sorted({t for r in results if len(r.tasks) > 1 for t in r.tasks})
+        shared = sorted({t for r in results if len(r.tasks) > 1 for t in r.tasks}) or sorted(
+            {t for r in results for t in r.tasks}
+        )
         lines += [
             "",
             f"aggregate over the {len(shared)} tasks every algorithm ran ({', '.join(shared)}; a one-task "
