@@ -56,17 +56,22 @@ def slow_cql_h(
     return slow_conservative_term(loss, data, data["observation"], samples)
 
 
-@pytest.mark.parametrize("next_state_actions", [False, True])
-def test_cql_conservative_term_matches_a_slow_reference_on_the_datasets_states(next_state_actions):
+def make_cql(beta, next_state_actions):
     torch.manual_seed(0)
     loss = CQLHLoss(
         make_actor(OBS, SPEC, (16, 16)),
         make_critic(OBS, ACT, (16, 16)),
-        beta=5.0,
+        beta=beta,
         num_random=N,
         next_state_actions=next_state_actions,
     )
     loss.make_value_estimator(gamma=0.9)
+    return loss
+
+
+@pytest.mark.parametrize("next_state_actions", [False, True])
+def test_cql_conservative_term_matches_a_slow_reference_on_the_datasets_states(next_state_actions):
+    loss = make_cql(5.0, next_state_actions)
     data = make_batch(seed=3)
     assert ("ood", "observation") not in data.keys(True) and ("ood", "observation") not in loss.in_keys
     torch.manual_seed(11)
@@ -83,19 +88,11 @@ def test_cql_conservative_term_matches_a_slow_reference_on_the_datasets_states(n
     torch.testing.assert_close(out["loss_conservative"].double(), 5.0 * reference.sum(), rtol=1e-5, atol=1e-5)
 
 
-def test_cql_with_and_without_next_state_actions_differ_and_push_down_policy_actions():
+def test_cql_with_and_without_next_state_actions_differ():
     data = make_batch(seed=5)
     values = {}
     for flag in (False, True):
-        torch.manual_seed(0)
-        loss = CQLHLoss(
-            make_actor(OBS, SPEC, (16, 16)),
-            make_critic(OBS, ACT, (16, 16)),
-            beta=1.0,
-            num_random=N,
-            next_state_actions=flag,
-        )
-        loss.make_value_estimator(gamma=0.9)
+        loss = make_cql(1.0, flag)
         torch.manual_seed(1)
         values[flag] = loss(data.clone())["loss_conservative"]
     assert not torch.allclose(values[False], values[True])
