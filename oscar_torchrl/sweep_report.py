@@ -177,12 +177,7 @@ def collect_jobs(*directories: Path) -> list[Job]:
 def swept_keys(jobs: Sequence[Job]) -> list[str]:
     """Overridden keys whose value differs between jobs (or that only some jobs override)."""
     keys = sorted(
-        {
-            key
-            for job in jobs
-            for key in job.overrides
-            if key not in _NOT_SWEPT and key.split(".")[0].split("/")[0] not in _NOT_SWEPT
-        }
+        {key for job in jobs for key in job.overrides if key.split(".")[0].split("/")[0] not in _NOT_SWEPT}
     )
     return [key for key in keys if len({job.overrides.get(key) for job in jobs}) > 1]
 
@@ -328,7 +323,8 @@ def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> li
 
 
 def _interval(low: float, high: float) -> str:
-    return "[   n/a   ]" if math.isnan(low) else f"[{low:5.1f}, {high:5.1f}]"
+    # as wide as a numeric interval, so a one-seed row's columns line up with the others'
+    return f"[{'n/a':^12}]" if math.isnan(low) else f"[{low:5.1f}, {high:5.1f}]"
 
 
 def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> str:

@@ -189,3 +189,14 @@ def test_the_aggregate_compares_algorithms_over_the_tasks_all_of_them_ran(sweep)
     results = {r.label: r for r in aggregate(collect_jobs(sweep))}
     assert results["oscar"].tasks == ["hopper-medium", "walker2d-medium"]
     assert results["oscar"].iqm == pytest.approx(73.0)
+
+
+def test_a_one_seed_rows_columns_line_up_with_the_others(tmp_path):
+    for seed in range(3):
+        write_job(tmp_path, f"oscar-{seed}", "oscar", "hopper-medium", seed, 10.0 + seed, best=20.0)
+    write_job(tmp_path, "cql-0", "cql", "hopper-medium", 0, 5.0, best=20.0)
+    lines = format_table(collect_jobs(tmp_path)).splitlines()
+    rows = [line for line in lines if line.startswith("hopper-medium")]
+    assert len(rows) == 2 and "n/a" in rows[0]
+    # the best score ends at the same column in both rows
+    assert rows[0].index("20.0") == rows[1].index("20.0")
