@@ -414,6 +414,14 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
 # ---- the plots ------------------------------------------------------------------------------------------
 
 
+def aggregate_bar_labels(results: Sequence[Aggregate]) -> list[str]:
+    """The IQM bars' labels; a label aggregated over fewer tasks than the rest (an ablation) names its tasks."""
+    most_tasks = max(len(r.tasks) for r in results)
+    return [
+        r.label if len(r.tasks) == most_tasks else f"{r.label}\n({', '.join(r.tasks)} only)" for r in results
+    ]
+
+
 def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) -> list[Path]:
     """learning_curves.png, aggregate_iqm.png and, when beta varies, score_vs_beta.png in ``out_dir``."""
     import matplotlib
@@ -463,21 +471,19 @@ def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) 
 
     results = aggregate(jobs, resamples=resamples, seed=seed)
     if results:
-        fig, ax = plt.subplots(figsize=(6, 0.5 * len(results) + 1.5))
+        fig, ax = plt.subplots(figsize=(7.5, 0.5 * len(results) + 1.5))
         ordered = results[::-1]
         lows = [r.iqm - r.iqm_ci[0] if not math.isnan(r.iqm_ci[0]) else 0 for r in ordered]
         highs = [r.iqm_ci[1] - r.iqm if not math.isnan(r.iqm_ci[1]) else 0 for r in ordered]
         ax.barh(
-            [r.label for r in ordered],
+            aggregate_bar_labels(ordered),
             [r.iqm for r in ordered],
             xerr=[lows, highs],
             capsize=3,
             color=[colors.get(r.label, "grey") for r in ordered],
         )
-        ax.set_xlabel("IQM of the last normalized score (95% stratified bootstrap CI)")
-        ax.set_title(
-            f"aggregate over {len({t for r in results for t in r.tasks})} task(s)", fontsize="medium"
-        )
+        ax.set_xlabel("IQM of the last normalized score, 95% stratified bootstrap CI")
+        ax.set_title(f"aggregate over {max(len(r.tasks) for r in results)} task(s)", fontsize="medium")
         fig.tight_layout()
         written.append(out_dir / "aggregate_iqm.png")
         fig.savefig(written[-1], dpi=80)

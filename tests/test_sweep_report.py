@@ -9,6 +9,7 @@ from conftest import run_report
 
 from oscar_torchrl.sweep_report import (
     aggregate,
+    aggregate_bar_labels,
     bootstrap_ci,
     collect_jobs,
     format_table,
@@ -200,3 +201,14 @@ def test_a_one_seed_rows_columns_line_up_with_the_others(tmp_path):
     assert len(rows) == 2 and "n/a" in rows[0]
     # the best score ends at the same column in both rows
     assert rows[0].index("20.0") == rows[1].index("20.0")
+
+
+def test_an_ablations_iqm_bar_names_the_one_task_it_covers(sweep):
+    for seed in range(3):
+        write_job(
+            sweep, f"b5-{seed}", "oscar", "hopper-medium", seed, 10.0, overrides=["loss.beta=5"], beta=5.0
+        )
+    results = aggregate(collect_jobs(sweep), resamples=200)
+    labels = dict(zip((r.label for r in results), aggregate_bar_labels(results)))
+    assert labels["oscar"] == "oscar" and labels["cql"] == "cql"
+    assert labels["oscar loss.beta=5"] == "oscar loss.beta=5\n(hopper-medium only)"
