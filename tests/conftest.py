@@ -12,7 +12,13 @@ from tensordict import TensorDict
 ROOT = Path(__file__).resolve().parents[1]
 
 os.environ.setdefault("RL_WARNINGS", "False")
-torch.set_num_threads(min(2, torch.get_num_threads()))
+if "PYTEST_XDIST_WORKER" in os.environ:
+    # pytest -n: one thread per worker and per train.py it starts, so that workers share the cores
+    # instead of slowing each other down (two 2-thread torch processes on 2 cores run ~10x slower)
+    os.environ["OMP_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
+else:
+    torch.set_num_threads(min(2, torch.get_num_threads()))
 
 
 def make_ted(n=64, obs_dim=5, act_dim=2, seed=0, episode_len=16):
