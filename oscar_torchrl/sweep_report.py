@@ -269,26 +269,33 @@ class Aggregate:
     iqm: float
     iqm_ci: tuple[float, float]
     improvement: float | None = None  # P(OSCAR > this), over the tasks both ran
+    own_tasks: bool = False  # an ablation, or an algorithm that ran one task: over the tasks it ran
     improvement_ci: tuple[float, float] | None = None
 
 
 def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> list[Aggregate]:
     """Per algorithm label: IQM of the last scores, and P(OSCAR > it), over the same tasks.
 
-    Labels that ran more than one task are compared over the tasks all of them ran
-    (an aggregate over different task sets compares nothing); a label that ran one
-    task only (an ablation) is taken over that task.
+    The algorithms (labels without a swept key) that ran more than one task are
+    compared over the tasks all of them ran: an aggregate over different task sets
+    compares nothing. An ablation (``oscar loss.beta=5``), or an algorithm that ran
+    one task only, is taken over the tasks it ran. Where no label is a bare
+    algorithm, every label that ran more than one task counts as one.
     """
     scores: dict[str, dict[str, list[float]]] = defaultdict(dict)
+    bare: set[str] = set()
     for (task, name), group in group_jobs(jobs).items():
         done = [job.last_score for job in group if job.done]
         if done:
             scores[name][task] = done
-    multi_task = [set(by_task) for by_task in scores.values() if len(by_task) > 1]
-    if multi_task:
-        shared = set.intersection(*multi_task)
+            if name == group[0].algo:
+                bare.add(name)
+    compared = [name for name in (bare or scores) if len(scores[name]) > 1]
+    own_tasks = set(scores) - set(compared) if compared else set()
+    if compared:
+        shared = set.intersection(*(set(scores[name]) for name in compared))
         scores = {
-            name: {t: v for t, v in by_task.items() if t in shared} if len(by_task) > 1 else by_task
+            name: {t: v for t, v in by_task.items() if t in shared} if name in compared else by_task
             for name, by_task in scores.items()
         }
         scores = {name: by_task for name, by_task in scores.items() if by_task}
@@ -302,6 +309,7 @@ def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> li
                 sum(map(len, samples)),
                 float(iqm(np.concatenate(samples))),
                 bootstrap_ci(samples, _pooled_iqm, resamples=resamples, seed=seed),
+                own_tasks=name in own_tasks,
             )
         )
     reference = scores.get(REFERENCE_ALGO)
@@ -354,13 +362,11 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
 
     results = aggregate(jobs, resamples=resamples, seed=seed)
     if results:
-        shared = sorted({t for r in results if len(r.tasks) > 1 for t in r.tasks}) or sorted(
-            {t for r in results for t in r.tasks}
-        )
+        shared = next((r.tasks for r in results if not r.own_tasks), results[0].tasks)
         lines += [
             "",
-            f"aggregate over the {len(shared)} tasks every algorithm ran ({', '.join(shared)}; a one-task "
-            "ablation over its own): IQM of the last scores, stratified bootstrap; P(improvement) as rliable's",
+            f"aggregate over the {len(shared)} tasks every algorithm ran ({', '.join(shared)}; an ablation "
+            "over the tasks it ran): IQM of the last scores, stratified bootstrap; P(improvement) as rliable's",
         ]
         lines.append(
             f"{'algo':<{width}}  {'tasks':>5}  {'runs':>4}  {'IQM [95% CI]':>21}  P({REFERENCE_ALGO} > algo) [95% CI]"
@@ -415,11 +421,8 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
 
 
 def aggregate_bar_labels(results: Sequence[Aggregate]) -> list[str]:
-    """The IQM bars' labels; a label aggregated over fewer tasks than the rest (an ablation) names its tasks."""
-    most_tasks = max(len(r.tasks) for r in results)
-    return [
-        r.label if len(r.tasks) == most_tasks else f"{r.label}\n({', '.join(r.tasks)} only)" for r in results
-    ]
+    """The IQM bars' labels; an ablation, aggregated over the tasks it ran, names them."""
+    return [f"{r.label}\n({', '.join(r.tasks)} only)" if r.own_tasks else r.label for r in results]
 
 
 def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) -> list[Path]:
@@ -483,7 +486,8 @@ def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) 
             color=[colors.get(r.label, "grey") for r in ordered],
         )
         ax.set_xlabel("IQM of the last normalized score, 95% stratified bootstrap CI")
-        ax.set_title(f"aggregate over {max(len(r.tasks) for r in results)} task(s)", fontsize="medium")
+        shared = next((r.tasks for r in results if not r.own_tasks), results[0].tasks)
+        ax.set_title(f"aggregate over {len(shared)} task(s)", fontsize="medium")
         fig.tight_layout()
         written.append(out_dir / "aggregate_iqm.png")
         fig.savefig(written[-1], dpi=80)

@@ -212,3 +212,19 @@ def test_an_ablations_iqm_bar_names_the_one_task_it_covers(sweep):
     labels = dict(zip((r.label for r in results), aggregate_bar_labels(results)))
     assert labels["oscar"] == "oscar" and labels["cql"] == "cql"
     assert labels["oscar loss.beta=5"] == "oscar loss.beta=5\n(hopper-medium only)"
+
+
+def test_an_ablation_over_two_tasks_leaves_the_algorithms_aggregate_over_all_of_theirs(sweep):
+    # the algorithms ran hopper and walker2d; beta = 5 ran hopper and a third task only
+    for task in ("hopper-medium", "ant-medium"):
+        for seed in range(2):
+            write_job(
+                sweep, f"b5-{task}-{seed}", "oscar", task, seed, 1.0, overrides=["loss.beta=5"], beta=5.0
+            )
+    results = {r.label: r for r in aggregate(collect_jobs(sweep), resamples=200)}
+    assert results["oscar"].tasks == results["cql"].tasks == ["hopper-medium", "walker2d-medium"]
+    assert results["oscar"].iqm == pytest.approx(73.0) and not results["oscar"].own_tasks
+    ablation = results["oscar loss.beta=5"]
+    assert ablation.tasks == ["ant-medium", "hopper-medium"] and ablation.own_tasks
+    # P(oscar > ablation) over the one task both ran: oscar's hopper runs (50, 60, 70) all beat 1.0
+    assert ablation.improvement == pytest.approx(1.0)
