@@ -421,8 +421,13 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
 
 
 def aggregate_bar_labels(results: Sequence[Aggregate]) -> list[str]:
-    """The IQM bars' labels; an ablation, aggregated over the tasks it ran, names them."""
-    return [f"{r.label}\n({', '.join(r.tasks)} only)" if r.own_tasks else r.label for r in results]
+    """The IQM bars' labels; an ablation, aggregated over the tasks it ran, says so (the table names them)."""
+    return [
+        f"{r.label}\n({r.tasks[0] if len(r.tasks) == 1 else f'{len(r.tasks)} tasks'} only)"
+        if r.own_tasks
+        else r.label
+        for r in results
+    ]
 
 
 def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) -> list[Path]:

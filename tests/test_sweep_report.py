@@ -228,3 +228,4 @@ def test_an_ablation_over_two_tasks_leaves_the_algorithms_aggregate_over_all_of_
     assert ablation.tasks == ["ant-medium", "hopper-medium"] and ablation.own_tasks
     # P(oscar > ablation) over the one task both ran: oscar's hopper runs (50, 60, 70) all beat 1.0
     assert ablation.improvement == pytest.approx(1.0)
+    assert aggregate_bar_labels([ablation])[0] == "oscar loss.beta=5\n(2 tasks only)"
