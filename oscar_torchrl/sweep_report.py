@@ -269,8 +269,13 @@ class Aggregate:
     iqm: float
     iqm_ci: tuple[float, float]
     improvement: float | None = None  # P(OSCAR > this), over the tasks both ran
-    own_tasks: bool = False  # an ablation, or an algorithm that ran one task: over the tasks it ran
     improvement_ci: tuple[float, float] | None = None
+    own_tasks: bool = False  # an ablation, or an algorithm that ran one task: over the tasks it ran
+
+
+def compared_tasks(results: Sequence[Aggregate]) -> list[str]:
+    """The tasks the algorithms are compared over (those of any label not taken over its own)."""
+    return next((r.tasks for r in results if not r.own_tasks), results[0].tasks)
 
 
 def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> list[Aggregate]:
@@ -362,7 +367,7 @@ def format_table(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) ->
 
     results = aggregate(jobs, resamples=resamples, seed=seed)
     if results:
-        shared = next((r.tasks for r in results if not r.own_tasks), results[0].tasks)
+        shared = compared_tasks(results)
         lines += [
             "",
             f"aggregate over the {len(shared)} tasks every algorithm ran ({', '.join(shared)}; an ablation "
@@ -491,8 +496,7 @@ def plot_report(jobs: Sequence[Job], out_dir: Path, *, resamples=2_000, seed=0) 
             color=[colors.get(r.label, "grey") for r in ordered],
         )
         ax.set_xlabel("IQM of the last normalized score, 95% stratified bootstrap CI")
-        shared = next((r.tasks for r in results if not r.own_tasks), results[0].tasks)
-        ax.set_title(f"aggregate over {len(shared)} task(s)", fontsize="medium")
+        ax.set_title(f"aggregate over {len(compared_tasks(results))} task(s)", fontsize="medium")
         fig.tight_layout()
         written.append(out_dir / "aggregate_iqm.png")
         fig.savefig(written[-1], dpi=80)
