@@ -296,8 +296,9 @@ def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> li
             if name == group[0].algo:
                 bare.add(name)
     compared = [name for name in (bare or scores) if len(scores[name]) > 1]
-    own_tasks = set(scores) - set(compared) if compared else set()
+    own_tasks: set[str] = set()
     if compared:
+        own_tasks = set(scores) - set(compared)
         shared = set.intersection(*(set(scores[name]) for name in compared))
         scores = {
             name: {t: v for t, v in by_task.items() if t in shared} if name in compared else by_task
