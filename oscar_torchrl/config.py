@@ -12,6 +12,7 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
+from .data.buffers import OOD_PAIRINGS
 from .data.sources import D4RL_BASE_URL
 from .manifold import default_latent_dim
 from .objectives import LOSS_FUNCTIONS
@@ -53,6 +54,9 @@ class VAEConfig:
 @dataclass
 class OODConfig:
     alpha: float = 0.01  # 0.005 for medium-expert and expert (set by the dataset group)
+    # independent: each step's OOD states are drawn apart from its transitions (Algorithm 1);
+    # paired: each transition's OOD state is its own state's perturbation (data.buffers.OSCARBatchSampler)
+    pairing: str = "independent"
     chunk_size: int = 4096
 
 
@@ -177,6 +181,10 @@ def check_config(cfg) -> None:
         (0 < cfg.iql.expectile < 1, f"iql.expectile must be in (0, 1), got {cfg.iql.expectile}"),
         (cfg.iql.temperature > 0, f"iql.temperature must be > 0, got {cfg.iql.temperature}"),
         (cfg.ood.alpha > 0, f"ood.alpha must be > 0, got {cfg.ood.alpha}"),
+        (
+            cfg.ood.pairing in OOD_PAIRINGS,
+            f"ood.pairing must be one of {', '.join(OOD_PAIRINGS)}, got {cfg.ood.pairing!r}",
+        ),
         (cfg.loss.beta >= 0, f"loss.beta must be >= 0, got {cfg.loss.beta}"),
         (cfg.loss.num_random >= 1, f"loss.num_random must be >= 1, got {cfg.loss.num_random}"),
         (cfg.loss.num_qvalue_nets >= 1, f"loss.num_qvalue_nets must be >= 1, got {cfg.loss.num_qvalue_nets}"),
@@ -218,6 +226,10 @@ def check_config(cfg) -> None:
         if not ok:
             raise ConfigError(message)
     algorithm = ALGORITHMS[cfg.algo.name]
+    if cfg.ood.pairing == "paired" and not algorithm.uses_ood_states:
+        raise ConfigError(
+            f"ood.pairing=paired pairs D_ood's states with the batch's, but algo={algorithm.name} builds no D_ood"
+        )
     for option, used in (
         ("compile", cfg.compile),
         ("precision", cfg.train.precision != "fp32"),

@@ -424,7 +424,11 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
         d_ood, ood_stats = build_ood(cfg, states.to(device), state.vae, state.ood_seed, device)
     if resumed is not None:
         log.info("resuming from step %d (%s)", resumed["step"], checkpoints.paths()[-1].name)
-    sampler = OSCARBatchSampler(make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device), d_ood)
+    sampler = OSCARBatchSampler(
+        make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device),
+        d_ood,
+        pairing=cfg.ood.pairing,
+    )
 
     # 4. the agent
     agent = make_agent(cfg, states.shape[-1], env.action_spec.to(device), device)

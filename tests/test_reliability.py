@@ -108,6 +108,14 @@ CATALOGUE = {
         "actions must lie in [-1, 1], found values up to 2.5",
     ),
     "alpha <= 0": (["ood.alpha=0"], "ood.alpha must be > 0"),
+    "unknown pairing": (
+        ["ood.pairing=matched"],
+        "ood.pairing must be one of independent, paired, got 'matched'",
+    ),
+    "paired without D_ood": (
+        ["algo=cql", "ood.pairing=paired"],
+        "ood.pairing=paired pairs D_ood's states with the batch's, but algo=cql builds no D_ood",
+    ),
     "beta < 0": (["loss.beta=-0.5"], "loss.beta must be >= 0"),
     "num_random = 0": (["loss.num_random=0"], "loss.num_random must be >= 1"),
     "latent_dim >= state dim": (

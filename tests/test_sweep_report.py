@@ -229,3 +229,27 @@ def test_an_ablation_over_two_tasks_leaves_the_algorithms_aggregate_over_all_of_
     # P(oscar > ablation) over the one task both ran: oscar's hopper runs (50, 60, 70) all beat 1.0
     assert ablation.improvement == pytest.approx(1.0)
     assert aggregate_bar_labels([ablation])[0] == "oscar loss.beta=5\n(2 tasks only)"
+
+
+def test_paired_ood_jobs_are_their_own_row_and_enter_the_aggregate(sweep):
+    for task in ("hopper-medium", "walker2d-medium"):
+        for seed in range(3):
+            write_job(
+                sweep,
+                f"paired-{task}-{seed}",
+                "oscar",
+                task,
+                seed,
+                90.0 + seed,
+                overrides=["ood.pairing=paired"],
+                ood=True,
+            )
+    jobs = collect_jobs(sweep)
+    table = format_table(jobs, resamples=200)
+    rows = [line for line in table.splitlines() if "oscar ood.pairing=paired" in line]
+    assert len(rows) >= 3  # a row per task and one in the aggregate
+    results = {r.label: r for r in aggregate(jobs, resamples=200)}
+    paired = results["oscar ood.pairing=paired"]
+    assert paired.tasks == ["hopper-medium", "walker2d-medium"] and paired.iqm == pytest.approx(91.0)
+    # the plain oscar label (the paper's independent draw) is still the reference
+    assert results["oscar"].improvement is None and paired.improvement == pytest.approx(0.0)

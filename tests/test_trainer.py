@@ -82,7 +82,7 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     ]
 
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["steps"] == 200
+    assert summary["steps"] == 200 and summary["ood_pairing"] == "independent"
     assert set(summary["ood_distance"]) == {"min", "mean", "median", "max"}
     for value in summary["ood_distance"].values():
         assert value == pytest.approx(0.01, rel=1e-4)
@@ -148,10 +148,12 @@ def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins(
             assert compose("config", overrides=[f"env={env}"]).env.gym_id == gym_id
 
 
-def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file):
+def test_killed_paired_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file):
+    # ood.pairing=paired here; the independent draw's resumes are tested in test_preemption and test_reliability
     overrides = [
         *TINY,
         f"dataset.path={hopper_file}",
+        "ood.pairing=paired",
         "train.steps=400",
         "eval.every=100",
         "checkpoint.every=100",
@@ -183,6 +185,7 @@ def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file):
     b = json.loads((killed / "summary.json").read_text())
     for key in ("final_return", "final_normalized_score", "best_normalized_score", "steps", "ood_distance"):
         assert a[key] == b[key], key
+    assert a["ood_pairing"] == b["ood_pairing"] == "paired"
 
     def evals(d):
         return [(r["step"], r["return"]) for r in read_csv(d / "metrics.csv") if r["kind"] == "eval"]

@@ -4,11 +4,14 @@ Algorithm 1 keeps two buffers: D, the dataset's transitions (TED layout), and
 D_ood, one perturbed state per dataset state built once after the VAE is fitted
 (line 6). Each step draws B transitions from D and, independently, B states from
 D_ood (lines 8-9); :class:`OSCARBatchSampler` returns both in one TensorDict,
-the OOD states under ``("ood", "observation")``.
+the OOD states under ``("ood", "observation")``. With ``pairing="paired"`` (not
+the paper's Algorithm 1) each transition's OOD state is instead the perturbation
+of its own state: the D_ood row at the index D's sampler drew.
 
 Users who do not want to store D_ood append an :class:`OODStateTransform` to D's
 buffer instead (``make_dataset_buffer(..., ood_transform=t)``): every sampled
-batch then carries fresh OOD states of its own transitions.
+batch then carries fresh OOD states of its own transitions, so it is paired by
+construction.
 """
 
 from __future__ import annotations
@@ -22,7 +25,14 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs.transforms import Transform
 
-__all__ = ["OOD_KEY", "TED_KEYS", "make_dataset_buffer", "make_ood_buffer", "OSCARBatchSampler"]
+__all__ = [
+    "OOD_KEY",
+    "OOD_PAIRINGS",
+    "TED_KEYS",
+    "make_dataset_buffer",
+    "make_ood_buffer",
+    "OSCARBatchSampler",
+]
 
 TED_KEYS = (
     "observation",
@@ -34,6 +44,9 @@ TED_KEYS = (
     ("next", "truncated"),
 )
 OOD_KEY = ("ood", "observation")
+# how each step's OOD states relate to its transitions: "independent" (Algorithm 1, lines 8-9)
+# or "paired" (the perturbations of the transitions' own states)
+OOD_PAIRINGS = ("independent", "paired")
 
 
 def _check_batch_size(batch_size: int, n: int, what: str) -> None:
@@ -142,13 +155,21 @@ def make_ood_buffer(
 class OSCARBatchSampler:
     """One TensorDict per step: B transitions of D plus B states of D_ood (Algorithm 1, lines 8-9).
 
-    The two draws are independent, as in the paper. Without ``ood_buffer`` the
-    batch is D's alone, which is what an on-the-fly D (an OODStateTransform
-    appended to it) or a beta = 0 run needs.
+    ``pairing="independent"`` (the paper's) draws the B OOD states from D_ood
+    independently of the transitions. ``pairing="paired"`` takes, for each
+    transition, the D_ood row at the index D's sampler drew for it (the ``"index"``
+    entry a TensorDictReplayBuffer adds to its samples), so each OOD state is the
+    perturbation of that transition's own state. That needs D_ood built row for row
+    from D's states, as :func:`make_ood_buffer` over D's observations is; it works
+    with any sampler of D, and draws no random numbers of its own.
+
+    Without ``ood_buffer`` the batch is D's alone, which is what an on-the-fly D (an
+    OODStateTransform appended to it, paired by construction) or a beta = 0 run needs.
 
     Args:
         dataset_buffer: D, e.g. from :func:`make_dataset_buffer`.
         ood_buffer: D_ood, e.g. from :func:`make_ood_buffer`.
+        pairing: one of :data:`OOD_PAIRINGS`.
         ood_key: where the OOD states go in the batch.
     """
 
@@ -157,17 +178,31 @@ class OSCARBatchSampler:
         dataset_buffer: TensorDictReplayBuffer,
         ood_buffer: TensorDictReplayBuffer | None = None,
         *,
+        pairing: str = "independent",
         ood_key: NestedKey = OOD_KEY,
     ) -> None:
+        if pairing not in OOD_PAIRINGS:
+            raise ValueError(f"pairing must be one of {', '.join(OOD_PAIRINGS)}, got {pairing!r}")
+        if pairing == "paired" and ood_buffer is not None and len(ood_buffer) != len(dataset_buffer):
+            raise ValueError(
+                f"pairing='paired' needs one D_ood row per transition of D, got {len(ood_buffer)} "
+                f"OOD states for {len(dataset_buffer)} transitions"
+            )
         self.dataset_buffer = dataset_buffer
         self.ood_buffer = ood_buffer
+        self.pairing = pairing
         self.ood_key = ood_key
 
     def sample(self, batch_size: int | None = None) -> TensorDictBase:
-        """B transitions and B OOD states; B is the buffers' batch size unless given."""
+        """B transitions and their B OOD states; B is the buffers' batch size unless given."""
         batch = self.dataset_buffer.sample(batch_size)
-        if self.ood_buffer is not None:
-            batch.set(self.ood_key, self.ood_buffer.sample(batch.shape[0]).get(OOD_KEY))
+        if self.ood_buffer is None:
+            return batch
+        if self.pairing == "paired":
+            ood = self.ood_buffer[batch.get("index")]
+        else:
+            ood = self.ood_buffer.sample(batch.shape[0])
+        batch.set(self.ood_key, ood.get(OOD_KEY))
         return batch
 
     def __iter__(self) -> Iterator[TensorDictBase]:
