@@ -1,22 +1,61 @@
 #!/usr/bin/env bash
-# benchmarks/RESULTS.md's runs and report: every bundled dataset x the five algorithms x 3 seeds at
-# the quick preset's sizes for 10k gradient steps, then OSCAR at beta = 1 and 5 on
-# halfcheetah-medium-replay and walker2d-medium-replay (the paper's Table 3 with sac-n as beta = 0 and
-# oscar as 0.5). Two joblib jobs of one thread each: about two and a half hours on 2 cores.
-# Usage: bash benchmarks/results.sh [multirun dir (default multirun/results)]
+# benchmarks/RESULTS.md's runs and report, at the quick preset's sizes for 10k gradient steps, 3 seeds.
+# Usage: bash benchmarks/results.sh [multirun dir (default multirun/results)] [part ...]
+#   main      every bundled dataset x the five algorithms (two joblib jobs of one thread each)
+#   beta      OSCAR at beta = 1 and 5 on halfcheetah-medium-replay and walker2d-medium-replay (the
+#             paper's Table 3, with sac-n as beta = 0 and main's oscar as 0.5); then the report
+#   pairing-paired, pairing-baselines
+#             "What drives OSCAR's score at this budget": OSCAR with ood.pairing=paired, and OSCAR
+#             (independent, the paper's draw) and CQL, on every bundled dataset at its preset beta;
+#             each part is one process of one thread: run the two side by side
+#   pairing-beta, pairing-alpha
+#             paired and independent at beta = 5 on halfcheetah-medium-replay and walker2d-medium-replay;
+#             paired at alpha = 0.1 and 1 on halfcheetah-medium-replay (beta = 0.5 and alpha = 0.01, the
+#             presets, are the pairing-paired and pairing-baselines runs)
+#   pairing-report
+#             the study's report from the run files kept in benchmarks/runs/ (benchmarks/keep_runs.py)
+# With no part: main, beta, then their report. Wall times are printed per part.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-multirun/results}"
-common=(hydra/launcher=joblib hydra.launcher.n_jobs=2 num_threads=1 progress=false
-        +experiment=quick train.steps=10000 eval.every=2000 checkpoint.every=10000)
-date -u +"start %F %T"
-python train.py -m "${common[@]}" \
-  +task=halfcheetah-medium,halfcheetah-medium-replay,hopper-medium-replay,walker2d-medium-replay \
-  algo=oscar,cql,sac-n,td3bc,iql seed=0,1,2 hydra.sweep.dir="$out/main"
-date -u +"main done %F %T"
-python train.py -m "${common[@]}" +task=halfcheetah-medium-replay,walker2d-medium-replay algo=oscar \
-  loss.beta=1,5 seed=0,1,2 hydra.sweep.dir="$out/beta"
-date -u +"beta done %F %T"
-python -m oscar_torchrl.sweep_report "$out/main" "$out/beta" --out benchmarks/results
-# job 15: oscar on halfcheetah-medium-replay, seed 0 (the sweep's order: task, algo, seed)
-python -m oscar_torchrl.plot_ood "$out/main/15" --alpha 5 --out benchmarks/results/ood_embedding.png
+shift || true
+parts=("$@")
+[ ${#parts[@]} -eq 0 ] && parts=(main beta report)
+quick=(+experiment=quick train.steps=10000 eval.every=2000 num_threads=1 progress=false)
+common=(hydra/launcher=joblib hydra.launcher.n_jobs=2 "${quick[@]}" checkpoint.every=10000)
+# the pairing study keeps checkpoints every 2,000 steps for benchmarks/conservative_push.py
+study=("${quick[@]}" checkpoint.every=2000 checkpoint.keep=5)
+tasks=halfcheetah-medium,halfcheetah-medium-replay,hopper-medium-replay,walker2d-medium-replay
+for part in "${parts[@]}"; do
+  date -u +"$part start %F %T"
+  case "$part" in
+    main)
+      python train.py -m "${common[@]}" +task=$tasks algo=oscar,cql,sac-n,td3bc,iql seed=0,1,2 \
+        hydra.sweep.dir="$out/main" ;;
+    beta)
+      python train.py -m "${common[@]}" +task=halfcheetah-medium-replay,walker2d-medium-replay algo=oscar \
+        loss.beta=1,5 seed=0,1,2 hydra.sweep.dir="$out/beta" ;;
+    report)
+      python -m oscar_torchrl.sweep_report "$out/main" "$out/beta" --out benchmarks/results
+      # job 15: oscar on halfcheetah-medium-replay, seed 0 (the sweep's order: task, algo, seed)
+      python -m oscar_torchrl.plot_ood "$out/main/15" --alpha 5 --out benchmarks/results/ood_embedding.png ;;
+    pairing-paired)
+      python train.py -m "${study[@]}" +task=$tasks algo=oscar ood.pairing=paired seed=0,1,2 \
+        hydra.sweep.dir="$out/pairing-paired" ;;
+    pairing-baselines)
+      python train.py -m "${study[@]}" +task=$tasks algo=oscar,cql seed=0,1,2 \
+        hydra.sweep.dir="$out/pairing-baselines" ;;
+    pairing-beta)
+      python train.py -m "${study[@]}" +task=halfcheetah-medium-replay,walker2d-medium-replay algo=oscar \
+        ood.pairing=paired,independent loss.beta=5 seed=0,1,2 hydra.sweep.dir="$out/pairing-beta" ;;
+    pairing-alpha)
+      python train.py -m "${study[@]}" +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired \
+        ood.alpha=0.1,1 seed=0,1,2 hydra.sweep.dir="$out/pairing-alpha" ;;
+    pairing-report)
+      python -m oscar_torchrl.sweep_report benchmarks/runs/pairing-paired benchmarks/runs/pairing-baselines \
+        --out benchmarks/results/pairing
+      python -m oscar_torchrl.sweep_report benchmarks/runs/pairing-* --out benchmarks/results/pairing-ablations ;;
+    *) echo "unknown part: $part" >&2; exit 2 ;;
+  esac
+  date -u +"$part done %F %T"
+done
