@@ -11,7 +11,8 @@
 #   pairing-beta, pairing-alpha
 #             paired and independent at beta = 5 on halfcheetah-medium-replay and walker2d-medium-replay;
 #             paired at alpha = 0.1 and 1 on halfcheetah-medium-replay (beta = 0.5 and alpha = 0.01, the
-#             presets, are the pairing-paired and pairing-baselines runs)
+#             presets, are the pairing-paired and pairing-baselines runs). pairing-beta is one process of
+#             one thread; pairing-alpha two joblib jobs of one thread, to run on its own
 #   pairing-report
 #             the study's report from the run files kept in benchmarks/runs/ (benchmarks/keep_runs.py)
 # With no part: main, beta, then their report. Wall times are printed per part.
@@ -49,8 +50,9 @@ for part in "${parts[@]}"; do
       python train.py -m "${study[@]}" +task=halfcheetah-medium-replay,walker2d-medium-replay algo=oscar \
         ood.pairing=paired,independent loss.beta=5 seed=0,1,2 hydra.sweep.dir="$out/pairing-beta" ;;
     pairing-alpha)
-      python train.py -m "${study[@]}" +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired \
-        ood.alpha=0.1,1 seed=0,1,2 hydra.sweep.dir="$out/pairing-alpha" ;;
+      python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 "${study[@]}" \
+        +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired ood.alpha=0.1,1 seed=0,1,2 \
+        hydra.sweep.dir="$out/pairing-alpha" ;;
     pairing-report)
       python -m oscar_torchrl.sweep_report benchmarks/runs/pairing-paired benchmarks/runs/pairing-baselines \
         --out benchmarks/results/pairing

@@ -1,14 +1,27 @@
-"""Atomic file replacement: write to a temporary name beside the target, fsync, rename into place."""
+"""Atomic file replacement: write to a temporary name beside the target, fsync, rename into place.
+
+A write that the OS refuses (:data:`WRITE_ERRORS`: a full disk, a quota, a read-only or
+forbidden dir) raises OSError naming the target, not the temporary file, which is removed.
+"""
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_text"]
+__all__ = ["WRITE_ERRORS", "atomic_path", "atomic_write_bytes", "atomic_write_text"]
+
+#: the OS errors a run reports as one line (the file, the error, what was kept), by errno
+WRITE_ERRORS = {
+    errno.ENOSPC: "no space left on the device",
+    errno.EDQUOT: "disk quota exceeded",
+    errno.EROFS: "read-only filesystem",
+    errno.EACCES: "permission denied",
+}
 
 
 @contextmanager
@@ -34,6 +47,11 @@ def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]
             os.fsync(dir_fd)
         finally:
             os.close(dir_fd)
+    except OSError as err:
+        Path(tmp).unlink(missing_ok=True)
+        if err.filename in (None, tmp):
+            raise OSError(err.errno, err.strerror, str(path)) from err
+        raise
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -43,3 +61,9 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """``path.write_text(text)``, atomically."""
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes | memoryview) -> None:
+    """``path.write_bytes(data)``, atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)

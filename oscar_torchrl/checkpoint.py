@@ -1,7 +1,16 @@
-"""Atomic checkpoints: written to a temporary file, fsynced, renamed into place; the last K kept."""
+"""Atomic checkpoints that cannot run code: written to a temporary file, fsynced, renamed into
+place, the last K kept; loaded with ``torch.load(weights_only=True)`` only.
+
+A checkpoint holds tensors, numbers, strings, None, and lists, tuples and dicts of them, which
+is all that torch's weights-only unpickler restores; :meth:`CheckpointDir.save` refuses
+anything else, so every checkpoint this package writes loads safely. A file that the
+weights-only unpickler refuses (a pickle that would build other objects: written by
+something else, or tampered with) is never loaded another way: it is reported and skipped.
+"""
 
 from __future__ import annotations
 
+import io
 import logging
 import os
 import re
@@ -12,10 +21,46 @@ import torch
 from .atomic import atomic_path
 from .faults import fault_point
 
-__all__ = ["CheckpointDir"]
+__all__ = ["CheckpointDir", "UnsafeCheckpoint", "check_safe_payload", "load_checkpoint"]
 
 log = logging.getLogger(__name__)
 _NAME = re.compile(r"^step_(\d+)\.pt$")
+_SCALARS = (bool, int, float, str, type(None), torch.Tensor)
+
+
+class UnsafeCheckpoint(Exception):
+    """A checkpoint that only full unpickling (which can run code) would restore."""
+
+
+def check_safe_payload(value, where: str = "checkpoint") -> None:
+    """Raises TypeError unless ``value`` is made only of what ``weights_only=True`` restores."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, (str, int)):
+                raise TypeError(f"{where}: key {key!r} is a {type(key).__name__}, not a str or int")
+            check_safe_payload(item, f"{where}[{key!r}]")
+    elif isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            check_safe_payload(item, f"{where}[{i}]")
+    elif not isinstance(value, _SCALARS):
+        raise TypeError(
+            f"{where} is a {type(value).__name__}: a checkpoint holds tensors, numbers and strings only"
+        )
+
+
+def load_checkpoint(path: str | os.PathLike, map_location=None) -> dict:
+    """``torch.load(path, weights_only=True)``; a file that needs full unpickling raises UnsafeCheckpoint."""
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # noqa: BLE001 - torch wraps the unpickler's refusal in UnpicklingError
+        if "weights_only" in str(err) or "Weights only load failed" in str(err):
+            reason = next(
+                (line for line in str(err).splitlines() if "GLOBAL" in line or "Unsupported" in line), ""
+            )
+            raise UnsafeCheckpoint(
+                reason.strip() or "it holds objects other than tensors and numbers"
+            ) from None
+        raise
 
 
 class CheckpointDir:
@@ -36,10 +81,19 @@ class CheckpointDir:
         found = [(int(m.group(1)), p) for p in self.directory.iterdir() if (m := _NAME.match(p.name))]
         return [p for _, p in sorted(found)]
 
+    def path(self, step: int) -> Path:
+        """Where the checkpoint of ``step`` is written."""
+        return self.directory / f"step_{step:09d}.pt"
+
     def save(self, state: dict, step: int) -> Path:
-        path = self.directory / f"step_{step:09d}.pt"
+        check_safe_payload(state)
+        path = self.path(step)
+        # serialized in memory first, so that a full disk is an OSError (ENOSPC) naming the file,
+        # not an error from inside torch's zip writer
+        buffer = io.BytesIO()
+        torch.save(state, buffer)
         with atomic_path(path) as tmp:
-            torch.save(state, tmp)
+            tmp.write_bytes(buffer.getbuffer())
             if os.environ.get("OSCAR_FAULT") == "checkpoint_write":
                 os.truncate(tmp, tmp.stat().st_size // 2)  # a kill in mid-write leaves half a file
                 fault_point("checkpoint_write")
@@ -54,10 +108,29 @@ class CheckpointDir:
                 tmp.unlink(missing_ok=True)
 
     def load_latest(self, map_location=None) -> dict | None:
-        """The newest checkpoint that loads; a corrupt one is reported and skipped."""
+        """The newest checkpoint that loads safely; a corrupt or unsafe one is reported and skipped.
+
+        Raises UnsafeCheckpoint when checkpoints exist, none loads, and some were refused
+        as unsafe: starting afresh over them would discard a run the user may trust.
+        """
+        unsafe = []
         for path in reversed(self.paths()):
             try:
-                return torch.load(path, map_location=map_location, weights_only=False)
-            except Exception as err:  # noqa: BLE001 - any failure to read means corrupt
+                return load_checkpoint(path, map_location=map_location)
+            except UnsafeCheckpoint as err:
+                unsafe.append(path)
+                log.warning(
+                    "checkpoint %s is not a plain-data checkpoint (%s): not loaded, since loading it could run "
+                    "code; falling back to the previous one",
+                    path,
+                    err,
+                )
+            except Exception as err:  # noqa: BLE001 - any other failure to read means corrupt
                 log.warning("checkpoint %s is corrupt (%s); falling back to the previous one", path, err)
+        if unsafe:
+            raise UnsafeCheckpoint(
+                f"{self.directory} holds no checkpoint that loads safely ({unsafe[0].name} would need full "
+                f"unpickling, which can run code): move the checkpoints away to start the run again, or "
+                f"choose another hydra.run.dir"
+            )
         return None

@@ -151,6 +151,9 @@ class Config:
     # false: refuse a run dir that holds checkpoints; true: continue from its newest good one;
     # auto: continue if it holds one, start if it holds none (what a requeued job needs)
     resume: str = "false"
+    # how long to wait for another process to release the run dir (run_lock) before giving up;
+    # None: 0 s, or 60 s with resume=auto (a requeued job, whose predecessor may still be exiting)
+    lock_wait_s: Optional[float] = None
     progress: bool = True
 
 
@@ -221,6 +224,7 @@ def check_config(cfg) -> None:
             f"logger must be csv, tensorboard or wandb, got {cfg.logger!r}",
         ),
         (resume_mode(cfg) in RESUME_MODES, f"resume must be false, true or auto, got {cfg.resume!r}"),
+        (cfg.lock_wait_s is None or cfg.lock_wait_s >= 0, f"lock_wait_s must be >= 0, got {cfg.lock_wait_s}"),
     ]
     for ok, message in checks:
         if not ok:
@@ -249,10 +253,22 @@ RESUMABLE_CHANGES = (
     "progress",
     "logger",
     "num_threads",
+    "lock_wait_s",
     "checkpoint.every",
     "checkpoint.keep",
     "train.steps",
 )
+
+
+REQUEUE_LOCK_WAIT_S = 60.0
+
+
+def lock_wait_seconds(cfg) -> float:
+    """``lock_wait_s``, or its default: 0 s, and 60 s with resume=auto (what a requeued job is given)."""
+    lock_wait = cfg.get("lock_wait_s")
+    if lock_wait is not None:
+        return float(lock_wait)
+    return REQUEUE_LOCK_WAIT_S if resume_mode(cfg) == "auto" else 0.0
 
 
 def resume_mode(cfg) -> str:

@@ -1,4 +1,5 @@
-"""Hydra callbacks: an output dir that cannot be written fails with one line, before Hydra writes into it."""
+"""Hydra callbacks: an output dir that cannot be written, or that another process holds, fails with
+one line before Hydra writes into it."""
 
 from __future__ import annotations
 
@@ -7,6 +8,9 @@ from pathlib import Path
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
+
+from . import run_lock
+from .config import lock_wait_seconds
 
 __all__ = ["CheckOutputDir"]
 
@@ -24,8 +28,25 @@ def _check_writable(directory: str) -> None:
 
 
 class CheckOutputDir(Callback):
+    """A single run locks its run dir here, before Hydra writes .hydra/ and the log into it; a
+    multirun job locks its own in the trainer (after Hydra's own files: an exit from a job's
+    callback would end the whole sweep)."""
+
     def on_run_start(self, config: DictConfig, **kwargs) -> None:
-        _check_writable(config.hydra.run.dir)
+        run_dir = config.hydra.run.dir
+        try:
+            run_lock.acquire(
+                run_dir, lock_wait_seconds(config)
+            )  # creating the lock file shows it is writable
+        except run_lock.RunDirLocked as err:
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(2)
+        except OSError as err:
+            print(f"error: output dir {run_dir} cannot be written: {err.strerror or err}", file=sys.stderr)
+            sys.exit(2)
+
+    def on_run_end(self, config: DictConfig, **kwargs) -> None:
+        run_lock.release(config.hydra.run.dir)
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         _check_writable(config.hydra.sweep.dir)

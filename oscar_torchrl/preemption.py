@@ -1,9 +1,12 @@
-"""Stopping cleanly when a scheduler asks: SIGTERM, SIGUSR2 (Slurm's and submitit's warning
-before a time limit or on preemption) and SIGINT.
+"""Stopping cleanly when a scheduler or a closing terminal asks: SIGTERM, SIGUSR2 (Slurm's and
+submitit's warning before a time limit or on preemption), SIGINT and SIGHUP (a terminal or SSH
+session that closes).
 
 :class:`StopSignals` turns the first such signal into a request that the trainer
 honours at its next safe point: after the gradient step, evaluation or D_ood build
 in progress, it writes a checkpoint at that step and raises :class:`RunInterrupted`.
+A signal that was ignored when the run started stays ignored (``nohup`` ignores
+SIGHUP, so a run started under it keeps running when its terminal closes).
 A second signal exits at once: checkpoints, summaries and metrics rewrites are
 atomic (a cut-short checkpoint write leaves only a temporary file, removed on
 resume) and metrics rows are appended whole, then trimmed back to the checkpoint's
@@ -24,7 +27,9 @@ __all__ = ["EXIT_INTERRUPTED", "RunInterrupted", "StopSignals", "resume_when_req
 
 #: the exit code of an interrupted run (sysexits' EX_TEMPFAIL: try again), not a failure
 EXIT_INTERRUPTED = 75
-SIGNALS = tuple(s for s in (signal.SIGTERM, getattr(signal, "SIGUSR2", None), signal.SIGINT) if s is not None)
+SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGTERM", "SIGUSR2", "SIGINT", "SIGHUP") if hasattr(signal, name)
+)
 
 
 class RunInterrupted(Exception):
@@ -46,6 +51,8 @@ class StopSignals:
 
     def __enter__(self) -> StopSignals:
         for signum in SIGNALS:
+            if signal.getsignal(signum) is signal.SIG_IGN:
+                continue  # e.g. SIGHUP under nohup: the user asked for the run to outlive the terminal
             try:
                 self._previous[signum] = signal.signal(signum, self._handle)
             except ValueError:  # not the main thread: signals stay with whoever owns them

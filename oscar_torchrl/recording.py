@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
+import os
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -74,8 +76,15 @@ class MetricsRecorder:
             if name not in METRIC_FIELDS:
                 raise KeyError(f"unknown metric {name!r}")
             row[name] = f"{float(value):.6g}"
-        with self.path.open("a", newline="") as handle:
-            csv.DictWriter(handle, METRIC_FIELDS).writerow(row)
+        line = io.StringIO()
+        csv.DictWriter(line, METRIC_FIELDS).writerow(row)
+        size = self.path.stat().st_size
+        try:
+            with self.path.open("a", newline="") as handle:
+                handle.write(line.getvalue())
+        except OSError as err:
+            os.truncate(self.path, size)  # a part-written row must not be read back on resume
+            raise OSError(err.errno, err.strerror, str(self.path)) from None
         if self.logger is not None:
             for name, value in values.items():
                 if math.isfinite(float(value)):

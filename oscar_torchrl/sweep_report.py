@@ -74,6 +74,7 @@ _NOT_SWEPT = (
     "progress",
     "logger",
     "num_threads",
+    "lock_wait_s",
 )
 
 

@@ -20,6 +20,8 @@ uninterrupted one.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import logging
 import math
@@ -34,11 +36,18 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from . import run_files
+from . import run_files, run_lock
 from .algorithms import Agent, get_algorithm
-from .atomic import atomic_write_text
-from .checkpoint import CheckpointDir
-from .config import ConfigError, check_against_data, check_config, check_resumable, resume_mode
+from .atomic import WRITE_ERRORS, atomic_write_text
+from .checkpoint import CheckpointDir, UnsafeCheckpoint
+from .config import (
+    ConfigError,
+    check_against_data,
+    check_config,
+    check_resumable,
+    lock_wait_seconds,
+    resume_mode,
+)
 from .data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
 from .data.scores import normalize_return
 from .data.sources import DatasetNotFound, resolve_dataset
@@ -63,7 +72,9 @@ __all__ = [
 log = logging.getLogger("oscar_torchrl")
 
 STATE_STD_EPS = 1e-3
-USER_ERRORS = (ConfigError, D4RLFormatError, DatasetNotFound)
+#: the exit code of a run stopped by an output the OS would not write (sysexits' EX_IOERR)
+EXIT_WRITE_FAILED = 74
+USER_ERRORS = (ConfigError, D4RLFormatError, DatasetNotFound, UnsafeCheckpoint, run_lock.RunDirLocked)
 
 
 class TrainingDiverged(RuntimeError):
@@ -342,7 +353,7 @@ def resolve_device(name: str) -> torch.device:
 def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = None) -> dict:
     """Algorithm 1, top to bottom. Returns the summary that is also written to summary.json.
 
-    ``stop`` (entered by :func:`hydra_entry`) turns SIGTERM, SIGUSR2 and SIGINT into a
+    ``stop`` (entered by :func:`hydra_entry`) turns SIGTERM, SIGUSR2, SIGINT and SIGHUP into a
     checkpoint at the next safe point and :class:`~oscar_torchrl.preemption.RunInterrupted`.
     """
     start_time = time.time()
@@ -357,120 +368,128 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
         OmegaConf.to_container(cfg.env, resolve=True)  # gym_id: evaluation.GYM_IDS unless overridden
     except Exception as err:  # noqa: BLE001 - omegaconf wraps the resolver's KeyError
         raise ConfigError(f"env.name={cfg.env.name!r}: {str(err).splitlines()[0]}") from None
-    device = resolve_device(cfg.device)
-    if cfg.cudagraphs and device.type != "cuda":
-        raise ConfigError(f"cudagraphs=true needs a CUDA device, got device={cfg.device} ({device})")
-    if cfg.num_threads is not None:
-        torch.set_num_threads(cfg.num_threads)
-    checkpoints = CheckpointDir(run_dir / "checkpoints", keep=cfg.checkpoint.keep)
-    mode = resume_mode(cfg)
-    if checkpoints.paths() and mode == "false":
-        raise ConfigError(
-            f"{run_dir} already holds checkpoints: pass resume=auto (or true) to continue it, "
-            f"or choose another hydra.run.dir"
-        )
-    if checkpoints.paths() and (run_dir / run_files.CONFIG).exists():
-        check_resumable(OmegaConf.load(run_dir / run_files.CONFIG), cfg, run_dir)
-    checkpoints.remove_partial_writes()
-    resumed = checkpoints.load_latest(map_location=device) if mode != "false" else None
-    if mode != "false" and resumed is None:
-        log.info(
-            "resume=%s: %s holds no usable checkpoint, starting from the beginning",
-            mode,
-            checkpoints.directory,
-        )
+    with run_lock.holding(run_dir, lock_wait_seconds(cfg)):  # before the run writes anything
+        device = resolve_device(cfg.device)
+        if cfg.cudagraphs and device.type != "cuda":
+            raise ConfigError(f"cudagraphs=true needs a CUDA device, got device={cfg.device} ({device})")
+        if cfg.num_threads is not None:
+            torch.set_num_threads(cfg.num_threads)
+        checkpoints = CheckpointDir(run_dir / "checkpoints", keep=cfg.checkpoint.keep)
+        mode = resume_mode(cfg)
+        if checkpoints.paths() and mode == "false":
+            raise ConfigError(
+                f"{run_dir} already holds checkpoints: pass resume=auto (or true) to continue it, "
+                f"or choose another hydra.run.dir"
+            )
+        if checkpoints.paths() and (run_dir / run_files.CONFIG).exists():
+            check_resumable(OmegaConf.load(run_dir / run_files.CONFIG), cfg, run_dir)
+        checkpoints.remove_partial_writes()
+        resumed = checkpoints.load_latest(map_location=device) if mode != "false" else None
+        if mode != "false" and resumed is None:
+            log.info(
+                "resume=%s: %s holds no usable checkpoint, starting from the beginning",
+                mode,
+                checkpoints.directory,
+            )
 
-    # 1. D
-    algorithm = get_algorithm(cfg.algo.name)
-    dataset = load_dataset(cfg)
-    states = dataset.data.get("observation")
-    env = make_eval_env(cfg.env.gym_id, state_mean=dataset.state_mean, state_std=dataset.state_std)
-    env_obs_dim = env.observation_spec["observation"].shape[-1]
-    if env_obs_dim != states.shape[-1] or env.action_spec.shape[-1] != dataset.data.get("action").shape[-1]:
-        raise ConfigError(
-            f"{dataset.description}: states of dim {states.shape[-1]} and actions of dim "
-            f"{dataset.data.get('action').shape[-1]} "
-            f"do not match {cfg.env.gym_id} ({env_obs_dim} and {env.action_spec.shape[-1]})"
+        # 1. D
+        algorithm = get_algorithm(cfg.algo.name)
+        dataset = load_dataset(cfg)
+        states = dataset.data.get("observation")
+        env = make_eval_env(cfg.env.gym_id, state_mean=dataset.state_mean, state_std=dataset.state_std)
+        env_obs_dim = env.observation_spec["observation"].shape[-1]
+        if (
+            env_obs_dim != states.shape[-1]
+            or env.action_spec.shape[-1] != dataset.data.get("action").shape[-1]
+        ):
+            raise ConfigError(
+                f"{dataset.description}: states of dim {states.shape[-1]} and actions of dim "
+                f"{dataset.data.get('action').shape[-1]} "
+                f"do not match {cfg.env.gym_id} ({env_obs_dim} and {env.action_spec.shape[-1]})"
+            )
+        check_against_data(cfg, states.shape[-1], states.shape[0])
+        logger = make_torchrl_logger(
+            cfg.logger, run_dir, f"{algorithm.name}-{cfg.env.name}-{cfg.dataset.name}"
         )
-    check_against_data(cfg, states.shape[-1], states.shape[0])
-    logger = make_torchrl_logger(cfg.logger, run_dir, f"{algorithm.name}-{cfg.env.name}-{cfg.dataset.name}")
-    # every input is checked: from here on the run writes
-    (run_dir / run_files.CONFIG).write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    # an earlier attempt's outcome no longer holds: this attempt writes its own
-    for name in (run_files.INTERRUPTED, run_files.ERROR, run_files.SUMMARY):
-        (run_dir / name).unlink(missing_ok=True)
-    recorder = MetricsRecorder(run_dir / run_files.METRICS, logger)
-    if resumed is not None:
-        recorder.truncate_after(resumed["step"])
-    else:
-        recorder.clear()  # rows of an attempt killed before its first checkpoint
-    note = algorithm.prepare_dataset(cfg, dataset.data)  # on the training copy only: evaluation stays raw
-    if note:
-        log.info(note)
-    torch.manual_seed(cfg.seed)
-
-    state = RunState((dataset.ref_min_score, dataset.ref_max_score), start_time, ood_seed=cfg.seed + 10_007)
-    ood_stats, d_ood = None, None
-    if algorithm.uses_ood_states:
-        # 2. the VAE
+        # every input is checked: from here on the run writes
+        (run_dir / run_files.CONFIG).write_text(OmegaConf.to_yaml(cfg, resolve=True))
+        # an earlier attempt's outcome no longer holds: this attempt writes its own
+        for name in (run_files.INTERRUPTED, run_files.ERROR, run_files.SUMMARY):
+            (run_dir / name).unlink(missing_ok=True)
+        recorder = MetricsRecorder(run_dir / run_files.METRICS, logger)
         if resumed is not None:
-            state.vae = RunState.vae_from_checkpoint(resumed, device)
+            recorder.truncate_after(resumed["step"])
         else:
-            state.vae = fit_vae(cfg, states, recorder, device, cfg.progress, stop)
+            recorder.clear()  # rows of an attempt killed before its first checkpoint
+        note = algorithm.prepare_dataset(cfg, dataset.data)  # on the training copy only: evaluation stays raw
+        if note:
+            log.info(note)
+        torch.manual_seed(cfg.seed)
 
-        # 3. D_ood, rebuilt bit for bit from its seed on resume
+        state = RunState(
+            (dataset.ref_min_score, dataset.ref_max_score), start_time, ood_seed=cfg.seed + 10_007
+        )
+        ood_stats, d_ood = None, None
+        if algorithm.uses_ood_states:
+            # 2. the VAE
+            if resumed is not None:
+                state.vae = RunState.vae_from_checkpoint(resumed, device)
+            else:
+                state.vae = fit_vae(cfg, states, recorder, device, cfg.progress, stop)
+
+            # 3. D_ood, rebuilt bit for bit from its seed on resume
+            if resumed is not None:
+                state.ood_seed = resumed["ood_seed"]
+            d_ood, ood_stats = build_ood(cfg, states.to(device), state.vae, state.ood_seed, device)
         if resumed is not None:
-            state.ood_seed = resumed["ood_seed"]
-        d_ood, ood_stats = build_ood(cfg, states.to(device), state.vae, state.ood_seed, device)
-    if resumed is not None:
-        log.info("resuming from step %d (%s)", resumed["step"], checkpoints.paths()[-1].name)
-    sampler = OSCARBatchSampler(
-        make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device),
-        d_ood,
-        pairing=cfg.ood.pairing,
-    )
+            log.info("resuming from step %d (%s)", resumed["step"], checkpoints.path(resumed["step"]).name)
+        sampler = OSCARBatchSampler(
+            make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device),
+            d_ood,
+            pairing=cfg.ood.pairing,
+        )
 
-    # 4. the agent
-    agent = make_agent(cfg, states.shape[-1], env.action_spec.to(device), device)
-    if resumed is not None:
-        state.restore(agent, resumed)
-    else:
-        save_checkpoint(checkpoints, agent, state)
-    stop.check(state.step)  # a signal while D_ood was built: the step-0 checkpoint holds the VAE
+        # 4. the agent
+        agent = make_agent(cfg, states.shape[-1], env.action_spec.to(device), device)
+        if resumed is not None:
+            state.restore(agent, resumed)
+        else:
+            save_checkpoint(checkpoints, agent, state)
+        stop.check(state.step)  # a signal while D_ood was built: the step-0 checkpoint holds the VAE
 
-    # 5. training, with evaluation and checkpoints
-    state = train(cfg, agent, sampler, env, recorder, checkpoints, state, stop)
-    env.close()
+        # 5. training, with evaluation and checkpoints
+        state = train(cfg, agent, sampler, env, recorder, checkpoints, state, stop)
+        env.close()
 
-    summary = {
-        "algo": algorithm.name,
-        "final_return": state.last_return,
-        "final_normalized_score": state.last_score,
-        "best_normalized_score": state.best_score,
-        "steps": state.step,
-        "ood_distance": {key: ood_stats[key] for key in ("min", "mean", "median", "max")}
-        if ood_stats
-        else None,
-        "ood_reconstruction_error": (
-            {"data": ood_stats["recon_error_data"], "ood": ood_stats["recon_error_ood"]}
+        summary = {
+            "algo": algorithm.name,
+            "final_return": state.last_return,
+            "final_normalized_score": state.last_score,
+            "best_normalized_score": state.best_score,
+            "steps": state.step,
+            "ood_distance": {key: ood_stats[key] for key in ("min", "mean", "median", "max")}
             if ood_stats
-            else None
-        ),
-        "dataset": dataset.description,
-        "normalize_states": bool(cfg.dataset.normalize_states),
-        **algorithm.summary_hyperparameters(cfg),
-        "seed": cfg.seed,
-        "wall_time_s": state.wall_time(),
-    }
-    if device.type == "cuda":
-        summary["peak_gpu_memory_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
-    atomic_write_text(run_dir / run_files.SUMMARY, json.dumps(summary, indent=2))
-    log.info(
-        "done: final normalized score %.1f (best %.1f)",
-        summary["final_normalized_score"],
-        summary["best_normalized_score"],
-    )
-    return summary
+            else None,
+            "ood_reconstruction_error": (
+                {"data": ood_stats["recon_error_data"], "ood": ood_stats["recon_error_ood"]}
+                if ood_stats
+                else None
+            ),
+            "dataset": dataset.description,
+            "normalize_states": bool(cfg.dataset.normalize_states),
+            **algorithm.summary_hyperparameters(cfg),
+            "seed": cfg.seed,
+            "wall_time_s": state.wall_time(),
+        }
+        if device.type == "cuda":
+            summary["peak_gpu_memory_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
+        atomic_write_text(run_dir / run_files.SUMMARY, json.dumps(summary, indent=2))
+        log.info(
+            "done: final normalized score %.1f (best %.1f)",
+            summary["final_normalized_score"],
+            summary["best_normalized_score"],
+        )
+        return summary
 
 
 def resume_command(run_dir: Path, overrides: list[str]) -> str:
@@ -479,10 +498,32 @@ def resume_command(run_dir: Path, overrides: list[str]) -> str:
     return " ".join(["python train.py", *kept, "resume=auto", f"hydra.run.dir={run_dir}"])
 
 
+def kept_outputs(run_dir: Path) -> str:
+    """What a run that stops on a write error leaves to resume from: its newest checkpoint and metrics."""
+    paths = CheckpointDir(run_dir / "checkpoints").paths()
+    kept = [f"the last good checkpoint {paths[-1].name}" if paths else "no checkpoint"]
+    metrics = run_dir / run_files.METRICS
+    rows = metrics.read_text().splitlines()[1:] if metrics.exists() else []
+    steps = [row.split(",", 2)[0] for row in rows if row.split(",", 2)[1] in ("train", "eval")]
+    kept.append(
+        f"{run_files.METRICS} up to step {int(steps[-1]):,}"
+        if steps
+        else f"no training rows in {run_files.METRICS}"
+    )
+    return " and ".join(kept)
+
+
+def write_error_message(err: OSError, run_dir: Path) -> str:
+    name = errno.errorcode.get(err.errno, str(err.errno))
+    return f"cannot write {err.filename}: {WRITE_ERRORS[err.errno]} ({name}); kept {kept_outputs(run_dir)}"
+
+
 def hydra_entry(cfg: DictConfig) -> float:
     """train.py's body: runs in Hydra's output dir and turns user errors into one line.
 
-    Exit codes: 0 done, 2 a user error (or a divergence), 75 interrupted by a stop
+    Exit codes: 0 done, 2 a user error (or a divergence, or a run dir another process
+    holds), 74 an output the OS would not write (a full disk, a quota, a read-only or
+    forbidden dir: the line names the file and what was kept), 75 interrupted by a stop
     signal (resumable: the line printed says how; under submitit, whose SIGUSR2 handler
     requeues the job, submitit's own code), anything else a bug.
     """
@@ -491,6 +532,9 @@ def hydra_entry(cfg: DictConfig) -> float:
 
     hydra_cfg = HydraConfig.get()
     run_dir = Path(hydra_cfg.runtime.output_dir)
+    multirun = hydra_cfg.mode == RunMode.MULTIRUN
+    # a log line that cannot be written (a full disk) must not print a traceback of its own
+    logging.raiseExceptions = False
     with StopSignals() as stop:
         try:
             return run(cfg, run_dir, stop)["final_normalized_score"]
@@ -501,16 +545,22 @@ def hydra_entry(cfg: DictConfig) -> float:
             stop.hand_on(err.signum)  # submitit's handler requeues the job from here
             sys.exit(EXIT_INTERRUPTED)
         except Exception as err:
+            write_error = isinstance(err, OSError) and err.errno in WRITE_ERRORS
             user_error = isinstance(err, USER_ERRORS + (TrainingDiverged,))
-            message = (
-                str(err).splitlines()[0] if user_error else f"{type(err).__name__}: {err}".splitlines()[0]
-            )
-            if hydra_cfg.mode == RunMode.MULTIRUN:
-                # the other jobs go on; the sweep report reads this line
-                (run_dir / run_files.ERROR).write_text(message + "\n")
-                (run_dir / run_files.INTERRUPTED).unlink(missing_ok=True)
+            if write_error:
+                message = write_error_message(err, run_dir)
+            elif user_error:
+                message = str(err).splitlines()[0]
+            else:
+                message = f"{type(err).__name__}: {err}".splitlines()[0]
+            if multirun:
+                # the other jobs go on; the sweep report reads this line (not in a dir another process holds)
+                if not isinstance(err, run_lock.RunDirLocked):
+                    with contextlib.suppress(OSError):
+                        (run_dir / run_files.ERROR).write_text(message + "\n")
+                        (run_dir / run_files.INTERRUPTED).unlink(missing_ok=True)
                 raise
-            if not user_error:
+            if not (user_error or write_error):
                 raise
             print(f"error: {message}", file=sys.stderr)
-            sys.exit(2)
+            sys.exit(EXIT_WRITE_FAILED if write_error else 2)

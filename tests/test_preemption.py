@@ -1,4 +1,4 @@
-"""Stop signals (SIGTERM, SIGUSR2, SIGINT): a checkpoint at the interrupted step, exit code 75,
+"""Stop signals (SIGTERM, SIGUSR2, SIGINT, SIGHUP): a checkpoint at the interrupted step, exit code 75,
 resume=auto ending exactly like an uninterrupted run, and submitit requeueing the job."""
 
 import json
@@ -14,7 +14,7 @@ from conftest import ROOT, make_ted, run_report
 from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
-from oscar_torchrl.preemption import EXIT_INTERRUPTED
+from oscar_torchrl.preemption import EXIT_INTERRUPTED, StopSignals
 from oscar_torchrl.recording import METRIC_FIELDS
 
 TINY = [
@@ -52,13 +52,13 @@ def straight(tmp_path_factory, data_file):
     return run_dir
 
 
-def check_interrupted(result, run_dir, step):
+def check_interrupted(result, run_dir, step, signame="SIGTERM"):
     assert result.returncode == EXIT_INTERRUPTED, result.stderr[-3000:]
     assert "Traceback" not in result.stderr and "leaked semaphore" not in result.stderr, result.stderr[-3000:]
     lines = [line for line in result.stderr.splitlines() if line.startswith("interrupted ")]
     assert len(lines) == 1, result.stderr[-3000:]
     where = f"at step {step:,}" if step is not None else "before the first checkpoint"
-    assert lines[0].startswith(f"interrupted {where} by SIGTERM: "), lines[0]
+    assert lines[0].startswith(f"interrupted {where} by {signame}: "), lines[0]
     assert "resume with python train.py " in lines[0] and f"resume=auto hydra.run.dir={run_dir}" in lines[0]
     assert (run_dir / "interrupted.txt").read_text().strip() == lines[0]
     assert not (run_dir / "summary.json").exists()
@@ -79,7 +79,7 @@ def test_sigterm_in_any_phase_leaves_a_run_that_resume_auto_finishes_exactly(
     )
     if step is not None:
         assert checkpoints[-1] == f"step_{step:09d}.pt"  # the interrupted step, not the last periodic one
-        torch.load(run_dir / "checkpoints" / checkpoints[-1], weights_only=False)
+        torch.load(run_dir / "checkpoints" / checkpoints[-1], weights_only=True)
     resumed = train(*args, "resume=auto")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert not (run_dir / "interrupted.txt").exists()
@@ -87,8 +87,9 @@ def test_sigterm_in_any_phase_leaves_a_run_that_resume_auto_finishes_exactly(
     assert summary(run_dir) == summary(straight)
 
 
-def test_a_real_sigterm_mid_interval_then_resume_auto(tmp_path, data_file, straight):
-    """A scheduler's SIGTERM from outside, between two log steps."""
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP"])
+def test_a_real_signal_mid_interval_then_resume_auto(signame, tmp_path, data_file, straight):
+    """A scheduler's SIGTERM, or the SIGHUP of a closing terminal, from outside, between two log steps."""
     run_dir = tmp_path / "run"
     args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}"]
     # the same run, given a longer budget so that the signal lands while it trains (train.steps may
@@ -101,13 +102,13 @@ def test_a_real_sigterm_mid_interval_then_resume_auto(tmp_path, data_file, strai
     metrics = run_dir / "metrics.csv"
     while time.time() < deadline and not (metrics.exists() and ",train," in metrics.read_text()):
         time.sleep(0.02)
-    process.send_signal(signal.SIGTERM)
+    process.send_signal(getattr(signal, signame))
     _, stderr = process.communicate(timeout=120)
     result = subprocess.CompletedProcess(process.args, process.returncode, "", stderr)
     line = next(line for line in stderr.splitlines() if line.startswith("interrupted at step "))
     step = int(line.split()[3].replace(",", ""))
     assert step > 40, line  # after the first log row
-    check_interrupted(result, run_dir, step)
+    check_interrupted(result, run_dir, step, signame)
     assert sorted(p.name for p in (run_dir / "checkpoints").glob("step_*.pt")) == [
         "step_000000000.pt",
         f"step_{step:09d}.pt",
@@ -183,7 +184,7 @@ def test_a_second_signal_exits_at_once_and_leaves_nothing_broken(tmp_path, data_
     process.communicate(timeout=120)
     assert process.returncode == EXIT_INTERRUPTED
     for checkpoint in (run_dir / "checkpoints").glob("step_*.pt"):
-        torch.load(checkpoint, weights_only=False)
+        torch.load(checkpoint, weights_only=True)
     resumed = train(*args, "resume=auto", "train.steps=200")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
 
@@ -249,3 +250,16 @@ def test_the_report_lists_interrupted_jobs_apart_from_failed_ones(tmp_path, data
     assert again.returncode != 0
     report = run_report(sweep_dir)
     assert "failed jobs:" in report.stdout and "interrupted jobs" not in report.stdout
+
+
+def test_an_ignored_sighup_stays_ignored_as_under_nohup():
+    previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        with StopSignals() as stop:
+            assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) == stop._handle
+            os.kill(os.getpid(), signal.SIGHUP)
+            assert stop.signum is None
+        assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGHUP, previous)

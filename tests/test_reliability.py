@@ -196,7 +196,7 @@ def test_sigkill_anywhere_then_resume_ends_like_an_uninterrupted_run(point, tmp_
     assert killed.returncode == -9, killed.stderr[-2000:]
     assert not (run_dir / "summary.json").exists()
     for checkpoint in (run_dir / "checkpoints").glob("step_*.pt"):
-        torch.load(checkpoint, weights_only=False)  # every checkpoint left is whole
+        torch.load(checkpoint, weights_only=True)  # every checkpoint left is whole
     resumed = train(*args, "resume=true")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert not list((run_dir / "checkpoints").glob(".*.tmp"))
@@ -247,7 +247,7 @@ def test_divergence_stops_with_the_loss_and_step_and_keeps_the_good_checkpoint(t
     assert len(error) == 1 and "loss_" in error[0] and "step" in error[0], result.stderr[-2000:]
     assert (run_dir / "diverged.json").exists()
     for checkpoint in (run_dir / "checkpoints").glob("step_*.pt"):
-        state = torch.load(checkpoint, weights_only=False)["loss"]
+        state = torch.load(checkpoint, weights_only=True)["loss"]
         assert all(torch.isfinite(t).all() for t in state.values() if t.is_floating_point())
 
 

@@ -96,9 +96,7 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     env = make_eval_env("Hopper-v5")
     loss = OSCARLoss(make_actor(11, env.action_spec, (32, 32)), make_critic(11, 3, (32, 32)), num_random=4)
     loss.make_value_estimator(gamma=0.99)
-    loss.load_state_dict(
-        torch.load(run_dir / "checkpoints" / "step_000000200.pt", weights_only=False)["loss"]
-    )
+    loss.load_state_dict(torch.load(run_dir / "checkpoints" / "step_000000200.pt", weights_only=True)["loss"])
     returns = evaluate_policy(loss.actor_network, env, 2, seed=0 + 200)
     assert sum(returns) / 2 == pytest.approx(summary["final_return"], rel=1e-5)
     expected_score = 100 * (summary["final_return"] + 20.272305) / (3234.3 + 20.272305)
@@ -453,7 +451,7 @@ def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper
     cfg = compose_trainer_config("algo=iql", *TINY, f"dataset.path={hopper_file}")
     env = make_eval_env("Hopper-v5")
     agent = get_algorithm("iql").make_agent(cfg, 11, env.action_spec, "cpu")
-    checkpoint = torch.load(run_dir / "checkpoints" / "step_000000200.pt", weights_only=False)
+    checkpoint = torch.load(run_dir / "checkpoints" / "step_000000200.pt", weights_only=True)
     agent.loss.load_state_dict(checkpoint["loss"])
     returns = evaluate_policy(agent.policy, env, 2, seed=0 + 200)
     assert sum(returns) / 2 == pytest.approx(summary["final_return"], rel=1e-5)

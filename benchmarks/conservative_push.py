@@ -1,0 +1,203 @@
+"""The conservative term's push on V, with paired against independent OOD draws (RESULTS.md's figure).
+
+    python benchmarks/conservative_push.py <run dir> [<run dir> ...] [--batches 16] [--probes 512]
+        [--csv FILE] [--plot FILE]
+
+For each checkpoint of each OSCAR run it takes the critics as they were, draws
+``--batches`` batches of D, and gives each batch its OOD states twice: paired (the
+perturbations of the batch's own states) and independent (of another draw of D's
+states, Algorithm 1's lines 8-9). For each batch it takes g, the gradient of the
+conservative term (beta times Eq. 8) with respect to the critics' parameters, and the
+change that one gradient step along -g makes to V(s) = mean_k Q_k(s, pi(s)) (the
+policy's mode) at ``--probes`` fixed dataset states: push(s) = -dV(s)/dtheta . g, per
+unit step size. It writes, per checkpoint and pairing,
+
+- ``push_mean``: the mean of push(s) over batches and states (how far V moves overall);
+- ``push_noise``: the std of push(s) over the batches, averaged over the states (how much
+  one batch's push on a state's V differs from another's: the noise that TD bootstraps);
+- ``td_push_noise``: the same for the TD term's gradient (Eq. 3), for scale.
+
+The step is plain gradient descent, not Adam's, so the numbers compare the two draws
+with each other, not with a training step's size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from oscar_torchrl.checkpoint import CheckpointDir, load_checkpoint
+from oscar_torchrl.data.buffers import OOD_KEY, TED_KEYS
+from oscar_torchrl.evaluation import make_eval_env
+from oscar_torchrl.manifold import perturb_states
+from oscar_torchrl.run_state import RunState
+from oscar_torchrl.trainer import load_dataset, make_agent
+
+FIELDS = ("task", "train_pairing", "seed", "step", "pairing", "push_mean", "push_noise", "td_push_noise")
+
+
+def _directional_change(value_fn, params: list[torch.Tensor], direction: list[torch.Tensor]) -> torch.Tensor:
+    """dV/dtheta . direction for every entry of V = value_fn(), by the double-backward trick."""
+    value = value_fn()
+    u = torch.zeros_like(value, requires_grad=True)
+    grads = torch.autograd.grad((value * u).sum(), params, create_graph=True)
+    dot = sum((g * d).sum() for g, d in zip(grads, direction))
+    return torch.autograd.grad(dot, u)[0]
+
+
+def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int = 0) -> list[dict]:
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    if cfg.algo.name != "oscar":
+        raise SystemExit(f"error: {run_dir} ran algo={cfg.algo.name}; the push is measured on OSCAR runs")
+    data = load_dataset(cfg).data.select(*TED_KEYS)
+    states = data.get("observation")
+    env = make_eval_env(cfg.env.gym_id)
+    agent = make_agent(cfg, states.shape[-1], env.action_spec, torch.device("cpu"))
+    env.close()
+    loss = agent.loss
+    params = list(loss.qvalue_network_params.values(True, True))
+    g = torch.Generator().manual_seed(seed)
+    probe = TensorDict(
+        {"observation": states[torch.randperm(states.shape[0], generator=g)[:probes]]}, [probes]
+    )
+    rows = []
+    for path in CheckpointDir(run_dir / "checkpoints").paths():
+        payload = load_checkpoint(path, map_location="cpu")
+        if payload["step"] == 0:
+            continue
+        loss.load_state_dict(payload["loss"])
+        vae = RunState.vae_from_checkpoint(payload, "cpu")
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            probe_action = loss.actor_network(probe.clone()).get("action")
+
+        def value(action=probe_action):
+            return loss._qvalues(probe, action, loss.qvalue_network_params).mean(0)
+
+        draws = torch.Generator().manual_seed(seed + 1)
+        pushes = {"paired": [], "independent": []}
+        td_pushes = []
+        for _ in range(batches):
+            index = torch.randint(states.shape[0], (cfg.train.batch_size,), generator=draws)
+            other = torch.randint(states.shape[0], (cfg.train.batch_size,), generator=draws)
+            batch = data[index].clone()
+            td_loss, _ = loss.qvalue_loss(batch)
+            grad = torch.autograd.grad(td_loss, params)
+            td_pushes.append(-_directional_change(value, params, grad).detach())
+            for pairing, source in (("paired", index), ("independent", other)):
+                batch.set(OOD_KEY, perturb_states(vae, states[source], cfg.ood.alpha, generator=draws))
+                conservative, _ = loss.conservative_loss(batch)
+                grad = torch.autograd.grad(conservative, params)
+                pushes[pairing].append(-_directional_change(value, params, grad).detach())
+        td_noise = torch.stack(td_pushes).std(0).mean().item()
+        for pairing, values in pushes.items():
+            stacked = torch.stack(values)  # (batches, probes)
+            rows.append(
+                {
+                    "task": f"{cfg.env.name}-{cfg.dataset.name}",
+                    "train_pairing": cfg.ood.get("pairing", "independent"),
+                    "seed": cfg.seed,
+                    "step": payload["step"],
+                    "pairing": pairing,
+                    "push_mean": stacked.mean().item(),
+                    "push_noise": stacked.std(0).mean().item(),
+                    "td_push_noise": td_noise,
+                }
+            )
+    return rows
+
+
+def plot(rows: list[dict], metrics: dict[str, list[dict]], out: Path) -> None:
+    """Left: the conservative push's noise on V, paired and independent draws on the same critics, per
+    task (mean over runs). Right: q_data and q_ood over training, of paired and independent runs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.5))
+    tasks = sorted({r["task"] for r in rows})
+    colours = dict(zip(tasks, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    for task in tasks:
+        for pairing, style in (("independent", "-"), ("paired", "--")):
+            picked = [r for r in rows if r["task"] == task and r["pairing"] == pairing]
+            steps = sorted({r["step"] for r in picked})
+            ratio = [
+                sum(r["push_noise"] / r["td_push_noise"] for r in picked if r["step"] == s)
+                / sum(1 for r in picked if r["step"] == s)
+                for s in steps
+            ]
+            left.plot(steps, ratio, style, color=colours[task], label=f"{task}, {pairing} draw")
+    left.set_yscale("log")
+    left.set_xlabel("gradient step of the checkpoint")
+    left.set_ylabel("batch-to-batch std of the conservative push on V\n/ that of the TD push")
+    left.set_title("the conservative term's noise on V, same critics")
+    left.legend(fontsize=7)
+    for (task, pairing), runs in sorted(metrics.items()):
+        if task != "halfcheetah-medium-replay":
+            continue
+        style = "--" if pairing == "paired" else "-"
+        for key, colour in (("q_data", "C0"), ("q_ood", "C3")):
+            steps = [int(r["step"]) for r in runs[0]]
+            mean = [sum(float(run[i][key]) for run in runs) / len(runs) for i in range(len(steps))]
+            right.plot(steps, mean, style, color=colour, label=f"{key}, {pairing} runs")
+    right.set_xlabel("gradient step")
+    right.set_ylabel("Q (mean over the log interval and seeds)")
+    right.set_title("halfcheetah-medium-replay: Q on D and on D_ood in training")
+    right.legend(fontsize=7)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+
+
+def train_rows(run_dir: Path) -> list[dict]:
+    with (run_dir / "metrics.csv").open(newline="") as handle:
+        return [r for r in csv.DictReader(handle) if r["kind"] == "train"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--batches", type=int, default=16)
+    parser.add_argument("--probes", type=int, default=512)
+    parser.add_argument("--csv", type=Path, default=None, help="write the rows here (and read them back)")
+    parser.add_argument(
+        "--metrics-from", type=Path, nargs="*", default=[], help="run dirs for the right panel"
+    )
+    parser.add_argument("--plot", type=Path, default=None)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    rows = []
+    for run_dir in args.runs:
+        rows += run_pushes(run_dir, batches=args.batches, probes=args.probes)
+        for row in rows[-2:]:
+            print(
+                ", ".join(
+                    f"{k}={row[k]:.4g}" if isinstance(row[k], float) else f"{k}={row[k]}" for k in FIELDS
+                )
+            )
+    if args.csv:
+        args.csv.parent.mkdir(parents=True, exist_ok=True)
+        with args.csv.open("w", newline="") as handle:
+            writer = csv.DictWriter(handle, FIELDS)
+            writer.writeheader()
+            writer.writerows(rows)
+    if args.plot:
+        metrics: dict[tuple[str, str], list[list[dict]]] = {}
+        for run_dir in args.metrics_from:
+            cfg = OmegaConf.load(run_dir / "config.yaml")
+            if cfg.algo.name == "oscar":
+                key = (f"{cfg.env.name}-{cfg.dataset.name}", cfg.ood.get("pairing", "independent"))
+                metrics.setdefault(key, []).append(train_rows(run_dir))
+        plot(rows, metrics, args.plot)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

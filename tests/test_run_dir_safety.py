@@ -1,0 +1,183 @@
+"""Run dirs that are safe to share and copy: checkpoints that cannot run code, one process per run dir,
+and a full disk reported as one line, each through the real train.py."""
+
+import csv
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import ROOT, make_ted
+from conftest import run_train as train
+
+from oscar_torchrl import save_d4rl_hdf5
+from oscar_torchrl.checkpoint import CheckpointDir
+
+TINY = [
+    "env=hopper", "dataset=medium", "vae.steps=40", "eval.every=60", "eval.episodes=1",
+    "train.log_every=30", "checkpoint.every=60", "train.actor_hidden=[32,32]", "train.critic_hidden=[32,32]",
+    "vae.hidden=[32,32]", "loss.num_random=4", "train.batch_size=64", "num_threads=1", "progress=false",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def data_file(tmp_path_factory):
+    return save_d4rl_hdf5(
+        make_ted(n=400, obs_dim=11, act_dim=3, episode_len=100), tmp_path_factory.mktemp("d") / "h.hdf5"
+    )
+
+
+def start_train(*overrides):
+    return subprocess.Popen(
+        [sys.executable, str(ROOT / "train.py"), *overrides],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+
+def wait_for(predicate, process=None, timeout=120):
+    deadline = time.time() + timeout
+    while not predicate():
+        assert process is None or process.poll() is None, "the run ended too soon"
+        assert time.time() < deadline, "timed out"
+        time.sleep(0.02)
+
+
+def error_lines(result):
+    assert "Traceback" not in result.stderr, result.stderr[-3000:]
+    return [line for line in result.stderr.splitlines() if line.startswith("error: ")]
+
+
+class Booby:
+    """Unpickling this runs ``touch <marker>``."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_booby_trapped_checkpoint_never_runs_and_is_never_resumed_from(tmp_path, data_file):
+    run_dir, marker = tmp_path / "run", tmp_path / "marker"
+    args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}"]
+    assert train(*args, "train.steps=60").returncode == 0
+    trap = run_dir / "checkpoints" / "step_999999999.pt"
+    torch.save({"step": 999999999, "loss": Booby(marker)}, trap)
+
+    resumed = train(*args, "train.steps=120", "resume=auto")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert not marker.exists()
+    output = resumed.stdout + resumed.stderr
+    assert f"checkpoint {trap} is not a plain-data checkpoint" in output
+    assert "resuming from step 60 (step_000000060.pt)" in output
+
+    # a run dir holding only such a file is refused, not started afresh over it
+    only_trap = tmp_path / "only_trap"
+    (only_trap / "checkpoints").mkdir(parents=True)
+    shutil.copy(trap, only_trap / "checkpoints" / trap.name)
+    refused = train(*TINY, f"dataset.path={data_file}", f"hydra.run.dir={only_trap}", "resume=auto")
+    assert refused.returncode == 2 and not marker.exists()
+    (line,) = error_lines(refused)
+    assert "holds no checkpoint that loads safely" in line and "move the checkpoints away" in line
+    assert not (only_trap / "metrics.csv").exists()
+
+
+def test_a_checkpoint_holds_plain_data_only(tmp_path):
+    with pytest.raises(TypeError, match=r"checkpoint\['loss'\] is a Booby"):
+        CheckpointDir(tmp_path).save({"step": 1, "loss": Booby(tmp_path / "m")}, 1)
+    assert not list(tmp_path.iterdir())
+
+
+def holder(run_dir):
+    lock = run_dir / "run.lock"
+    return lock.exists() and lock.read_text().startswith("pid ")
+
+
+def test_a_second_process_is_refused_and_a_waiting_one_takes_over(tmp_path, data_file):
+    run_dir = tmp_path / "run"
+    # long enough that the first run is still training while the others start
+    args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}", "eval.every=1000"]
+    first = start_train(*args, "train.steps=3000")
+    wait_for(lambda: holder(run_dir) and (run_dir / "metrics.csv").exists(), first)
+
+    second = train(*args, "train.steps=3000", "seed=1")
+    gave_up = train(*args, "train.steps=3000", "resume=auto", "lock_wait_s=0.5")
+    assert first.poll() is None, "the first run ended before the others could meet it"
+    assert second.returncode == 2
+    (line,) = error_lines(second)
+    assert f"{run_dir.resolve()} is in use by pid {first.pid} on {socket.gethostname()}" in line
+    assert "seed=1" not in (run_dir / ".hydra" / "overrides.yaml").read_text()  # it wrote nothing
+    assert gave_up.returncode == 2 and "after waiting 0.5 s" in error_lines(gave_up)[0]
+
+    # a requeued job (resume=auto) waits for the old process to exit, then continues its run
+    requeued = start_train(*args, "train.steps=4000", "resume=auto", "lock_wait_s=300")
+    _, first_err = first.communicate(timeout=300)
+    assert first.returncode == 0, first_err[-3000:]
+    requeued_out, requeued_err = requeued.communicate(timeout=300)
+    assert requeued.returncode == 0, requeued_err[-3000:]
+    assert "resuming from step 3000" in requeued_out
+
+    with open(run_dir / "metrics.csv", newline="") as handle:
+        rows = [(r["step"], r["kind"]) for r in csv.DictReader(handle) if r["kind"] != "vae"]
+    assert len(rows) == len(set(rows))
+    assert [step for step, kind in rows if kind == "eval"] == ["1000", "2000", "3000", "4000"]
+
+
+def test_a_stale_lock_of_a_killed_run_does_not_block(tmp_path, data_file):
+    run_dir = tmp_path / "run"
+    args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}", "train.steps=120"]
+    killed = start_train(*args)
+    wait_for(lambda: holder(run_dir) and (run_dir / "checkpoints" / "step_000000000.pt").exists(), killed)
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    assert f"pid {killed.pid} " in (run_dir / "run.lock").read_text()  # the file stays; its lock does not
+    resumed = train(*args, "resume=auto", "lock_wait_s=0")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert f"pid {killed.pid} " not in (run_dir / "run.lock").read_text()
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 1 MiB tmpfs where this machine lets the tests mount one; else None (the seam is injected)."""
+    mount_point = tmp_path / "disk"
+    mount_point.mkdir()
+    mounted = (
+        shutil.which("mount") is not None
+        and subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mount_point)], capture_output=True
+        ).returncode
+        == 0
+    )
+    yield mount_point if mounted else None
+    if mounted:
+        subprocess.run(["umount", "-l", str(mount_point)], check=False)
+
+
+def test_a_full_disk_is_one_line_that_names_the_file_and_what_was_kept(tmp_path, data_file, small_disk):
+    env = None
+    if small_disk is None:  # no tmpfs here: the checkpoint writes fail with ENOSPC from the fourth on
+        env = {"PYTHONPATH": str(Path(__file__).parent / "seams"), "OSCAR_TEST_ENOSPC_AFTER": "3"}
+    run_dir = (small_disk or tmp_path) / "run"
+    result = train(
+        *TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}", "train.steps=100000",
+        "checkpoint.every=30", "checkpoint.keep=1000", "eval.every=100000", env=env,
+    )  # fmt: skip
+    assert result.returncode == 74, result.stderr[-3000:]
+    (line,) = error_lines(result)
+    assert (
+        line.startswith(f"error: cannot write {run_dir}/") and "no space left on the device (ENOSPC)" in line
+    )
+    kept = line.split("kept the last good checkpoint ")[1]
+    name, metrics_step = kept.split(" and metrics.csv up to step ")
+    checkpoints = run_dir / "checkpoints"
+    assert sorted(p.name for p in checkpoints.iterdir())[-1] == name  # no partial file left as a candidate
+    assert torch.load(checkpoints / name, weights_only=True)["step"] == int(name[5:-3])
+    with open(run_dir / "metrics.csv", newline="") as handle:
+        steps = [int(r["step"]) for r in csv.DictReader(handle)]
+    assert steps[-1] == int(metrics_step.replace(",", ""))
