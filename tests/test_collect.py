@@ -46,6 +46,7 @@ def hopper_files(tmp_path_factory):
     return collect(cfg)
 
 
+@pytest.mark.slow
 def test_every_type_is_written_in_d4rl_layout(hopper_files):
     assert set(hopper_files) == set(DATASET_TYPES)
     for kind, path in hopper_files.items():
@@ -68,6 +69,7 @@ def test_every_type_is_written_in_d4rl_layout(hopper_files):
     assert load_d4rl_hdf5(hopper_files["random"])["next", "terminated"].any()
 
 
+@pytest.mark.slow
 def test_timeouts_at_the_1000_step_limit(tmp_path):
     cfg = OmegaConf.structured(
         CollectConfig(

@@ -79,6 +79,7 @@ def problem():
     return data, d_ood
 
 
+@pytest.mark.slow
 def test_conservative_term_pushes_ood_q_below_data_q(problem):
     data, d_ood = problem
     q_data_0, q_ood_0 = train(data, d_ood, beta=0.0)

@@ -257,6 +257,7 @@ def test_cpu_states_with_a_cuda_vae():
     torch.testing.assert_close((ood - states).norm(dim=-1), torch.full((10,), 0.01))
 
 
+@pytest.mark.slow
 def test_compiled_jacobian_matches_eager():
     torch.manual_seed(0)
     vae = _tanh_decoder_vae(9).eval().requires_grad_(False)  # the fallback, the only path that compiles

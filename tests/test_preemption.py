@@ -67,6 +67,7 @@ def check_interrupted(result, run_dir, step, signame="SIGTERM"):
 @pytest.mark.parametrize(
     "point, step", [("vae_fit", None), ("ood_build", 0), ("eval", 60), ("train_step:75", 75)]
 )
+@pytest.mark.slow
 def test_sigterm_in_any_phase_leaves_a_run_that_resume_auto_finishes_exactly(
     point, step, tmp_path, data_file, straight
 ):
@@ -88,6 +89,7 @@ def test_sigterm_in_any_phase_leaves_a_run_that_resume_auto_finishes_exactly(
 
 
 @pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP"])
+@pytest.mark.slow
 def test_a_real_signal_mid_interval_then_resume_auto(signame, tmp_path, data_file, straight):
     """A scheduler's SIGTERM, or the SIGHUP of a closing terminal, from outside, between two log steps."""
     run_dir = tmp_path / "run"
@@ -124,6 +126,7 @@ def test_a_real_signal_mid_interval_then_resume_auto(signame, tmp_path, data_fil
     assert first_120(run_dir) == first_120(straight)
 
 
+@pytest.mark.slow
 def test_resume_auto_starts_fresh_without_checkpoints_and_refuses_a_different_config(
     tmp_path, data_file, straight
 ):
@@ -151,6 +154,7 @@ def test_resume_auto_starts_fresh_without_checkpoints_and_refuses_a_different_co
     assert not (run_dir / "summary.json").exists() and (run_dir / "interrupted.txt").exists()
 
 
+@pytest.mark.slow
 def test_a_signal_at_the_last_step_lets_the_run_finish(tmp_path, data_file, straight):
     run_dir = tmp_path / "run"
     args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}"]
@@ -159,6 +163,7 @@ def test_a_signal_at_the_last_step_lets_the_run_finish(tmp_path, data_file, stra
     assert summary(run_dir) == summary(straight) and not (run_dir / "interrupted.txt").exists()
 
 
+@pytest.mark.slow
 def test_a_second_signal_exits_at_once_and_leaves_nothing_broken(tmp_path, data_file):
     run_dir = tmp_path / "run"
     args = [
@@ -189,6 +194,7 @@ def test_a_second_signal_exits_at_once_and_leaves_nothing_broken(tmp_path, data_
     assert resumed.returncode == 0, resumed.stderr[-3000:]
 
 
+@pytest.mark.slow
 def test_submitit_local_requeues_an_interrupted_job_which_resumes_and_finishes(tmp_path, data_file, straight):
     sweep_dir = tmp_path / "sweep"
     args = [
@@ -227,6 +233,7 @@ def test_submitit_local_requeues_an_interrupted_job_which_resumes_and_finishes(t
     assert "resume=auto" in (job / ".hydra" / "overrides.yaml").read_text()
 
 
+@pytest.mark.slow
 def test_the_report_lists_interrupted_jobs_apart_from_failed_ones(tmp_path, data_file):
     sweep_dir = tmp_path / "sweep"
     result = train(

@@ -144,6 +144,7 @@ CATALOGUE = {
 
 
 @pytest.mark.parametrize("case", list(CATALOGUE))
+@pytest.mark.slow
 def test_bad_input_catalogue(case, files, earlier_run):
     overrides, expected = CATALOGUE[case]
     overrides = [o.format(**files) for o in overrides]
@@ -164,6 +165,7 @@ def test_bad_input_catalogue(case, files, earlier_run):
     assert not (run_dir / "checkpoints").exists() and not (run_dir / "metrics.csv").exists()
 
 
+@pytest.mark.slow
 def test_resume_from_a_corrupt_checkpoint_falls_back_and_says_so(tmp_path, files):
     run_dir = tmp_path / "run"
     args = [*TINY, f"dataset.path={files['good']}", f"hydra.run.dir={run_dir}"]
@@ -189,6 +191,7 @@ def uninterrupted(tmp_path_factory, files):
 
 
 @pytest.mark.parametrize("point", ["vae_fit", "ood_build", "train_step:75", "checkpoint_write", "eval"])
+@pytest.mark.slow
 def test_sigkill_anywhere_then_resume_ends_like_an_uninterrupted_run(point, tmp_path, files, uninterrupted):
     run_dir = tmp_path / "run"
     args = [*TINY, f"dataset.path={files['good']}", f"hydra.run.dir={run_dir}"]
@@ -206,6 +209,7 @@ def test_sigkill_anywhere_then_resume_ends_like_an_uninterrupted_run(point, tmp_
 
 
 @pytest.mark.parametrize("algo", ["td3bc", "iql"])
+@pytest.mark.slow
 def test_a_baseline_killed_mid_interval_resumes_bit_identically(algo, tmp_path, files):
     # log_every 40 with checkpoints every 60: the step-60 checkpoint holds a half-done log interval,
     # and TD3+BC's delayed actor loss has been computed on only half of its steps
@@ -233,6 +237,7 @@ def test_a_baseline_killed_mid_interval_resumes_bit_identically(algo, tmp_path, 
     }
 
 
+@pytest.mark.slow
 def test_divergence_stops_with_the_loss_and_step_and_keeps_the_good_checkpoint(tmp_path, files):
     run_dir = tmp_path / "run"
     result = train(
@@ -251,6 +256,7 @@ def test_divergence_stops_with_the_loss_and_step_and_keeps_the_good_checkpoint(t
         assert all(torch.isfinite(t).all() for t in state.values() if t.is_floating_point())
 
 
+@pytest.mark.slow
 def test_keeps_the_last_k_checkpoints(tmp_path, files):
     run_dir = tmp_path / "run"
     assert (

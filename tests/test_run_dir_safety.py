@@ -63,6 +63,7 @@ class Booby:
         return (os.system, (f"touch {self.marker}",))
 
 
+@pytest.mark.slow
 def test_a_booby_trapped_checkpoint_never_runs_and_is_never_resumed_from(tmp_path, data_file):
     run_dir, marker = tmp_path / "run", tmp_path / "marker"
     args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}"]
@@ -99,6 +100,7 @@ def holder(run_dir):
     return lock.exists() and lock.read_text().startswith("pid ")
 
 
+@pytest.mark.slow
 def test_a_second_process_is_refused_and_a_waiting_one_takes_over(tmp_path, data_file):
     run_dir = tmp_path / "run"
     # long enough that the first run is still training while the others start
@@ -129,6 +131,7 @@ def test_a_second_process_is_refused_and_a_waiting_one_takes_over(tmp_path, data
     assert [step for step, kind in rows if kind == "eval"] == ["1000", "2000", "3000", "4000"]
 
 
+@pytest.mark.slow
 def test_a_stale_lock_of_a_killed_run_does_not_block(tmp_path, data_file):
     run_dir = tmp_path / "run"
     args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}", "train.steps=120"]
@@ -159,6 +162,7 @@ def small_disk(tmp_path):
         subprocess.run(["umount", "-l", str(mount_point)], check=False)
 
 
+@pytest.mark.slow
 def test_a_full_disk_is_one_line_that_names_the_file_and_what_was_kept(tmp_path, data_file, small_disk):
     env = None
     if small_disk is None:  # no tmpfs here: the checkpoint writes fail with ENOSPC from the fourth on

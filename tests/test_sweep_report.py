@@ -142,6 +142,7 @@ def test_table_aggregate_and_failures(sweep):
     assert low <= results["oscar"].iqm <= high
 
 
+@pytest.mark.slow
 def test_swept_keys_split_groups_and_the_command_line_report(sweep, tmp_path):
     for seed in range(2):
         write_job(
@@ -161,6 +162,7 @@ def test_swept_keys_split_groups_and_the_command_line_report(sweep, tmp_path):
         assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow
 def test_bad_arguments_are_one_line(tmp_path):
     report = run_report(tmp_path / "nope")
     assert report.returncode == 2 and report.stderr.startswith("error: ") and "Traceback" not in report.stderr

@@ -47,6 +47,7 @@ def read_csv(path):
         return list(csv.DictReader(handle))
 
 
+@pytest.mark.slow
 def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     run_dir = tmp_path / "run"
     result = train(*TINY, f"dataset.path={hopper_file}", f"hydra.run.dir={run_dir}")
@@ -146,6 +147,7 @@ def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins(
             assert compose("config", overrides=[f"env={env}"]).env.gym_id == gym_id
 
 
+@pytest.mark.slow
 def test_killed_paired_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file):
     # ood.pairing=paired here; the independent draw's resumes are tested in test_preemption and test_reliability
     overrides = [
@@ -199,6 +201,7 @@ def test_killed_paired_run_resumes_to_the_same_final_metrics(tmp_path, hopper_fi
     assert losses(straight) == losses(killed)
 
 
+@pytest.mark.slow
 def test_rerun_into_a_run_dir_without_resume_is_refused(tmp_path, hopper_file):
     run_dir = tmp_path / "run"
     assert (
@@ -214,6 +217,7 @@ def test_rerun_into_a_run_dir_without_resume_is_refused(tmp_path, hopper_file):
 ALGOS = ("oscar", "cql", "sac-n", "td3bc", "iql")
 
 
+@pytest.mark.slow
 def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_compares_them(tmp_path):
     sweep_dir = tmp_path / "sweep"
     overrides = [o for o in TINY if not o.startswith(("env=", "dataset="))]
@@ -285,6 +289,7 @@ def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_c
         assert (tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow
 def test_a_failing_job_does_not_lose_the_others(tmp_path, hopper_file):
     sweep_dir = tmp_path / "sweep"
     overrides = [o for o in TINY if not o.startswith("loss.num_random")]
@@ -315,6 +320,7 @@ def test_quick_preset_composes():
     assert (quick.ood.alpha, quick.loss.beta) == (0.005, 5.0)  # the dataset's choices still apply
 
 
+@pytest.mark.slow
 def test_missing_dataset_says_what_was_tried(tmp_path):
     result = train(
         *TINY,
@@ -330,6 +336,7 @@ def test_missing_dataset_says_what_was_tried(tmp_path):
     assert "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 def test_compile_true_works_on_cpu(tmp_path, hopper_file):
     result = train(
         *TINY,
@@ -347,6 +354,7 @@ def test_compile_true_works_on_cpu(tmp_path, hopper_file):
     assert summary["steps"] == 20 and math.isfinite(summary["final_return"])
 
 
+@pytest.mark.slow
 def test_multirun_with_the_submitit_local_launcher(tmp_path, hopper_file):
     sweep_dir = tmp_path / "sweep"
     result = train(
@@ -368,6 +376,7 @@ def test_multirun_with_the_submitit_local_launcher(tmp_path, hopper_file):
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="the CUDA-graph path needs a GPU")
+@pytest.mark.slow
 def test_cudagraph_step_runs_and_resumes_on_cuda(tmp_path, hopper_file):
     args = [
         *TINY,
@@ -384,6 +393,7 @@ def test_cudagraph_step_runs_and_resumes_on_cuda(tmp_path, hopper_file):
     assert resumed.returncode == 0, resumed.stderr[-3000:]
 
 
+@pytest.mark.slow
 def test_cudagraphs_on_cpu_is_a_clear_error(tmp_path, hopper_file):
     result = train(
         *TINY,
@@ -395,6 +405,7 @@ def test_cudagraphs_on_cpu_is_a_clear_error(tmp_path, hopper_file):
     assert result.returncode == 2 and "cudagraphs=true needs a CUDA device" in result.stderr
 
 
+@pytest.mark.slow
 def test_standardized_states_reach_the_eval_env_too(tmp_path, hopper_file):
     run_dir = tmp_path / "run"
     result = train(
@@ -426,6 +437,7 @@ def test_eval_env_standardizes_like_the_dataset():
 @pytest.mark.skipif(
     __import__("importlib").util.find_spec("tensorboard") is not None, reason="tensorboard is installed"
 )
+@pytest.mark.slow
 def test_a_logger_without_its_package_is_a_clear_error(tmp_path, hopper_file):
     result = train(
         *TINY, f"dataset.path={hopper_file}", "logger=tensorboard", f"hydra.run.dir={tmp_path / 'run'}"
@@ -434,6 +446,7 @@ def test_a_logger_without_its_package_is_a_clear_error(tmp_path, hopper_file):
     assert not (tmp_path / "run" / "config.yaml").exists()
 
 
+@pytest.mark.slow
 def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper_file):
     from oscar_torchrl.algorithms import get_algorithm
     from oscar_torchrl.evaluation import evaluate_policy, make_eval_env
