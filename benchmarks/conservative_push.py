@@ -33,12 +33,12 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from oscar_torchrl.checkpoint import CheckpointDir, load_checkpoint
 from oscar_torchrl.data.buffers import OOD_KEY, TED_KEYS
-from oscar_torchrl.evaluation import make_eval_env
+from oscar_torchrl.envs import make_eval_env
 from oscar_torchrl.manifold import perturb_states
-from oscar_torchrl.run_state import RunState
-from oscar_torchrl.trainer import load_dataset, make_agent
+from oscar_torchrl.train.checkpoint import CheckpointDir, load_checkpoint
+from oscar_torchrl.train.run_state import RunState
+from oscar_torchrl.train.trainer import load_dataset, make_agent
 
 FIELDS = ("task", "train_pairing", "seed", "step", "pairing", "push_mean", "push_noise", "td_push_noise")
 

@@ -5,7 +5,7 @@
 Each finished job (one with a summary.json) keeps summary.json, metrics.csv, the resolved
 config.yaml and Hydra's .hydra/config.yaml and overrides.yaml: what the sweep report reads,
 so that RESULTS.md's tables are rebuilt from the repository alone
-(``python -m oscar_torchrl.sweep_report benchmarks/runs/<part>``). A sweep dir's
+(``oscar-report benchmarks/runs/<part>``). A sweep dir's
 files go to ``<into>/<sweep dir's name>/<job>/``; unfinished jobs are skipped and listed.
 """
 

@@ -37,9 +37,9 @@ for part in "${parts[@]}"; do
       python train.py -m "${common[@]}" +task=halfcheetah-medium-replay,walker2d-medium-replay algo=oscar \
         loss.beta=1,5 seed=0,1,2 hydra.sweep.dir="$out/beta" ;;
     report)
-      python -m oscar_torchrl.sweep_report "$out/main" "$out/beta" --out benchmarks/results
+      oscar-report "$out/main" "$out/beta" --out benchmarks/results
       # job 15: oscar on halfcheetah-medium-replay, seed 0 (the sweep's order: task, algo, seed)
-      python -m oscar_torchrl.plot_ood "$out/main/15" --alpha 5 --out benchmarks/results/ood_embedding.png ;;
+      python -m oscar_torchrl.tools.plot_ood "$out/main/15" --alpha 5 --out benchmarks/results/ood_embedding.png ;;
     pairing-paired)
       python train.py -m "${study[@]}" +task=$tasks algo=oscar ood.pairing=paired seed=0,1,2 \
         hydra.sweep.dir="$out/pairing-paired" ;;
@@ -54,9 +54,9 @@ for part in "${parts[@]}"; do
         +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired ood.alpha=0.1,1 seed=0,1,2 \
         hydra.sweep.dir="$out/pairing-alpha" ;;
     pairing-report)
-      python -m oscar_torchrl.sweep_report benchmarks/runs/pairing-paired benchmarks/runs/pairing-baselines \
+      oscar-report benchmarks/runs/pairing-paired benchmarks/runs/pairing-baselines \
         --out benchmarks/results/pairing
-      python -m oscar_torchrl.sweep_report benchmarks/runs/pairing-* --out benchmarks/results/pairing-ablations ;;
+      oscar-report benchmarks/runs/pairing-* --out benchmarks/results/pairing-ablations ;;
     *) echo "unknown part: $part" >&2; exit 2 ;;
   esac
   date -u +"$part done %F %T"

@@ -22,8 +22,8 @@ from torchrl.data import Bounded
 from torchrl.objectives import CQLLoss, SACLoss, SoftUpdate
 
 from oscar_torchrl import make_actor, make_critic
-from oscar_torchrl.config import register_configs
-from oscar_torchrl.trainer import make_agent, make_update_step
+from oscar_torchrl.train.config import register_configs
+from oscar_torchrl.train.trainer import make_agent, make_update_step
 
 OBS, ACT, BATCH, N, HIDDEN = 17, 6, 256, 10, (256, 256, 256)
 
@@ -53,7 +53,8 @@ def trainer_config():
 
     register_configs()
     with initialize_config_dir(
-        config_dir=str(Path(__file__).resolve().parents[1] / "conf"), version_base="1.3"
+        config_dir=str(Path(__file__).resolve().parents[1] / "oscar_torchrl" / "train" / "conf"),
+        version_base="1.3",
     ):
         cfg = compose("config")
     assert (cfg.loss.num_qvalue_nets, cfg.loss.num_random, cfg.train.batch_size) == (3, N, BATCH)

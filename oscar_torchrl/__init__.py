@@ -1,6 +1,6 @@
 """oscar_torchrl: OSCAR (OOD State-Conservative Offline RL) as TorchRL components."""
 
-from .data import (
+from oscar_torchrl.data import (
     D4RLFormatError,
     OSCARBatchSampler,
     load_d4rl_hdf5,
@@ -10,10 +10,16 @@ from .data import (
     normalized_score,
     save_d4rl_hdf5,
 )
-from .manifold import StateVAE, decoder_jacobian, fit_state_vae, null_space_directions, perturb_states
-from .models import make_actor, make_critic
-from .objectives import CQLHLoss, OSCARLoss
-from .transforms import OODStateTransform
+from oscar_torchrl.manifold import (
+    StateVAE,
+    decoder_jacobian,
+    fit_state_vae,
+    null_space_directions,
+    perturb_states,
+)
+from oscar_torchrl.modules.actor_critic import make_actor, make_critic
+from oscar_torchrl.objectives import CQLHLoss, OSCARLoss
+from oscar_torchrl.transforms import OODStateTransform
 
 __version__ = "0.1.0"
 

@@ -12,7 +12,7 @@ from torchrl.data.tensor_specs import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _set_missing_tolerance
 
-from .manifold import StateVAE, check_states, perturb_states
+from oscar_torchrl.manifold import StateVAE, check_states, perturb_states
 
 __all__ = ["OODStateTransform"]
 

@@ -62,9 +62,9 @@ def run_train(*overrides, env=None, timeout=300):
 
 
 def run_report(*args):
-    """``python -m oscar_torchrl.sweep_report ARGS`` as a user runs it."""
+    """``python -m oscar_torchrl.report ARGS`` (oscar-report) as a user runs it."""
     return subprocess.run(
-        [sys.executable, "-m", "oscar_torchrl.sweep_report", *map(str, args)],
+        [sys.executable, "-m", "oscar_torchrl.report", *map(str, args)],
         capture_output=True,
         text=True,
         cwd=ROOT,

@@ -11,10 +11,10 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.objectives import SACLoss
 
-from oscar_torchrl.algorithms import ALGORITHMS, episode_returns, get_algorithm
-from oscar_torchrl.config import register_configs
-from oscar_torchrl.models import make_actor, make_critic
+from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.objectives import CQLHLoss
+from oscar_torchrl.train.algorithms import ALGORITHMS, episode_returns, get_algorithm
+from oscar_torchrl.train.config import register_configs
 
 OBS, ACT, B, N = 4, 2, 10, 3
 SPEC = Bounded(-1.0, 1.0, (ACT,))
@@ -22,7 +22,7 @@ SPEC = Bounded(-1.0, 1.0, (ACT,))
 
 def compose_cfg(*overrides):
     register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
         return compose("config", overrides=list(overrides))
 
 

@@ -5,7 +5,7 @@ import torch
 from omegaconf import OmegaConf
 
 from oscar_torchrl import load_d4rl_hdf5, load_d4rl_metadata
-from oscar_torchrl.collect import DATASET_TYPES, CollectConfig, collect
+from oscar_torchrl.tools.collect import DATASET_TYPES, CollectConfig, collect
 
 
 def check_episodes(data, max_len=1000):
@@ -91,7 +91,7 @@ def test_unknown_type_is_a_clear_error(tmp_path):
 def test_behaviour_return_counts_complete_episodes_only():
     from tensordict import TensorDict
 
-    from oscar_torchrl.collect import cut_episode, mean_episode_return
+    from oscar_torchrl.tools.collect import cut_episode, mean_episode_return
 
     n = 2500  # two 1000-step timeouts, then 500 steps cut by the end of the recording
     truncated = torch.zeros(n, 1, dtype=torch.bool)

@@ -21,7 +21,11 @@ def test_the_documented_modules_have_examples():
         for name in MODULES
         if any(t.examples for t in doctest.DocTestFinder().find(importlib.import_module(name)))
     }
-    assert {"oscar_torchrl.objectives", "oscar_torchrl.transforms", "oscar_torchrl.data.buffers"} <= examples
+    assert {
+        "oscar_torchrl.objectives.oscar",
+        "oscar_torchrl.transforms",
+        "oscar_torchrl.data.buffers",
+    } <= examples
 
 
 @pytest.mark.parametrize("name", MODULES)

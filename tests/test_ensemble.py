@@ -8,7 +8,7 @@ from torch import nn
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives.utils import _vmap_func
 
-from oscar_torchrl.ensemble import (
+from oscar_torchrl.modules.ensemble import (
     CriticEnsemble,
     LinearLayer,
     batched_relu_mlp,

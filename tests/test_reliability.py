@@ -11,7 +11,7 @@ from conftest import make_ted, write_raw
 from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
-from oscar_torchrl.recording import METRIC_FIELDS
+from oscar_torchrl.train.recording import METRIC_FIELDS
 
 TINY = [
     "env=hopper",

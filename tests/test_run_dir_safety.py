@@ -17,7 +17,7 @@ from conftest import ROOT, make_ted
 from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
-from oscar_torchrl.checkpoint import CheckpointDir
+from oscar_torchrl.train.checkpoint import CheckpointDir
 
 TINY = [
     "env=hopper", "dataset=medium", "vae.steps=40", "eval.every=60", "eval.episodes=1",

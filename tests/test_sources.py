@@ -140,9 +140,9 @@ def test_nothing_found_is_a_clear_error(server):
     ],
 )
 def test_bundled_files_load_and_match_the_env(env, dataset_type):
-    from oscar_torchrl.collect import GYM_IDS
     from oscar_torchrl.data.hdf5 import load_d4rl_metadata
-    from oscar_torchrl.evaluation import make_eval_env
+    from oscar_torchrl.envs import make_eval_env
+    from oscar_torchrl.tools.collect import GYM_IDS
 
     path = bundled_path(env, dataset_type)
     assert path is not None, f"{env}-{dataset_type} is not bundled"

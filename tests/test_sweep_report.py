@@ -7,15 +7,10 @@ import pytest
 import yaml
 from conftest import run_report
 
-from oscar_torchrl.sweep_report import (
-    aggregate,
-    aggregate_bar_labels,
-    bootstrap_ci,
-    collect_jobs,
-    format_table,
-    iqm,
-    probability_of_improvement,
-)
+from oscar_torchrl.report.plots import aggregate_bar_labels
+from oscar_torchrl.report.runs import collect_jobs
+from oscar_torchrl.report.statistics import aggregate, bootstrap_ci, iqm, probability_of_improvement
+from oscar_torchrl.report.tables import format_table
 
 
 def _mean(x, axis=-1):

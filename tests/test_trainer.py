@@ -92,7 +92,7 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
 
     # the score comes from real GymEnv episodes: replaying the final policy gives the same return
     from oscar_torchrl import OSCARLoss, make_actor, make_critic
-    from oscar_torchrl.evaluation import evaluate_policy, make_eval_env
+    from oscar_torchrl.envs import evaluate_policy, make_eval_env
 
     env = make_eval_env("Hopper-v5")
     loss = OSCARLoss(make_actor(11, env.action_spec, (32, 32)), make_critic(11, 3, (32, 32)), num_random=4)
@@ -104,7 +104,7 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     assert summary["final_normalized_score"] == pytest.approx(expected_score)
 
     # Fig. A1 from the run: the run's own D_ood states, off the VAE's manifold by exactly alpha
-    from oscar_torchrl.plot_ood import ood_embedding
+    from oscar_torchrl.tools.plot_ood import ood_embedding
 
     embedding = ood_embedding(run_dir, samples=50)
     torch.testing.assert_close(
@@ -112,7 +112,16 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     )
     assert embedding["data_2d"].shape == embedding["ood_2d"].shape == (50, 2)
     plotted = subprocess.run(
-        [sys.executable, "-m", "oscar_torchrl.plot_ood", str(run_dir), "--samples", "50", "--alpha", "1"],
+        [
+            sys.executable,
+            "-m",
+            "oscar_torchrl.tools.plot_ood",
+            str(run_dir),
+            "--samples",
+            "50",
+            "--alpha",
+            "1",
+        ],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -122,10 +131,10 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
 
 
 def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins():
-    from oscar_torchrl.config import register_configs
+    from oscar_torchrl.train.config import register_configs
 
     register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
         expert = compose("config", overrides=["dataset=expert"])
         assert (expert.ood.alpha, expert.loss.beta) == (0.005, 5.0)
         override = compose("config", overrides=["dataset=medium-expert", "loss.beta=0.5"])
@@ -311,10 +320,10 @@ def test_a_failing_job_does_not_lose_the_others(tmp_path, hopper_file):
 
 
 def test_quick_preset_composes():
-    from oscar_torchrl.config import register_configs
+    from oscar_torchrl.train.config import register_configs
 
     register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
         quick = compose("config", overrides=["+experiment=quick", "dataset=expert"])
     assert (quick.train.steps, quick.eval.every, quick.vae.steps) == (20_000, 2000, 2000)
     assert (quick.ood.alpha, quick.loss.beta) == (0.005, 5.0)  # the dataset's choices still apply
@@ -423,7 +432,7 @@ def test_standardized_states_reach_the_eval_env_too(tmp_path, hopper_file):
 
 
 def test_eval_env_standardizes_like_the_dataset():
-    from oscar_torchrl.evaluation import make_eval_env
+    from oscar_torchrl.envs import make_eval_env
 
     raw = make_eval_env("Hopper-v5")
     raw.set_seed(0)
@@ -448,8 +457,8 @@ def test_a_logger_without_its_package_is_a_clear_error(tmp_path, hopper_file):
 
 @pytest.mark.slow
 def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper_file):
-    from oscar_torchrl.algorithms import get_algorithm
-    from oscar_torchrl.evaluation import evaluate_policy, make_eval_env
+    from oscar_torchrl.envs import evaluate_policy, make_eval_env
+    from oscar_torchrl.train.algorithms import get_algorithm
 
     run_dir = tmp_path / "run"
     result = train(
@@ -471,17 +480,17 @@ def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper
 
 
 def compose_trainer_config(*overrides):
-    from oscar_torchrl.config import register_configs
+    from oscar_torchrl.train.config import register_configs
 
     register_configs()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
         return compose("config", overrides=list(overrides))
 
 
 def test_resuming_compares_only_the_keys_both_configs_have():
     from omegaconf import OmegaConf
 
-    from oscar_torchrl.config import ConfigError, check_resumable
+    from oscar_torchrl.train.config import ConfigError, check_resumable
 
     saved = OmegaConf.create({"loss": {"beta": 0.5}, "env": {"ref_min_score": 1.0}, "train": {"steps": 10}})
     current = OmegaConf.create({"loss": {"beta": 0.5}, "algo": {"name": "oscar"}, "train": {"steps": 20}})

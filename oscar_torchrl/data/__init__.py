@@ -1,8 +1,14 @@
 """Datasets: D4RL-format HDF5 I/O, normalized scores, and the D / D_ood replay buffers."""
 
-from .buffers import OOD_PAIRINGS, TED_KEYS, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
-from .hdf5 import D4RLFormatError, load_d4rl_hdf5, load_d4rl_metadata, save_d4rl_hdf5
-from .scores import D4RL_REF_SCORES, env_family, normalized_score
+from oscar_torchrl.data.buffers import (
+    OOD_PAIRINGS,
+    TED_KEYS,
+    OSCARBatchSampler,
+    make_dataset_buffer,
+    make_ood_buffer,
+)
+from oscar_torchrl.data.hdf5 import D4RLFormatError, load_d4rl_hdf5, load_d4rl_metadata, save_d4rl_hdf5
+from oscar_torchrl.data.scores import D4RL_REF_SCORES, env_family, normalized_score
 
 __all__ = [
     "D4RLFormatError",

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from ..atomic import atomic_path
+from oscar_torchrl.atomic import atomic_path
 
 __all__ = ["D4RLFormatError", "load_d4rl_hdf5", "save_d4rl_hdf5", "load_d4rl_metadata"]
 

@@ -30,9 +30,9 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from ..atomic import atomic_path
-from .hdf5 import D4RLFormatError, load_d4rl_hdf5, load_d4rl_metadata
-from .scores import D4RL_REF_SCORES, env_family
+from oscar_torchrl.atomic import atomic_path
+from oscar_torchrl.data.hdf5 import D4RLFormatError, load_d4rl_hdf5, load_d4rl_metadata
+from oscar_torchrl.data.scores import D4RL_REF_SCORES, env_family
 
 __all__ = [
     "D4RL_BASE_URL",
@@ -79,7 +79,7 @@ def d4rl_file_name(env: str, dataset_type: str) -> str:
 
 
 def bundled_path(env: str, dataset_type: str) -> Path | None:
-    path = resources.files("oscar_torchrl") / "datasets" / f"{env}-{dataset_type}-v5.hdf5"
+    path = resources.files("oscar_torchrl.data") / "bundled" / f"{env}-{dataset_type}-v5.hdf5"
     return Path(str(path)) if path.is_file() else None
 
 

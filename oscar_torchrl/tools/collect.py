@@ -1,8 +1,8 @@
 """A generator of D4RL-style datasets on Gymnasium v5 MuJoCo envs, following D4RL's recipes.
 
-    python -m oscar_torchrl.collect env=halfcheetah dataset=medium-replay sac_steps=100000 out=data.hdf5
-    python -m oscar_torchrl.collect env=halfcheetah dataset=medium+medium-replay out_dir=datasets/
-    python -m oscar_torchrl.collect env=hopper dataset=all out_dir=datasets/
+    python -m oscar_torchrl.tools.collect env=halfcheetah dataset=medium-replay sac_steps=100000 out=data.hdf5
+    python -m oscar_torchrl.tools.collect env=halfcheetah dataset=medium+medium-replay out_dir=datasets/
+    python -m oscar_torchrl.tools.collect env=hopper dataset=all out_dir=datasets/
 
 One online SAC run (TorchRL's SACLoss, a Collector, GymEnv) yields every type:
 
@@ -45,13 +45,13 @@ from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from .data.buffers import TED_KEYS
-from .data.hdf5 import save_d4rl_hdf5
-from .data.scores import env_family, normalized_score
-from .evaluation import GYM_IDS, evaluate_policy
-from .models import make_actor, make_critic
+from oscar_torchrl.data.buffers import TED_KEYS
+from oscar_torchrl.data.hdf5 import save_d4rl_hdf5
+from oscar_torchrl.data.scores import env_family, normalized_score
+from oscar_torchrl.envs import GYM_IDS, evaluate_policy
+from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 
-log = logging.getLogger("oscar_torchrl.collect")
+log = logging.getLogger("oscar_torchrl.tools.collect")
 
 DATASET_TYPES = ("random", "medium", "medium-replay", "expert", "medium-expert", "full-replay")
 
@@ -199,7 +199,7 @@ def run_sac(cfg: CollectConfig, gym_id: str, stop_at_medium: bool):
 
 def collect(cfg: CollectConfig) -> dict[str, Path]:
     """Makes the requested dataset type(s) and writes them; returns {type: path}."""
-    from . import __version__
+    from oscar_torchrl import __version__
 
     family = env_family(cfg.env)
     gym_id = GYM_IDS[family]
@@ -246,7 +246,7 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
         metadata = {
             "env_id": gym_id,
             "dataset_type": kind,
-            "generator": f"oscar_torchrl {__version__} (oscar_torchrl.collect)",
+            "generator": f"oscar_torchrl {__version__} (oscar_torchrl.tools.collect)",
             "note": "D4RL-style dataset recorded on a Gymnasium v5 MuJoCo env; not one of D4RL's files",
             "seed": cfg.seed,
             "sac_steps": int(info["sac_steps"]) if kind != "random" else 0,

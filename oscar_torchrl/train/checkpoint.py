@@ -18,8 +18,8 @@ from pathlib import Path
 
 import torch
 
-from .atomic import atomic_path
-from .faults import fault_point
+from oscar_torchrl.atomic import atomic_path
+from oscar_torchrl.train.faults import fault_point
 
 __all__ = ["CheckpointDir", "UnsafeCheckpoint", "check_safe_payload", "load_checkpoint"]
 

@@ -1,4 +1,4 @@
-# OSCAR's trainer. The schema is oscar_torchrl.config.Config (base_config in the ConfigStore).
+# OSCAR's trainer. The schema is oscar_torchrl.train.config.Config (base_config in the ConfigStore).
 defaults:
   - base_config
   - env: halfcheetah
@@ -14,7 +14,8 @@ hydra:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
+    name: train  # the run log is train.log, whether started by train.py or oscar-train
     chdir: false
   callbacks:
     check_output_dir:
-      _target_: oscar_torchrl.hydra_callbacks.CheckOutputDir
+      _target_: oscar_torchrl.train.hydra_callbacks.CheckOutputDir

@@ -1,6 +1,6 @@
 """A picture of D and D_ood, as the paper's Fig. A1: where the OOD states lie.
 
-    python -m oscar_torchrl.plot_ood <run dir> [--samples 500] [--alpha A] [--out FILE]
+    python -m oscar_torchrl.tools.plot_ood <run dir> [--samples 500] [--alpha A] [--out FILE]
 
 From a finished (or checkpointed) OSCAR run it rebuilds D_ood exactly as the
 run did (the run's VAE, D_ood's seed and chunk size), takes ``--samples``
@@ -33,10 +33,10 @@ def pca_2d(reference: torch.Tensor, *others: torch.Tensor) -> list[torch.Tensor]
 
 def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None, seed: int = 0) -> dict:
     """D's sample, its D_ood counterparts, their PCA coordinates and reconstruction errors."""
-    from .checkpoint import CheckpointDir
-    from .config import ConfigError
-    from .manifold import StateVAE, perturb_states
-    from .trainer import load_dataset, resolve_device
+    from oscar_torchrl.manifold import StateVAE, perturb_states
+    from oscar_torchrl.train.checkpoint import CheckpointDir
+    from oscar_torchrl.train.config import ConfigError
+    from oscar_torchrl.train.trainer import load_dataset, resolve_device
 
     config_path = run_dir / "config.yaml"
     if not config_path.exists():
@@ -108,7 +108,7 @@ def plot(embedding: dict, out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .trainer import USER_ERRORS
+    from oscar_torchrl.train.trainer import USER_ERRORS
 
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter

@@ -9,11 +9,11 @@
                           ``eval.every`` steps and checkpointing every
                           ``checkpoint.every`` steps.
 
-``algo=`` picks the algorithm (oscar_torchrl.algorithms): the baselines (cql,
+``algo=`` picks the algorithm (oscar_torchrl.train.algorithms): the baselines (cql,
 sac-n, td3bc, iql) build their own loss and update step in phase 4 and skip
 phases 2 and 3; the rest of the run is the same for all of them.
 
-Checkpoints hold everything a resume needs (:class:`~oscar_torchrl.run_state.RunState`
+Checkpoints hold everything a resume needs (:class:`~oscar_torchrl.train.run_state.RunState`
 owns the round trip), so a resumed run on CPU ends with the same metrics as an
 uninterrupted one.
 """
@@ -36,11 +36,16 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from . import run_files, run_lock
-from .algorithms import Agent, get_algorithm
-from .atomic import WRITE_ERRORS, atomic_write_text
-from .checkpoint import CheckpointDir, UnsafeCheckpoint
-from .config import (
+from oscar_torchrl.atomic import WRITE_ERRORS, atomic_write_text
+from oscar_torchrl.data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
+from oscar_torchrl.data.scores import normalize_return
+from oscar_torchrl.data.sources import DatasetNotFound, resolve_dataset
+from oscar_torchrl.envs import evaluate_policy, make_eval_env
+from oscar_torchrl.manifold import StateVAE, fit_state_vae, perturb_states
+from oscar_torchrl.train import run_files, run_lock
+from oscar_torchrl.train.algorithms import Agent, get_algorithm
+from oscar_torchrl.train.checkpoint import CheckpointDir, UnsafeCheckpoint
+from oscar_torchrl.train.config import (
     ConfigError,
     check_against_data,
     check_config,
@@ -48,15 +53,10 @@ from .config import (
     lock_wait_seconds,
     resume_mode,
 )
-from .data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
-from .data.scores import normalize_return
-from .data.sources import DatasetNotFound, resolve_dataset
-from .evaluation import evaluate_policy, make_eval_env
-from .faults import fault_point
-from .manifold import StateVAE, fit_state_vae, perturb_states
-from .preemption import EXIT_INTERRUPTED, RunInterrupted, StopSignals
-from .recording import MetricsRecorder, make_torchrl_logger
-from .run_state import RunState
+from oscar_torchrl.train.faults import fault_point
+from oscar_torchrl.train.preemption import EXIT_INTERRUPTED, RunInterrupted, StopSignals
+from oscar_torchrl.train.recording import MetricsRecorder, make_torchrl_logger
+from oscar_torchrl.train.run_state import RunState
 
 __all__ = [
     "run",
@@ -354,7 +354,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
     """Algorithm 1, top to bottom. Returns the summary that is also written to summary.json.
 
     ``stop`` (entered by :func:`hydra_entry`) turns SIGTERM, SIGUSR2, SIGINT and SIGHUP into a
-    checkpoint at the next safe point and :class:`~oscar_torchrl.preemption.RunInterrupted`.
+    checkpoint at the next safe point and :class:`~oscar_torchrl.train.preemption.RunInterrupted`.
     """
     start_time = time.time()
     stop = stop if stop is not None else StopSignals()  # not entered: never requested
@@ -493,9 +493,10 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
 
 
 def resume_command(run_dir: Path, overrides: list[str]) -> str:
-    """The command line that continues ``run_dir``: the same overrides, resume=auto."""
+    """The command line that continues ``run_dir``: the same program and overrides, resume=auto."""
     kept = [o for o in overrides if not o.startswith(("resume=", "hydra.run.dir="))]
-    return " ".join(["python train.py", *kept, "resume=auto", f"hydra.run.dir={run_dir}"])
+    program = "python train.py" if Path(sys.argv[0]).name == "train.py" else "oscar-train"
+    return " ".join([program, *kept, "resume=auto", f"hydra.run.dir={run_dir}"])
 
 
 def kept_outputs(run_dir: Path) -> str:

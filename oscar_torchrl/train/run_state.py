@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .manifold import StateVAE
+from oscar_torchrl.manifold import StateVAE
 
 __all__ = ["RunState"]
 

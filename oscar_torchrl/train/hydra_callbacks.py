@@ -9,8 +9,8 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from . import run_lock
-from .config import lock_wait_seconds
+from oscar_torchrl.train import run_lock
+from oscar_torchrl.train.config import lock_wait_seconds
 
 __all__ = ["CheckOutputDir"]
 

@@ -12,10 +12,10 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
-from .data.buffers import OOD_PAIRINGS
-from .data.sources import D4RL_BASE_URL
-from .manifold import default_latent_dim
-from .objectives import LOSS_FUNCTIONS
+from oscar_torchrl.data.buffers import OOD_PAIRINGS
+from oscar_torchrl.data.sources import D4RL_BASE_URL
+from oscar_torchrl.manifold import default_latent_dim
+from oscar_torchrl.objectives import LOSS_FUNCTIONS
 
 __all__ = ["Config", "ConfigError", "check_config", "register_configs"]
 
@@ -159,7 +159,7 @@ class Config:
 
 def register_configs() -> None:
     """Registers the schema as ``base_config`` for conf/config.yaml's defaults list."""
-    from .evaluation import gym_id
+    from oscar_torchrl.envs import gym_id
 
     if not OmegaConf.has_resolver("oscar_gym_id"):
         OmegaConf.register_new_resolver("oscar_gym_id", gym_id)
@@ -168,7 +168,7 @@ def register_configs() -> None:
 
 def check_config(cfg) -> None:
     """Out-of-range values, caught before any work starts (one line each)."""
-    from .algorithms import ALGORITHMS
+    from oscar_torchrl.train.algorithms import ALGORITHMS
 
     checks = [
         (

@@ -9,9 +9,9 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
-from .algorithms import train_metric_names
-from .atomic import atomic_path
-from .config import ConfigError
+from oscar_torchrl.atomic import atomic_path
+from oscar_torchrl.train.algorithms import train_metric_names
+from oscar_torchrl.train.config import ConfigError
 
 __all__ = ["METRIC_FIELDS", "MetricsRecorder", "make_torchrl_logger"]
 

@@ -29,8 +29,8 @@ from torch import nn
 from torchrl.modules import MLP, TanhModule, ValueOperator
 from torchrl.objectives import IQLLoss, LossModule, SoftUpdate, TD3BCLoss
 
-from .models import make_actor, make_critic
-from .objectives import CQLHLoss, OSCARLoss
+from oscar_torchrl.modules.actor_critic import make_actor, make_critic
+from oscar_torchrl.objectives import CQLHLoss, OSCARLoss
 
 __all__ = ["ALGORITHMS", "Agent", "Algorithm", "get_algorithm", "train_metric_names"]
 

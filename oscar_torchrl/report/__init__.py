@@ -1,0 +1,1 @@
+"""The report (``oscar-report``): reads run dirs only, through :mod:`oscar_torchrl.train.run_files`."""

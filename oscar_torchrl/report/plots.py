@@ -1,0 +1,123 @@
+"""The report's plots: learning curves, the aggregate IQM, and the score against beta."""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from oscar_torchrl.report.runs import Job, group_jobs
+from oscar_torchrl.report.statistics import Aggregate, bootstrap_ci, compared_tasks, mean
+
+__all__ = ["aggregate_bar_labels", "plot_report"]
+
+
+def aggregate_bar_labels(results: Sequence[Aggregate]) -> list[str]:
+    """The IQM bars' labels; an ablation, aggregated over the tasks it ran, says so (the table names them)."""
+    return [
+        f"{r.label}\n({r.tasks[0] if len(r.tasks) == 1 else f'{len(r.tasks)} tasks'} only)"
+        if r.own_tasks
+        else r.label
+        for r in results
+    ]
+
+
+def plot_report(
+    jobs: Sequence[Job], results: Sequence[Aggregate], out_dir: Path, *, resamples=2_000, seed=0
+) -> list[Path]:
+    """learning_curves.png, aggregate_iqm.png (of ``results``, :func:`aggregate`'s) and, when beta
+    varies, score_vs_beta.png in ``out_dir``; ``resamples`` for the curves' and beta's intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    groups = group_jobs(jobs)
+    tasks = sorted({task for task, _ in groups})
+    names = sorted({name for _, name in groups})
+    colors = {name: plt.cm.tab10(i % 10) for i, name in enumerate(names)}
+    written = []
+
+    columns = min(len(tasks), 2)
+    rows = math.ceil(len(tasks) / columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 3.2 * rows), squeeze=False)
+    for ax, task in zip(axes.flat, tasks):
+        for name in names:
+            curves = [dict(job.curve) for job in groups.get((task, name), []) if job.curve]
+            if not curves:
+                continue
+            steps = sorted(set.intersection(*(set(c) for c in curves)))
+            values = [[c[s] for c in curves] for s in steps]
+            bands = [bootstrap_ci([v], mean, resamples=resamples, seed=seed) for v in values]
+            ax.plot(steps, [np.mean(v) for v in values], marker=".", color=colors[name], label=name)
+            if len(curves) > 1:
+                ax.fill_between(
+                    steps, [b[0] for b in bands], [b[1] for b in bands], color=colors[name], alpha=0.2
+                )
+        ax.set_title(task, fontsize="medium")
+        ax.set_xlabel("gradient step")
+        ax.set_ylabel("normalized score")
+    for ax in list(axes.flat)[len(tasks) :]:
+        ax.axis("off")
+    legend = {}  # every algorithm once, whichever panels it appears in
+    for ax in axes.flat:
+        for handle, name in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(name, handle)
+    handles, labels = list(legend.values()), list(legend)
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize="small")
+    fig.suptitle("learning curves: mean over seeds, 95% bootstrap CI", fontsize="medium")
+    fig.tight_layout(rect=(0, 0.07, 1, 0.97))
+    written.append(out_dir / "learning_curves.png")
+    fig.savefig(written[-1], dpi=80)
+    plt.close(fig)
+
+    if results:
+        fig, ax = plt.subplots(figsize=(7.5, 0.5 * len(results) + 1.5))
+        ordered = results[::-1]
+        lows = [r.iqm - r.iqm_ci[0] if not math.isnan(r.iqm_ci[0]) else 0 for r in ordered]
+        highs = [r.iqm_ci[1] - r.iqm if not math.isnan(r.iqm_ci[1]) else 0 for r in ordered]
+        ax.barh(
+            aggregate_bar_labels(ordered),
+            [r.iqm for r in ordered],
+            xerr=[lows, highs],
+            capsize=3,
+            color=[colors.get(r.label, "grey") for r in ordered],
+        )
+        ax.set_xlabel("IQM of the last normalized score, 95% stratified bootstrap CI")
+        ax.set_title(f"aggregate over {len(compared_tasks(results))} task(s)", fontsize="medium")
+        fig.tight_layout()
+        written.append(out_dir / "aggregate_iqm.png")
+        fig.savefig(written[-1], dpi=80)
+        plt.close(fig)
+
+    # OSCAR's beta ablation (Table 3): sac-n is OSCAR at beta = 0
+    family = [job for job in jobs if job.algo in ("oscar", "sac-n") and job.done]
+    lines = defaultdict(lambda: defaultdict(list))
+    for job in family:
+        lines[(job.task, job.alpha)][job.beta].append(job.last_score)
+    lines = {key: by_beta for key, by_beta in lines.items() if len(by_beta) > 1}
+    if lines:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for (task, alpha), by_beta in sorted(lines.items()):
+            betas = sorted(by_beta)
+            means = [np.mean(by_beta[b]) for b in betas]
+            cis = [bootstrap_ci([by_beta[b]], mean, resamples=resamples, seed=seed) for b in betas]
+            err = [
+                [0 if math.isnan(lo) else m - lo for m, (lo, _) in zip(means, cis)],
+                [0 if math.isnan(hi) else hi - m for m, (_, hi) in zip(means, cis)],
+            ]
+            ax.errorbar(betas, means, yerr=err, marker="o", capsize=3, label=f"{task}, alpha={alpha:g}")
+        ax.set_xscale("symlog", linthresh=0.5)
+        ax.set_xlabel("beta (0: SAC-N)")
+        ax.set_ylabel("last normalized score")
+        ax.set_title("OSCAR against beta: mean over seeds, 95% bootstrap CI", fontsize="medium")
+        ax.legend(fontsize="small")
+        fig.tight_layout()
+        written.append(out_dir / "score_vs_beta.png")
+        fig.savefig(written[-1], dpi=80)
+        plt.close(fig)
+    return written

@@ -1,0 +1,159 @@
+"""The jobs of Hydra multirun dirs, read from their files only, and how they are grouped.
+
+A job dir is one holding .hydra/config.yaml; its outcome is summary.json, error.txt or
+interrupted.txt, its learning curve metrics.csv (file names in
+:mod:`oscar_torchrl.train.run_files`). Jobs are grouped by task (env, dataset), algorithm
+and any swept key (an override whose value differs between jobs).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from oscar_torchrl.train import run_files
+
+__all__ = ["Job", "collect_jobs", "swept_keys", "label", "group_jobs", "REFERENCE_ALGO"]
+
+REFERENCE_ALGO = "oscar"
+# overrides that name the task, the algorithm or the seed, or steer the run without changing its
+# results (a requeued job gets resume=auto): never a "swept key"
+_NOT_SWEPT = (
+    "seed",
+    "algo",
+    "env",
+    "dataset",
+    "task",
+    "hydra",
+    "device",
+    "resume",
+    "progress",
+    "logger",
+    "num_threads",
+    "lock_wait_s",
+)
+
+
+@dataclass
+class Job:
+    directory: Path
+    config: dict
+    overrides: dict[str, str]
+    summary: dict | None = None
+    error: str | None = None
+    curve: list[tuple[int, float]] = field(default_factory=list)
+    interrupted: str | None = None  # the line of a job stopped by a signal and not yet resumed
+
+    @property
+    def failed(self) -> bool:
+        return self.summary is None and self.interrupted is None
+
+    @property
+    def done(self) -> bool:
+        return self.summary is not None
+
+    @property
+    def algo(self) -> str:
+        return self.config.get("algo", {}).get("name", "oscar")
+
+    @property
+    def task(self) -> str:
+        return f"{self.config['env']['name']}-{self.config['dataset']['name']}"
+
+    @property
+    def seed(self) -> int:
+        return int(self.config["seed"])
+
+    @property
+    def alpha(self) -> float:
+        return float(self.config["ood"]["alpha"])
+
+    @property
+    def beta(self) -> float:
+        return float(self.config["loss"]["beta"])
+
+    @property
+    def last_score(self) -> float:
+        return float(self.summary["final_normalized_score"])
+
+    @property
+    def best_score(self) -> float:
+        return float(self.summary["best_normalized_score"])
+
+
+def _read_curve(path: Path) -> list[tuple[int, float]]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as handle:
+        return [
+            (int(r["step"]), float(r["normalized_score"]))
+            for r in csv.DictReader(handle)
+            if r["kind"] == "eval"
+        ]
+
+
+def _read_overrides(path: Path) -> dict[str, str]:
+    if not path.exists():
+        return {}
+    pairs = (item.split("=", 1) for item in OmegaConf.to_container(OmegaConf.load(path)) if "=" in item)
+    return {key.lstrip("+~"): value for key, value in pairs}
+
+
+def collect_jobs(*directories: Path) -> list[Job]:
+    """Every job directory (one holding .hydra/config.yaml) under ``directories``."""
+    jobs = []
+    for directory in directories:
+        for config_path in sorted(Path(directory).glob("**/.hydra/config.yaml")):
+            job_dir = config_path.parent.parent
+            summary_path, error_path = job_dir / run_files.SUMMARY, job_dir / run_files.ERROR
+            interrupted_path = job_dir / run_files.INTERRUPTED
+            summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
+            interrupted = error = None
+            if summary is not None:
+                pass
+            elif interrupted_path.exists():
+                interrupted = interrupted_path.read_text().strip().splitlines()[0]
+            elif error_path.exists():
+                error = error_path.read_text().strip().splitlines()[0]
+            else:
+                error = "no summary.json (the job did not finish)"
+            jobs.append(
+                Job(
+                    directory=job_dir,
+                    config=OmegaConf.to_container(OmegaConf.load(config_path)),
+                    overrides=_read_overrides(config_path.parent / "overrides.yaml"),
+                    summary=summary,
+                    error=error,
+                    interrupted=interrupted,
+                    curve=_read_curve(job_dir / run_files.METRICS),
+                )
+            )
+    return jobs
+
+
+def swept_keys(jobs: Sequence[Job]) -> list[str]:
+    """Overridden keys whose value differs between jobs (or that only some jobs override)."""
+    keys = sorted(
+        {key for job in jobs for key in job.overrides if key.split(".")[0].split("/")[0] not in _NOT_SWEPT}
+    )
+    return [key for key in keys if len({job.overrides.get(key) for job in jobs}) > 1]
+
+
+def label(job: Job, keys: Sequence[str]) -> str:
+    """The algorithm and the job's values of the swept keys: 'oscar', 'oscar loss.beta=5'."""
+    return " ".join([job.algo] + [f"{key}={job.overrides[key]}" for key in keys if key in job.overrides])
+
+
+def group_jobs(jobs: Sequence[Job]) -> dict[tuple[str, str], list[Job]]:
+    """(task, label) -> jobs, sorted by task then label."""
+    keys = swept_keys(jobs)
+    groups: dict[tuple[str, str], list[Job]] = defaultdict(list)
+    for job in jobs:
+        groups[(job.task, label(job, keys))].append(job)
+    return dict(sorted(groups.items()))

@@ -1,0 +1,169 @@
+"""The report's statistics, as rliable computes them (Agarwal et al., 2021), through scipy.stats.
+
+- IQM: the 25% trimmed mean of all runs of all tasks (``scipy.stats.trim_mean``);
+- stratified bootstrap: the runs of each task (and of each algorithm) are resampled with
+  replacement within that task (``scipy.stats.bootstrap`` with one independent sample per
+  task), 95% percentile intervals;
+- P(X > Y): per task, the share of run pairs (x, y) with x > y (ties count half),
+  averaged over the tasks both algorithms ran.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+from oscar_torchrl.report.runs import REFERENCE_ALGO, Job, group_jobs
+
+__all__ = [
+    "Aggregate",
+    "aggregate",
+    "bootstrap_ci",
+    "compared_tasks",
+    "iqm",
+    "mean",
+    "probability_of_improvement",
+]
+
+CONFIDENCE = 0.95
+DEFAULT_RESAMPLES = 10_000
+
+
+def iqm(scores, axis=-1):
+    """The interquartile mean: the mean of the middle 50% of ``scores`` (a 25% trimmed mean)."""
+    return stats.trim_mean(scores, 0.25, axis=axis)
+
+
+def bootstrap_ci(samples: Sequence[Sequence[float]], statistic, *, resamples=DEFAULT_RESAMPLES, seed=0):
+    """A 95% percentile-bootstrap interval of ``statistic(*samples, axis=-1)``.
+
+    Each sample is resampled with replacement on its own: with one sample per
+    task this is rliable's stratified bootstrap. A sample of one value resamples
+    to itself and is held fixed; (nan, nan) when no sample has two values, where
+    no interval can be drawn.
+    """
+    arrays = [np.asarray(s, dtype=np.float64) for s in samples]
+    varying = [i for i, a in enumerate(arrays) if a.size >= 2]
+    if not varying:
+        return math.nan, math.nan
+    if all(np.all(a == a[0]) for a in arrays):
+        point = float(statistic(*arrays, axis=-1))
+        return point, point
+
+    def with_fixed(*resampled, axis=-1):
+        batch = resampled[0].shape[:-1]
+        full = [np.broadcast_to(a, (*batch, a.size)) for a in arrays]
+        for i, values in zip(varying, resampled):
+            full[i] = values
+        return statistic(*full, axis=axis)
+
+    result = stats.bootstrap(
+        [arrays[i] for i in varying], with_fixed, n_resamples=resamples, confidence_level=CONFIDENCE,
+        method="percentile", vectorized=True, paired=False, random_state=np.random.default_rng(seed),
+    )  # fmt: skip
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def mean(*samples, axis=-1):
+    """The mean of the first sample (a statistic for :func:`bootstrap_ci`)."""
+    return np.mean(samples[0], axis=axis)
+
+
+def _pooled_iqm(*samples, axis=-1):
+    return iqm(np.concatenate(samples, axis=axis), axis=axis)
+
+
+def _probability_of_improvement(*samples, axis=-1):
+    """samples = (x_task1, y_task1, x_task2, y_task2, ...): the mean over tasks of P(x > y)."""
+    per_task = []
+    for x, y in zip(samples[0::2], samples[1::2]):
+        x, y = np.moveaxis(x, axis, -1), np.moveaxis(y, axis, -1)
+        wins = (x[..., :, None] > y[..., None, :]).mean((-2, -1))
+        ties = (x[..., :, None] == y[..., None, :]).mean((-2, -1))
+        per_task.append(wins + 0.5 * ties)
+    return np.mean(per_task, axis=0)
+
+
+def probability_of_improvement(
+    x_by_task: Sequence[Sequence[float]], y_by_task: Sequence[Sequence[float]]
+) -> float:
+    """P(X > Y): per task the share of run pairs with x > y (ties half), averaged over tasks."""
+    interleaved = [np.asarray(s, dtype=np.float64) for pair in zip(x_by_task, y_by_task) for s in pair]
+    return float(_probability_of_improvement(*interleaved))
+
+
+@dataclass
+class Aggregate:
+    label: str
+    tasks: list[str]
+    runs: int
+    iqm: float
+    iqm_ci: tuple[float, float]
+    improvement: float | None = None  # P(OSCAR > this), over the tasks both ran
+    improvement_ci: tuple[float, float] | None = None
+    own_tasks: bool = False  # an ablation, or an algorithm that ran one task: over the tasks it ran
+
+
+def compared_tasks(results: Sequence[Aggregate]) -> list[str]:
+    """The tasks the algorithms are compared over (those of any label not taken over its own)."""
+    return next((r.tasks for r in results if not r.own_tasks), results[0].tasks)
+
+
+def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> list[Aggregate]:
+    """Per algorithm label: IQM of the last scores, and P(OSCAR > it), over the same tasks.
+
+    The algorithms (labels without a swept key) that ran more than one task are
+    compared over the tasks all of them ran: an aggregate over different task sets
+    compares nothing. An ablation (``oscar loss.beta=5``), or an algorithm that ran
+    one task only, is taken over the tasks it ran. Where no label is a bare
+    algorithm, every label that ran more than one task counts as one.
+    """
+    scores: dict[str, dict[str, list[float]]] = defaultdict(dict)
+    bare: set[str] = set()
+    for (task, name), group in group_jobs(jobs).items():
+        done = [job.last_score for job in group if job.done]
+        if done:
+            scores[name][task] = done
+            if name == group[0].algo:
+                bare.add(name)
+    compared = [name for name in (bare or scores) if len(scores[name]) > 1]
+    own_tasks: set[str] = set()
+    if compared:
+        own_tasks = set(scores) - set(compared)
+        shared = set.intersection(*(set(scores[name]) for name in compared))
+        scores = {
+            name: {t: v for t, v in by_task.items() if t in shared} if name in compared else by_task
+            for name, by_task in scores.items()
+        }
+        scores = {name: by_task for name, by_task in scores.items() if by_task}
+    results = []
+    for name, by_task in scores.items():
+        samples = list(by_task.values())
+        results.append(
+            Aggregate(
+                name,
+                sorted(by_task),
+                sum(map(len, samples)),
+                float(iqm(np.concatenate(samples))),
+                bootstrap_ci(samples, _pooled_iqm, resamples=resamples, seed=seed),
+                own_tasks=name in own_tasks,
+            )
+        )
+    reference = scores.get(REFERENCE_ALGO)
+    if reference:
+        for result in results:
+            common = sorted(set(reference) & set(scores[result.label]))
+            if result.label == REFERENCE_ALGO or not common:
+                continue
+            x, y = [reference[t] for t in common], [scores[result.label][t] for t in common]
+            result.improvement = probability_of_improvement(x, y)
+            interleaved = [s for pair in zip(x, y) for s in pair]
+            result.improvement_ci = bootstrap_ci(
+                interleaved, _probability_of_improvement, resamples=resamples, seed=seed
+            )
+    return sorted(results, key=lambda r: -r.iqm)

@@ -1,0 +1,111 @@
+"""The printed report: per task and label, the aggregate, and D_ood's Table 2 statistics."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from oscar_torchrl.report.runs import REFERENCE_ALGO, Job, group_jobs, label
+from oscar_torchrl.report.statistics import (
+    DEFAULT_RESAMPLES,
+    Aggregate,
+    aggregate,
+    bootstrap_ci,
+    compared_tasks,
+    mean,
+)
+
+__all__ = ["format_table"]
+
+
+def _interval(low: float, high: float) -> str:
+    # as wide as a numeric interval, so a one-seed row's columns line up with the others'
+    return f"[{'n/a':^12}]" if math.isnan(low) else f"[{low:5.1f}, {high:5.1f}]"
+
+
+def format_table(
+    jobs: Sequence[Job], results: Sequence[Aggregate] | None = None, *, resamples=DEFAULT_RESAMPLES, seed=0
+) -> str:
+    """The per-group table, the aggregate (``results``, :func:`aggregate`'s, computed if not given)
+    and, where D_ood was built, its Table 2 statistics."""
+    groups = group_jobs(jobs)
+    width = max([len(name) for _, name in groups] + [4])
+    task_width = max([len(task) for task, _ in groups] + [4])
+    lines = [
+        f"{'task':<{task_width}}  {'algo':<{width}}  {'last score (mean [95% CI])':>27}  "
+        f"{'best score':>10}  {'seeds':>5}  failed  interrupted"
+    ]
+    for (task, name), group in groups.items():
+        done = [job for job in group if job.done]
+        failed = sum(job.failed for job in group)
+        interrupted = sum(job.interrupted is not None for job in group)
+        if done:
+            last = [job.last_score for job in done]
+            low, high = bootstrap_ci([last], mean, resamples=resamples, seed=seed)
+            cell = f"{np.mean(last):6.1f} {_interval(low, high)}"
+            best = f"{np.mean([job.best_score for job in done]):10.1f}"
+        else:
+            cell, best = ("FAILED" if failed else "INTERRUPTED"), ""
+        lines.append(
+            f"{task:<{task_width}}  {name:<{width}}  {cell:>27}  {best:>10}  {len(done):>5}  "
+            f"{failed or '':>6}  {interrupted or ''}".rstrip()
+        )
+
+    if results is None:
+        results = aggregate(jobs, resamples=resamples, seed=seed)
+    if results:
+        shared = compared_tasks(results)
+        lines += [
+            "",
+            f"aggregate over the {len(shared)} tasks every algorithm ran ({', '.join(shared)}; an ablation "
+            "over the tasks it ran): IQM of the last scores, stratified bootstrap; P(improvement) as rliable's",
+        ]
+        lines.append(
+            f"{'algo':<{width}}  {'tasks':>5}  {'runs':>4}  {'IQM [95% CI]':>21}  P({REFERENCE_ALGO} > algo) [95% CI]"
+        )
+        for r in results:
+            improvement = (
+                ""
+                if r.improvement is None
+                else f"{r.improvement:.2f} [{r.improvement_ci[0]:.2f}, {r.improvement_ci[1]:.2f}]"
+            )
+            if r.improvement is not None and math.isnan(r.improvement_ci[0]):
+                improvement = f"{r.improvement:.2f} [n/a]"
+            lines.append(
+                f"{r.label:<{width}}  {len(r.tasks):>5}  {r.runs:>4}  {r.iqm:6.1f} {_interval(*r.iqm_ci)}  {improvement}"
+            )
+
+    ood = [
+        (key, g) for key, g in groups.items() if any(j.summary and j.summary.get("ood_distance") for j in g)
+    ]
+    if ood:
+        lines += [
+            "",
+            "D_ood (Table 2; mean over seeds): l2 distance to D min / mean / max, VAE reconstruction error D vs D_ood",
+        ]
+        for (task, name), group in ood:
+            done = [j.summary for j in group if j.summary and j.summary.get("ood_distance")]
+            d = {k: np.mean([s["ood_distance"][k] for s in done]) for k in ("min", "mean", "max")}
+            r = {k: np.mean([s["ood_reconstruction_error"][k] for s in done]) for k in ("data", "ood")}
+            lines.append(
+                f"{task:<{task_width}}  {name:<{width}}  {d['min']:.6g} / {d['mean']:.6g} / {d['max']:.6g}   "
+                f"{r['data']:.4g} vs {r['ood']:.4g}"
+            )
+
+    failures = [job for job in jobs if job.failed]
+    if failures:
+        lines += ["", "failed jobs:"]
+        lines += [
+            f"  {job.directory} ({label(job, [])} {job.task}, seed={job.seed}): {job.error}"
+            for job in failures
+        ]
+    stopped = [job for job in jobs if job.interrupted is not None]
+    if stopped:
+        lines += ["", "interrupted jobs, not yet resumed (resume=auto continues each from its checkpoint):"]
+        lines += [
+            f"  {job.directory} ({job.algo} {job.task}, seed={job.seed}): {job.interrupted}"
+            for job in stopped
+        ]
+    return "\n".join(lines)

@@ -1,0 +1,97 @@
+"""The package's three layers, read from its imports (ast): every import points down, and none goes round.
+
+- the library (everything outside train/, report/ and tools/) imports only the library;
+- the trainer app (train/) imports the library and itself;
+- the report (report/) imports only itself and train/run_files.py, the module that names a run
+  dir's files: it reads run dirs, nothing else;
+- the tools (tools/) may import the library and the app, not the report.
+"""
+
+import ast
+from pathlib import Path
+
+import oscar_torchrl
+
+PACKAGE = Path(oscar_torchrl.__file__).parent
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {module_name(p): p for p in PACKAGE.rglob("*.py")}
+
+
+def imports(name: str) -> set[str]:
+    """The package's modules that ``name`` imports, at any depth of its code."""
+    path = MODULES[name]
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(
+                    package.split(".")[: len(package.split(".")) - node.level + 1] + ([base] if base else [])
+                )
+            # from package import submodule names the submodule
+            targets = [
+                f"{base}.{alias.name}" if f"{base}.{alias.name}" in MODULES else base for alias in node.names
+            ]
+        else:
+            continue
+        found |= {t for t in targets if t in MODULES and t != name}
+    return found
+
+
+def layer(name: str) -> str:
+    parts = name.split(".")
+    return parts[1] if len(parts) > 1 and parts[1] in ("train", "report", "tools") else "library"
+
+
+ALLOWED = {
+    "library": {"library"},
+    "train": {"library", "train"},
+    "report": {"report"},
+    "tools": {"library", "train", "tools"},
+}
+
+
+def test_every_import_points_down():
+    wrong = []
+    for name in MODULES:
+        for target in imports(name):
+            if target == "oscar_torchrl.train.run_files" and layer(name) == "report":
+                continue
+            if layer(target) not in ALLOWED[layer(name)]:
+                wrong.append(f"{name} ({layer(name)}) imports {target} ({layer(target)})")
+    assert not wrong, "\n".join(wrong)
+
+
+def test_no_import_goes_round():
+    graph = {name: imports(name) for name in MODULES}
+    cycles, state = [], {}
+
+    def visit(name, trail):
+        state[name] = "open"
+        for target in sorted(graph[name]):
+            if state.get(target) == "open":
+                cycles.append(" -> ".join(trail[trail.index(target) :] + [target]))
+            elif target not in state:
+                visit(target, trail + [target])
+        state[name] = "done"
+
+    for name in sorted(graph):
+        if name not in state:
+            visit(name, [name])
+    assert not cycles, "\n".join(cycles)
+
+
+def test_the_layers_are_read_as_they_are_meant():
+    # the checks above see real edges: the trainer imports the library, the report the run files
+    assert "oscar_torchrl.objectives" in imports("oscar_torchrl.train.algorithms")
+    assert imports("oscar_torchrl.report.runs") == {"oscar_torchrl.train.run_files"}
+    assert layer("oscar_torchrl.manifold") == "library" and layer("oscar_torchrl.train.trainer") == "train"
