@@ -8,11 +8,11 @@
 #             "What drives OSCAR's score at this budget": OSCAR with ood.pairing=paired, and OSCAR
 #             (independent, the paper's draw) and CQL, on every bundled dataset at its preset beta;
 #             each part is one process of one thread: run the two side by side
-#   pairing-beta, pairing-alpha
-#             paired and independent at beta = 5 on halfcheetah-medium-replay and walker2d-medium-replay;
-#             paired at alpha = 0.1 and 1 on halfcheetah-medium-replay (beta = 0.5 and alpha = 0.01, the
-#             presets, are the pairing-paired and pairing-baselines runs). pairing-beta is one process of
-#             one thread; pairing-alpha two joblib jobs of one thread, to run on its own
+#   pairing-beta-walker2d, pairing-beta-halfcheetah, pairing-alpha
+#             paired and independent at beta = 5 on walker2d-medium-replay (the paper's Table 3 dataset)
+#             and on halfcheetah-medium-replay; paired at alpha = 0.1 and 1 on halfcheetah-medium-replay
+#             (beta = 0.5 and alpha = 0.01, the presets, are the pairing-paired and pairing-baselines
+#             runs); each as two joblib jobs of one thread, to run on its own
 #   pairing-report
 #             the study's report from the run files kept in benchmarks/runs/ (benchmarks/keep_runs.py)
 # With no part: main, beta, then their report. Wall times are printed per part.
@@ -46,13 +46,17 @@ for part in "${parts[@]}"; do
     pairing-baselines)
       python train.py -m "${study[@]}" +task=$tasks algo=oscar,cql seed=0,1,2 \
         hydra.sweep.dir="$out/pairing-baselines" ;;
-    pairing-beta)
-      python train.py -m "${study[@]}" +task=halfcheetah-medium-replay,walker2d-medium-replay algo=oscar \
-        ood.pairing=paired,independent loss.beta=5 seed=0,1,2 hydra.sweep.dir="$out/pairing-beta" ;;
+    pairing-beta-walker2d)
+      python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 "${study[@]}" +task=walker2d-medium-replay \
+        algo=oscar ood.pairing=paired,independent loss.beta=5 seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
+    pairing-beta-halfcheetah)
+      python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 "${study[@]}" \
+        +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired,independent loss.beta=5 seed=0,1,2 \
+        hydra.sweep.dir="$out/$part" ;;
     pairing-alpha)
       python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 "${study[@]}" \
         +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired ood.alpha=0.1,1 seed=0,1,2 \
-        hydra.sweep.dir="$out/pairing-alpha" ;;
+        hydra.sweep.dir="$out/$part" ;;
     pairing-report)
       oscar-report benchmarks/runs/pairing-paired benchmarks/runs/pairing-baselines \
         --out benchmarks/results/pairing
