@@ -49,15 +49,20 @@ def ted():
     return make_ted()
 
 
+SEAMS = Path(__file__).parent / "seams"  # the fault seam (seams/sitecustomize.py), inert unless asked
+
+
 def run_train(*overrides, env=None, timeout=300):
-    """train.py as a user runs it: a subprocess in the repository root; ``env`` adds variables."""
+    """train.py as a user runs it: a subprocess in the repository root; ``env`` adds variables
+    (``OSCAR_FAULT``... for the fault seam)."""
+    pythonpath = os.pathsep.join(filter(None, [str(SEAMS), os.environ.get("PYTHONPATH")]))
     return subprocess.run(
         [sys.executable, str(ROOT / "train.py"), *overrides],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=timeout,
-        env={**os.environ, **(env or {})},
+        env={**os.environ, "PYTHONPATH": pythonpath, **(env or {})},
     )
 
 

@@ -9,7 +9,6 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 import torch
@@ -166,7 +165,7 @@ def small_disk(tmp_path):
 def test_a_full_disk_is_one_line_that_names_the_file_and_what_was_kept(tmp_path, data_file, small_disk):
     env = None
     if small_disk is None:  # no tmpfs here: the checkpoint writes fail with ENOSPC from the fourth on
-        env = {"PYTHONPATH": str(Path(__file__).parent / "seams"), "OSCAR_TEST_ENOSPC_AFTER": "3"}
+        env = {"OSCAR_TEST_ENOSPC_AFTER": "3"}
     run_dir = (small_disk or tmp_path) / "run"
     result = train(
         *TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}", "train.steps=100000",

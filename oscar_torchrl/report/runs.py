@@ -115,13 +115,11 @@ def collect_jobs(*directories: Path) -> list[Job]:
             interrupted_path = job_dir / run_files.INTERRUPTED
             summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
             interrupted = error = None
-            if summary is not None:
-                pass
-            elif interrupted_path.exists():
+            if summary is None and interrupted_path.exists():
                 interrupted = interrupted_path.read_text().strip().splitlines()[0]
-            elif error_path.exists():
+            elif summary is None and error_path.exists():
                 error = error_path.read_text().strip().splitlines()[0]
-            else:
+            elif summary is None:
                 error = "no summary.json (the job did not finish)"
             jobs.append(
                 Job(

@@ -19,7 +19,6 @@ from pathlib import Path
 import torch
 
 from oscar_torchrl.atomic import atomic_path
-from oscar_torchrl.train.faults import fault_point
 
 __all__ = ["CheckpointDir", "UnsafeCheckpoint", "check_safe_payload", "load_checkpoint"]
 
@@ -94,9 +93,6 @@ class CheckpointDir:
         torch.save(state, buffer)
         with atomic_path(path) as tmp:
             tmp.write_bytes(buffer.getbuffer())
-            if os.environ.get("OSCAR_FAULT") == "checkpoint_write":
-                os.truncate(tmp, tmp.stat().st_size // 2)  # a kill in mid-write leaves half a file
-                fault_point("checkpoint_write")
         for old in self.paths()[: -self.keep]:
             old.unlink(missing_ok=True)
         return path

@@ -219,10 +219,7 @@ def check_config(cfg) -> None:
             cfg.train.precision in ("fp32", "bf16"),
             f"train.precision must be fp32 or bf16, got {cfg.train.precision!r}",
         ),
-        (
-            cfg.logger in ("csv", "tensorboard", "wandb"),
-            f"logger must be csv, tensorboard or wandb, got {cfg.logger!r}",
-        ),
+        (cfg.logger in LOGGERS, f"logger must be one of {', '.join(LOGGERS)}, got {cfg.logger!r}"),
         (resume_mode(cfg) in RESUME_MODES, f"resume must be false, true or auto, got {cfg.resume!r}"),
         (cfg.lock_wait_s is None or cfg.lock_wait_s >= 0, f"lock_wait_s must be >= 0, got {cfg.lock_wait_s}"),
     ]
@@ -247,6 +244,7 @@ def check_config(cfg) -> None:
 
 
 RESUME_MODES = ("false", "true", "auto")
+LOGGERS = ("csv", "tensorboard", "wandb")  # torchrl's CSVLogger, TensorboardLogger, WandbLogger
 # keys a resumed run may change: they steer the run's length, output and speed, not its results
 RESUMABLE_CHANGES = (
     "resume",

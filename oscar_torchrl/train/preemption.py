@@ -70,10 +70,6 @@ class StopSignals:
             os._exit(EXIT_INTERRUPTED)
         self.signum = signum
 
-    @property
-    def requested(self) -> bool:
-        return self.signum is not None
-
     def check(self, step: int | None) -> None:
         """Raises RunInterrupted if a stop was requested (the caller has made ``step`` safe)."""
         if self.signum is not None:

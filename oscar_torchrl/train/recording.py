@@ -33,27 +33,23 @@ METRIC_FIELDS = [
 
 
 def make_torchrl_logger(kind: str, run_dir: Path, exp_name: str):
-    """torchrl's CSVLogger, TensorboardLogger or WandbLogger (offline) under ``run_dir``."""
-    from torchrl.record.loggers import CSVLogger
+    """torchrl's CSVLogger, TensorboardLogger or WandbLogger (offline) under ``run_dir``.
+
+    ``kind`` is one of config.LOGGERS (check_config has checked it).
+    """
+    from torchrl.record import loggers
 
     log_dir = str(run_dir / "torchrl_logs")
-    if kind == "csv":
-        return CSVLogger(exp_name=exp_name, log_dir=log_dir)
     try:
         if kind == "tensorboard":
-            from torchrl.record.loggers import TensorboardLogger
-
-            return TensorboardLogger(exp_name=exp_name, log_dir=log_dir)
+            return loggers.TensorboardLogger(exp_name=exp_name, log_dir=log_dir)
         if kind == "wandb":
-            from torchrl.record.loggers import WandbLogger
-
-            return WandbLogger(exp_name=exp_name, offline=True, save_dir=log_dir, project="oscar_torchrl")
+            return loggers.WandbLogger(
+                exp_name=exp_name, offline=True, save_dir=log_dir, project="oscar_torchrl"
+            )
     except ImportError as err:
-        package = "tensorboard" if kind == "tensorboard" else "wandb"
-        raise ConfigError(
-            f"logger={kind} needs the {package} package: pip install {package} ({err})"
-        ) from None
-    raise ConfigError(f"logger must be csv, tensorboard or wandb, got {kind!r}")
+        raise ConfigError(f"logger={kind} needs the {kind} package: pip install {kind} ({err})") from None
+    return loggers.CSVLogger(exp_name=exp_name, log_dir=log_dir)
 
 
 class MetricsRecorder:

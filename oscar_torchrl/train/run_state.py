@@ -87,11 +87,10 @@ class RunState:
             torch.cuda.set_rng_state_all([rng.cpu() for rng in payload["rng_cuda"]])
         scalars = payload["scalars"]
         self.step = payload["step"]
-        self.last_return = scalars.get("last_return", math.nan)
-        self.last_score = scalars.get("last_score", math.nan)
-        self.best_score = scalars.get("best_score", -math.inf)
-        self.last_log_step = scalars.get("last_log_step", 0)
+        self.last_return = scalars["last_return"]
+        self.last_score = scalars["last_score"]
+        self.best_score = scalars["best_score"]
+        self.last_log_step = scalars["last_log_step"]
         self.sums = dict(payload["sums"])
-        # checkpoints without "counts" predate per-metric counts: every metric was summed every step
-        self.counts = dict(payload.get("counts", {key: self.step - self.last_log_step for key in self.sums}))
+        self.counts = dict(payload["counts"])
         self.wall_time_base = payload["elapsed_s"]

@@ -53,7 +53,6 @@ from oscar_torchrl.train.config import (
     lock_wait_seconds,
     resume_mode,
 )
-from oscar_torchrl.train.faults import fault_point
 from oscar_torchrl.train.preemption import EXIT_INTERRUPTED, RunInterrupted, StopSignals
 from oscar_torchrl.train.recording import MetricsRecorder, make_torchrl_logger
 from oscar_torchrl.train.run_state import RunState
@@ -150,8 +149,6 @@ def fit_vae(
         bar.update(1)
         if stop is not None:
             stop.check(None)  # nothing to checkpoint yet: the fit is lost, a resume starts again
-        if step == cfg.vae.steps // 2:
-            fault_point("vae_fit")
         if step % every == 0 or step == cfg.vae.steps:
             bar.set_postfix(loss=f"{losses['loss']:.4g}")
             recorder.record(step, "vae", {f"vae_{k}": v for k, v in losses.items()})
@@ -181,7 +178,6 @@ def build_ood(cfg: DictConfig, states: torch.Tensor, vae: StateVAE, ood_seed: in
         vae, states, cfg.ood.alpha, generator=generator, chunk_size=cfg.ood.chunk_size, compile=cfg.compile
     )
     d_ood = make_ood_buffer(ood_states, cfg.train.batch_size, device=device)
-    fault_point("ood_build")
     distance = (ood_states - states).norm(dim=-1)
 
     def mean_reconstruction_error(x: torch.Tensor) -> float:
@@ -268,7 +264,6 @@ def train(
     while state.step < cfg.train.steps:
         step = state.step + 1
         out = update(sampler.sample(), step)
-        fault_point(f"train_step:{step}")
         for key in algorithm.train_metrics:
             if key in out.keys():
                 state.sums[key] = state.sums.get(key, 0.0) + out[key]
@@ -307,7 +302,6 @@ def train(
 
 
 def evaluate(cfg: DictConfig, agent: Agent, env, recorder: MetricsRecorder, state: RunState) -> None:
-    fault_point("eval")
     returns = torch.tensor(
         evaluate_policy(
             agent.policy,
