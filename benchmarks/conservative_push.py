@@ -1,7 +1,8 @@
 """The conservative term's push on V, with paired against independent OOD draws (RESULTS.md's figure).
 
     python benchmarks/conservative_push.py <run dir> [<run dir> ...] [--batches 16] [--probes 512]
-        [--csv FILE] [--plot FILE]
+        [--csv FILE] [--plot FILE --metrics-from <run dir> ... --curve-task TASK]
+    python benchmarks/conservative_push.py --from-csv FILE --plot FILE --metrics-from ...   # no checkpoints
 
 For each checkpoint of each OSCAR run it takes the critics as they were, draws
 ``--batches`` batches of D, and gives each batch its OOD states twice: paired (the
@@ -40,7 +41,17 @@ from oscar_torchrl.train.checkpoint import CheckpointDir, load_checkpoint
 from oscar_torchrl.train.run_state import RunState
 from oscar_torchrl.train.trainer import load_dataset, make_agent
 
-FIELDS = ("task", "train_pairing", "seed", "step", "pairing", "push_mean", "push_noise", "td_push_noise")
+FIELDS = (
+    "task",
+    "beta",
+    "train_pairing",
+    "seed",
+    "step",
+    "pairing",
+    "push_mean",
+    "push_noise",
+    "td_push_noise",
+)
 
 
 def _directional_change(value_fn, params: list[torch.Tensor], direction: list[torch.Tensor]) -> torch.Tensor:
@@ -101,6 +112,7 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
             rows.append(
                 {
                     "task": f"{cfg.env.name}-{cfg.dataset.name}",
+                    "beta": float(cfg.loss.beta),
                     "train_pairing": cfg.ood.get("pairing", "independent"),
                     "seed": cfg.seed,
                     "step": payload["step"],
@@ -113,47 +125,48 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
     return rows
 
 
-def plot(rows: list[dict], metrics: dict[str, list[dict]], out: Path) -> None:
-    """Left: the conservative push's noise on V, paired and independent draws on the same critics, per
-    task (mean over runs). Right: q_data and q_ood over training, of paired and independent runs."""
+def plot(rows: list[dict], curves: dict[tuple, list[list[dict]]], curve_task: str, out: Path) -> None:
+    """Left: the conservative push's noise on V relative to the TD push's, for paired and independent
+    draws on the same critics, per task and beta (mean over the runs and their pairings). Right:
+    q_data and q_ood over training on ``curve_task``, mean over the seeds of each (pairing, beta)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.5))
-    tasks = sorted({r["task"] for r in rows})
-    colours = dict(zip(tasks, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
-    for task in tasks:
+    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 4.8))
+    groups = sorted({(r["task"], r["beta"]) for r in rows})
+    colours = dict(zip(groups, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    for group in groups:
         for pairing, style in (("independent", "-"), ("paired", "--")):
-            picked = [r for r in rows if r["task"] == task and r["pairing"] == pairing]
+            picked = [r for r in rows if (r["task"], r["beta"]) == group and r["pairing"] == pairing]
             steps = sorted({r["step"] for r in picked})
-            ratio = [
-                sum(r["push_noise"] / r["td_push_noise"] for r in picked if r["step"] == s)
-                / sum(1 for r in picked if r["step"] == s)
-                for s in steps
-            ]
-            left.plot(steps, ratio, style, color=colours[task], label=f"{task}, {pairing} draw")
+            ratio = []
+            for step in steps:
+                at = [r["push_noise"] / r["td_push_noise"] for r in picked if r["step"] == step]
+                ratio.append(sum(at) / len(at))
+            left.plot(steps, ratio, style, marker=".", color=colours[group],
+                      label=f"{group[0]}, beta={group[1]:g}: {pairing} draw")  # fmt: skip
     left.set_yscale("log")
     left.set_xlabel("gradient step of the checkpoint")
-    left.set_ylabel("batch-to-batch std of the conservative push on V\n/ that of the TD push")
-    left.set_title("the conservative term's noise on V, same critics")
+    left.set_ylabel("batch-to-batch std of beta * Eq. 8's push on V(s)\n/ that of the TD term's push")
+    left.set_title("noise of the conservative push, paired vs independent OOD states", fontsize="medium")
     left.legend(fontsize=7)
-    for (task, pairing), runs in sorted(metrics.items()):
-        if task != "halfcheetah-medium-replay":
-            continue
+    for (pairing, beta), runs in sorted(curves.items()):
         style = "--" if pairing == "paired" else "-"
-        for key, colour in (("q_data", "C0"), ("q_ood", "C3")):
-            steps = [int(r["step"]) for r in runs[0]]
+        steps = [int(r["step"]) for r in runs[0]]
+        for key, colour in (("q_data", "C0" if beta < 1 else "C2"), ("q_ood", "C3" if beta < 1 else "C1")):
             mean = [sum(float(run[i][key]) for run in runs) / len(runs) for i in range(len(steps))]
-            right.plot(steps, mean, style, color=colour, label=f"{key}, {pairing} runs")
+            right.plot(
+                steps, mean, style, color=colour, label=f"{key}, {pairing}, beta={beta:g} ({len(runs)} seeds)"
+            )
     right.set_xlabel("gradient step")
-    right.set_ylabel("Q (mean over the log interval and seeds)")
-    right.set_title("halfcheetah-medium-replay: Q on D and on D_ood in training")
+    right.set_ylabel("Q (mean over the log interval and the seeds)")
+    right.set_title(f"{curve_task}: Q on D's pairs (q_data) and at D_ood (q_ood)", fontsize="medium")
     right.legend(fontsize=7)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
+    fig.savefig(out, dpi=110)
 
 
 def train_rows(run_dir: Path) -> list[dict]:
@@ -163,17 +176,34 @@ def train_rows(run_dir: Path) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("runs", nargs="*", type=Path, help="OSCAR run dirs with their checkpoints")
+    parser.add_argument(
+        "--from-csv",
+        type=Path,
+        default=None,
+        help="read the rows of an earlier --csv instead (no checkpoints needed)",
+    )
     parser.add_argument("--batches", type=int, default=16)
     parser.add_argument("--probes", type=int, default=512)
-    parser.add_argument("--csv", type=Path, default=None, help="write the rows here (and read them back)")
+    parser.add_argument("--csv", type=Path, default=None, help="write the rows here")
     parser.add_argument(
-        "--metrics-from", type=Path, nargs="*", default=[], help="run dirs for the right panel"
+        "--metrics-from",
+        type=Path,
+        nargs="*",
+        default=[],
+        help="OSCAR run dirs whose metrics.csv the right panel draws",
     )
     parser.add_argument("--plot", type=Path, default=None)
+    parser.add_argument("--curve-task", default="halfcheetah-medium-replay", help="the right panel's task")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     rows = []
+    if args.from_csv:
+        with args.from_csv.open(newline="") as handle:
+            rows = [
+                {k: (v if k in ("task", "train_pairing", "pairing") else float(v)) for k, v in r.items()}
+                for r in csv.DictReader(handle)
+            ]
     for run_dir in args.runs:
         rows += run_pushes(run_dir, batches=args.batches, probes=args.probes)
         for row in rows[-2:]:
@@ -189,13 +219,13 @@ def main(argv: list[str] | None = None) -> int:
             writer.writeheader()
             writer.writerows(rows)
     if args.plot:
-        metrics: dict[tuple[str, str], list[list[dict]]] = {}
+        curves: dict[tuple[str, float], list[list[dict]]] = {}
         for run_dir in args.metrics_from:
             cfg = OmegaConf.load(run_dir / "config.yaml")
-            if cfg.algo.name == "oscar":
-                key = (f"{cfg.env.name}-{cfg.dataset.name}", cfg.ood.get("pairing", "independent"))
-                metrics.setdefault(key, []).append(train_rows(run_dir))
-        plot(rows, metrics, args.plot)
+            if cfg.algo.name == "oscar" and f"{cfg.env.name}-{cfg.dataset.name}" == args.curve_task:
+                key = (cfg.ood.get("pairing", "independent"), float(cfg.loss.beta))
+                curves.setdefault(key, []).append(train_rows(run_dir))
+        plot(rows, curves, args.curve_task, args.plot)
     return 0
 
 

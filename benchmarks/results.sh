@@ -12,7 +12,7 @@
 #             paired and independent at beta = 5 on walker2d-medium-replay (the paper's Table 3 dataset)
 #             and on halfcheetah-medium-replay; paired at alpha = 0.1 and 1 on halfcheetah-medium-replay
 #             (beta = 0.5 and alpha = 0.01, the presets, are the pairing-paired and pairing-baselines
-#             runs); each as two joblib jobs of one thread, to run on its own
+#             runs); each one process of one thread, to run beside another part
 #   pairing-report
 #             the study's report from the run files kept in benchmarks/runs/ (benchmarks/keep_runs.py)
 # With no part: main, beta, then their report. Wall times are printed per part.
@@ -47,20 +47,20 @@ for part in "${parts[@]}"; do
       python train.py -m "${study[@]}" +task=$tasks algo=oscar,cql seed=0,1,2 \
         hydra.sweep.dir="$out/pairing-baselines" ;;
     pairing-beta-walker2d)
-      python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 "${study[@]}" +task=walker2d-medium-replay \
-        algo=oscar ood.pairing=paired,independent loss.beta=5 seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
+      python train.py -m "${study[@]}" +task=walker2d-medium-replay algo=oscar ood.pairing=paired,independent \
+        loss.beta=5 seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
     pairing-beta-halfcheetah)
-      python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 "${study[@]}" \
-        +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired,independent loss.beta=5 seed=0,1,2 \
-        hydra.sweep.dir="$out/$part" ;;
+      python train.py -m "${study[@]}" +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired,independent \
+        loss.beta=5 seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
     pairing-alpha)
-      python train.py -m hydra/launcher=joblib hydra.launcher.n_jobs=2 "${study[@]}" \
-        +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired ood.alpha=0.1,1 seed=0,1,2 \
-        hydra.sweep.dir="$out/$part" ;;
+      python train.py -m "${study[@]}" +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired \
+        ood.alpha=0.1,1 seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
     pairing-report)
-      oscar-report benchmarks/runs/pairing-paired benchmarks/runs/pairing-baselines \
-        --out benchmarks/results/pairing
-      oscar-report benchmarks/runs/pairing-* --out benchmarks/results/pairing-ablations ;;
+      oscar-report benchmarks/runs/pairing-paired benchmarks/runs/pairing-baselines --out benchmarks/results/pairing
+      oscar-report benchmarks/runs/pairing-* --out benchmarks/results/pairing-all
+      python benchmarks/conservative_push.py "$out"/pairing-paired/{0,1,2} "$out"/pairing-baselines/{0,1,2} \
+        --csv benchmarks/results/pairing/conservative_push.csv --plot benchmarks/results/pairing/conservative_push.png \
+        --metrics-from benchmarks/runs/pairing-*/* ;;
     *) echo "unknown part: $part" >&2; exit 2 ;;
   esac
   date -u +"$part done %F %T"
