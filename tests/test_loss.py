@@ -128,15 +128,12 @@ def test_conservative_term_matches_a_slow_reference_of_eq8():
     samples = loss.sample_ood_actions(data["ood", "observation"])
     reference = slow_eq8(loss, data, *samples)
     torch.testing.assert_close(out["loss_conservative"].double(), 0.7 * reference.sum(), rtol=1e-5, atol=1e-5)
-    # and the vectorised penalty on the same draws
-    torch.manual_seed(11)
-    loss.td_target(data.clone())
-    q_data, q_uniform, q_policy, log_prob = loss.critic_values(
-        data["observation"], data["action"], data["ood", "observation"]
-    )
-    torch.testing.assert_close(log_prob, samples[2])
-    penalty = loss.conservative_penalty(q_data, q_uniform, q_policy, log_prob)
-    torch.testing.assert_close(penalty.double(), reference, rtol=1e-5, atol=1e-5)
+    # the sub-loss on its own, on its own draws, takes the same path
+    torch.manual_seed(12)
+    conservative, _ = loss.conservative_loss(data.clone())
+    torch.manual_seed(12)
+    alone = slow_eq8(loss, data, *loss.sample_ood_actions(data["ood", "observation"]))
+    torch.testing.assert_close(conservative.double(), 0.7 * alone.sum(), rtol=1e-5, atol=1e-5)
 
 
 def test_uniform_samples_cover_the_action_box_and_policy_samples_are_the_actors():

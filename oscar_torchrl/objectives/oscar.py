@@ -602,7 +602,12 @@ class OSCARLoss(LossModule):
 
     @staticmethod
     def weighted_logsumexp_penalty(q_data: Tensor, q_samples: Tensor, log_weight: Tensor) -> Tensor:
-        """mean_s [log (1/M) sum_j exp(Q_k(s, a_j) - log w_j)] - mean_D Q_k(s, a), per critic k.
+        """Eq. 8 per critic k: mean_s [log (1/M) sum_j exp(Q_k(s, a_j) - log w_j)] - mean_D Q_k(s, a).
+
+        The logsumexp runs over all M importance-weighted samples of each conservative
+        state (OSCAR: N uniform actions, w = U(a), and N policy actions, w = pi(a|s)
+        detached, at each OOD state; M = 2N). The one code path of Eq. 8, for training
+        and for every sub-loss.
 
         Args:
             q_data: (K, B) Q on the dataset pairs.
@@ -615,28 +620,6 @@ class OSCARLoss(LossModule):
         m = q_samples.shape[1]
         conservative = (torch.logsumexp(q_samples - log_weight, dim=1) - math.log(m)).mean(-1)
         return conservative - q_data.mean(-1)
-
-    def conservative_penalty(
-        self, q_data: Tensor, q_uniform: Tensor, q_policy: Tensor, policy_log_prob: Tensor
-    ) -> Tensor:
-        """Eq. 8 for each critic k:
-
-        mean_s [log (1/2N) sum_j exp(Q_k(s, a_j) - log w(a_j|s))] - mean_D Q_k(s, a),
-
-        the logsumexp running over all 2N importance-weighted samples of each OOD
-        state: w = U(a) for the N uniform actions, pi(a|s) (detached) for the N
-        policy actions.
-
-        Args:
-            q_data: (K, B) Q on the dataset pairs.
-            q_uniform, q_policy: (K, N, B_ood) Q on the OOD states' uniform and policy actions.
-            policy_log_prob: (N, B_ood) log pi of the policy actions.
-
-        Returns:
-            (K,) Eq. 8 per critic.
-        """
-        log_weight = self._uniform_and_policy_log_weights(policy_log_prob)
-        return self.weighted_logsumexp_penalty(q_data, torch.cat([q_uniform, q_policy], dim=1), log_weight)
 
     def _data_and_sample_values(
         self,
@@ -657,29 +640,6 @@ class OSCARLoss(LossModule):
         )
         batch = action.shape[0]
         return q[:, :batch], q[:, batch:].unflatten(1, (m, b_s))
-
-    def critic_values(
-        self, observation: Tensor, action: Tensor, ood_observation: Tensor | None
-    ) -> tuple[Tensor, Tensor | None, Tensor | None, Tensor | None]:
-        """All Q evaluations of OSCAR's critic loss in one evaluation of the ensemble, from tensors.
-
-        The rows are the B dataset pairs followed, when ``ood_observation`` is
-        given, by the N uniform and N policy actions of each OOD state.
-
-        Returns:
-            q_data (K, B); and q_uniform, q_policy (K, N, B_ood) and the policy
-            log-probs (N, B_ood), or None without OOD states.
-        """
-        data_inputs = self._as_inputs(observation, self.tensor_keys.observation)
-        if ood_observation is None:
-            return self._qvalues(data_inputs, action, self.qvalue_network_params), None, None, None
-        ood_inputs = self._as_inputs(ood_observation, self.tensor_keys.observation)
-        uniform_action, policy_action, policy_log_prob = self.sample_ood_actions(ood_inputs)
-        q_data, q_samples = self._data_and_sample_values(
-            data_inputs, action, ood_inputs, torch.cat([uniform_action, policy_action])
-        )
-        n = self.num_random
-        return q_data, q_samples[:, :n], q_samples[:, n : 2 * n], policy_log_prob
 
     # ---- the sub-losses, TorchRL's way: each returns (loss, metadata) ----------------------
 
