@@ -84,6 +84,7 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
 
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["steps"] == 200 and summary["ood_pairing"] == "independent"
+    assert (summary["ood_alpha"], summary["beta"]) == (0.01, 0.5) and "alpha" not in summary
     assert set(summary["ood_distance"]) == {"min", "mean", "median", "max"}
     for value in summary["ood_distance"].values():
         assert value == pytest.approx(0.01, rel=1e-4)

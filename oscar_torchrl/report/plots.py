@@ -98,7 +98,7 @@ def plot_report(
     family = [job for job in jobs if job.algo in ("oscar", "sac-n") and job.done]
     lines = defaultdict(lambda: defaultdict(list))
     for job in family:
-        lines[(job.task, job.alpha)][job.beta].append(job.last_score)
+        lines[(job.task, job.ood_alpha)][job.beta].append(job.last_score)
     lines = {key: by_beta for key, by_beta in lines.items() if len(by_beta) > 1}
     if lines:
         fig, ax = plt.subplots(figsize=(6, 4))

@@ -71,7 +71,7 @@ class Job:
         return int(self.config["seed"])
 
     @property
-    def alpha(self) -> float:
+    def ood_alpha(self) -> float:
         return float(self.config["ood"]["alpha"])
 
     @property

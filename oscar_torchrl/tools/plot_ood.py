@@ -68,7 +68,7 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     data_2d, ood_2d = pca_2d(data, ood)
     return {
         "task": f"{cfg.env.name}-{cfg.dataset.name}",
-        "alpha": alpha,
+        "ood_alpha": alpha,
         "data": data,
         "ood": ood,
         "data_2d": data_2d,
@@ -89,7 +89,7 @@ def plot(embedding: dict, out: Path) -> Path:
     for (x0, y0), (x1, y1) in zip(d, o):
         left.plot([x0, x1], [y0, y1], color="grey", linewidth=0.3, alpha=0.5)
     left.scatter(d[:, 0], d[:, 1], s=6, label="D", color="tab:blue")
-    left.scatter(o[:, 0], o[:, 1], s=6, label=f"D_ood (alpha={embedding['alpha']:g})", color="tab:orange")
+    left.scatter(o[:, 0], o[:, 1], s=6, label=f"D_ood (alpha={embedding['ood_alpha']:g})", color="tab:orange")
     left.set_title(f"{embedding['task']}: PCA of {len(d)} states", fontsize="medium")
     left.set_xlabel("PC 1 (of D)")
     left.set_ylabel("PC 2 (of D)")
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = plot(embedding, args.out or args.run_dir / "ood_embedding.png")
     print(
-        f"{embedding['task']}: {len(embedding['data'])} states, D_ood at alpha={embedding['alpha']:g}; "
+        f"{embedding['task']}: {len(embedding['data'])} states, D_ood at alpha={embedding['ood_alpha']:g}; "
         f"mean reconstruction error D {embedding['error_data'].mean():.4g} vs D_ood {embedding['error_ood'].mean():.4g}"
     )
     print(f"wrote {out}")

@@ -92,8 +92,9 @@ class Algorithm:
         return None
 
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
-        """summary.json's ``alpha``, ``beta`` and ``ood_pairing`` (None where the algorithm has no such knob)."""
-        return {"alpha": None, "beta": None, "ood_pairing": None}
+        """summary.json's ``ood_alpha`` (the OOD distance), ``beta`` and ``ood_pairing`` (None where the
+        algorithm has no such knob)."""
+        return {"ood_alpha": None, "beta": None, "ood_pairing": None}
 
     def make_agent(self, cfg: DictConfig, obs_dim: int, action_spec, device) -> Agent:
         raise NotImplementedError
@@ -129,7 +130,7 @@ class OSCAR(Algorithm):
     diagnostics = tuple(key for key in OSCARLoss.default_out_keys if not key.startswith("loss_"))
 
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
-        return {"alpha": cfg.ood.alpha, "beta": cfg.loss.beta, "ood_pairing": cfg.ood.pairing}
+        return {"ood_alpha": cfg.ood.alpha, "beta": cfg.loss.beta, "ood_pairing": cfg.ood.pairing}
 
     def loss_kwargs(self, cfg: DictConfig) -> dict:
         return {}
@@ -170,7 +171,7 @@ class SACN(OSCAR):
     uses_ood_states = False  # so q_ood and conservative_gap stay empty
 
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
-        return {"alpha": None, "beta": cfg.loss.beta, "ood_pairing": None}
+        return {"ood_alpha": None, "beta": cfg.loss.beta, "ood_pairing": None}
 
 
 class CQL(OSCAR):
@@ -184,7 +185,7 @@ class CQL(OSCAR):
         return {"next_state_actions": cfg.cql.next_state_actions}
 
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
-        return {"alpha": None, "beta": cfg.loss.beta, "ood_pairing": None}
+        return {"ood_alpha": None, "beta": cfg.loss.beta, "ood_pairing": None}
 
 
 def make_deterministic_actor(obs_dim: int, action_spec, hidden) -> TensorDictSequential:

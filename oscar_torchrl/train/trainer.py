@@ -248,9 +248,7 @@ def train(
     algorithm = get_algorithm(cfg.algo.name)
     update = make_update_step(agent, cfg)
     knobs = algorithm.summary_hyperparameters(cfg)
-    hyperparameters = {
-        name: knobs[key] for name, key in (("ood_alpha", "alpha"), ("beta", "beta")) if knobs[key] is not None
-    }
+    hyperparameters = {name: knobs[name] for name in ("ood_alpha", "beta") if knobs[name] is not None}
     bar = tqdm(
         total=cfg.train.steps,
         initial=state.step,
