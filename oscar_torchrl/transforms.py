@@ -12,6 +12,7 @@ from torchrl.data.tensor_specs import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _set_missing_tolerance
 
+from oscar_torchrl.data.buffers import OOD_KEY
 from oscar_torchrl.manifold import StateVAE, check_states, perturb_states
 
 __all__ = ["OODStateTransform"]
@@ -60,7 +61,7 @@ class OODStateTransform(Transform):
         vae: StateVAE,
         alpha: float = 0.01,
         in_keys: Sequence[NestedKey] = ("observation",),
-        out_keys: Sequence[NestedKey] | None = (("ood", "observation"),),
+        out_keys: Sequence[NestedKey] | None = (OOD_KEY,),
         chunk_size: int = 4096,
         generator: torch.Generator | None = None,
     ) -> None:

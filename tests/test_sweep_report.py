@@ -171,13 +171,17 @@ def test_a_single_seed_task_keeps_the_stratified_interval():
     assert np.isfinite(low) and np.isfinite(high) and low < high
 
 
-def test_a_requeued_jobs_resume_override_does_not_split_its_group(tmp_path):
-    write_job(tmp_path, "0", "oscar", "hopper-medium", 0, 10.0)
-    write_job(tmp_path, "1", "oscar", "hopper-medium", 1, 12.0, overrides=["resume=auto"])
+def test_overrides_that_do_not_change_results_do_not_split_a_group(tmp_path):
+    # a requeued job's resume=auto, another checkpoint interval or lock wait: the same results
+    write_job(tmp_path, "0", "oscar", "hopper-medium", 0, 10.0, overrides=["checkpoint.every=10000"])
+    write_job(
+        tmp_path, "1", "oscar", "hopper-medium", 1, 12.0, overrides=["resume=auto", "checkpoint.every=2000"]
+    )
+    write_job(tmp_path, "2", "oscar", "hopper-medium", 2, 14.0, overrides=["lock_wait_s=60"])
     table = format_table(collect_jobs(tmp_path))
-    assert "resume=auto" not in table
+    assert "resume=auto" not in table and "checkpoint.every" not in table and "lock_wait_s" not in table
     row = next(line for line in table.splitlines() if line.startswith("hopper-medium"))
-    assert row.split()[1] == "oscar" and row.split()[-1] == "2"
+    assert row.split()[1] == "oscar" and row.split()[-1] == "3"
 
 
 def test_the_aggregate_compares_algorithms_over_the_tasks_all_of_them_ran(sweep):

@@ -30,6 +30,7 @@ from torchrl.objectives.utils import (
     distance_loss,
 )
 
+from oscar_torchrl.data.buffers import OOD_KEY
 from oscar_torchrl.modules.ensemble import CriticEnsemble
 
 __all__ = ["LOSS_FUNCTIONS", "OSCARLoss"]
@@ -189,7 +190,7 @@ class OSCARLoss(LossModule):
 
         observation: NestedKey = "observation"
         action: NestedKey = "action"
-        ood_observation: NestedKey = ("ood", "observation")
+        ood_observation: NestedKey = OOD_KEY
         reward: NestedKey = "reward"
         done: NestedKey = "done"
         terminated: NestedKey = "terminated"

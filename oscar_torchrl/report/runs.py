@@ -22,22 +22,9 @@ from oscar_torchrl.train import run_files
 __all__ = ["Job", "collect_jobs", "swept_keys", "label", "group_jobs", "REFERENCE_ALGO"]
 
 REFERENCE_ALGO = "oscar"
-# overrides that name the task, the algorithm or the seed, or steer the run without changing its
-# results (a requeued job gets resume=auto): never a "swept key"
-_NOT_SWEPT = (
-    "seed",
-    "algo",
-    "env",
-    "dataset",
-    "task",
-    "hydra",
-    "device",
-    "resume",
-    "progress",
-    "logger",
-    "num_threads",
-    "lock_wait_s",
-)
+# overrides that name the task, the algorithm or the seed, or the device: never a "swept key"; nor
+# are run_files.STEERING_KEYS (a requeued job gets resume=auto; checkpoint.every may differ)
+_IDENTITY = ("seed", "algo", "env", "dataset", "task", "hydra", "device")
 
 
 @dataclass
@@ -138,7 +125,12 @@ def collect_jobs(*directories: Path) -> list[Job]:
 def swept_keys(jobs: Sequence[Job]) -> list[str]:
     """Overridden keys whose value differs between jobs (or that only some jobs override)."""
     keys = sorted(
-        {key for job in jobs for key in job.overrides if key.split(".")[0].split("/")[0] not in _NOT_SWEPT}
+        {
+            key
+            for job in jobs
+            for key in job.overrides
+            if key.split(".")[0].split("/")[0] not in _IDENTITY and key not in run_files.STEERING_KEYS
+        }
     )
     return [key for key in keys if len({job.overrides.get(key) for job in jobs}) > 1]
 

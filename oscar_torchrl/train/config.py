@@ -16,6 +16,7 @@ from oscar_torchrl.data.buffers import OOD_PAIRINGS
 from oscar_torchrl.data.sources import D4RL_BASE_URL
 from oscar_torchrl.manifold import default_latent_dim
 from oscar_torchrl.objectives import LOSS_FUNCTIONS
+from oscar_torchrl.train import run_files
 
 __all__ = ["Config", "ConfigError", "check_config", "register_configs"]
 
@@ -246,16 +247,7 @@ def check_config(cfg) -> None:
 RESUME_MODES = ("false", "true", "auto")
 LOGGERS = ("csv", "tensorboard", "wandb")  # torchrl's CSVLogger, TensorboardLogger, WandbLogger
 # keys a resumed run may change: they steer the run's length, output and speed, not its results
-RESUMABLE_CHANGES = (
-    "resume",
-    "progress",
-    "logger",
-    "num_threads",
-    "lock_wait_s",
-    "checkpoint.every",
-    "checkpoint.keep",
-    "train.steps",
-)
+RESUMABLE_CHANGES = (*run_files.STEERING_KEYS, "train.steps")  # train.steps lengthens or shortens a run
 
 
 REQUEUE_LOCK_WAIT_S = 60.0
