@@ -1,6 +1,6 @@
 """Where a dataset comes from: a path, the D4RL cache or download, a Minari dataset, or the bundled files.
 
-``resolve_dataset(env, dataset_type, source=...)`` returns a :class:`ResolvedDataset`
+``resolve_dataset(env, dataset_type, source=...)`` returns a :class:`OfflineDataset`
 with the TED TensorDict, a one-line description naming the source, and the
 reference scores to normalize with.
 
@@ -28,6 +28,7 @@ import h5py
 import numpy as np
 import torch
 from tensordict import TensorDict
+from torch import Tensor
 from tqdm.auto import tqdm
 
 from oscar_torchrl.atomic import atomic_path
@@ -37,7 +38,7 @@ from oscar_torchrl.data.scores import D4RL_REF_SCORES, env_family
 __all__ = [
     "D4RL_BASE_URL",
     "DatasetNotFound",
-    "ResolvedDataset",
+    "OfflineDataset",
     "bundled_path",
     "cache_dir",
     "d4rl_file_name",
@@ -57,8 +58,11 @@ class DatasetNotFound(ValueError):
 
 
 @dataclass
-class ResolvedDataset:
-    data: TensorDict
+class OfflineDataset:
+    """D, where it came from and how its returns are normalized; standardized states keep their
+    mean and std (the trainer's ``dataset.normalize_states``), which the eval env then applies."""
+
+    data: TensorDict  # TED layout
     description: (
         str  # e.g. "bundled halfcheetah-medium-replay-v5 (D4RL-style, generated; 100,000 transitions)"
     )
@@ -67,6 +71,8 @@ class ResolvedDataset:
     ref_max_score: float
     score_reference: str = "D4RL"
     metadata: dict = field(default_factory=dict)
+    state_mean: Tensor | None = None
+    state_std: Tensor | None = None
 
 
 def cache_dir() -> Path:
@@ -114,17 +120,17 @@ def _references(env: str) -> tuple[float, float]:
     return D4RL_REF_SCORES[env_family(env)]
 
 
-def _from_file(path: Path, description: str, source: str, env: str) -> ResolvedDataset:
+def _from_file(path: Path, description: str, source: str, env: str) -> OfflineDataset:
     data = load_d4rl_hdf5(path)
     low, high = _references(env)
-    return ResolvedDataset(
+    return OfflineDataset(
         data, description.format(n=data.shape[0]), source, low, high, metadata=load_d4rl_metadata(path)
     )
 
 
 def _from_d4rl(
     env: str, dataset_type: str, base_url: str, tried: list[str], progress: bool
-) -> ResolvedDataset | None:
+) -> OfflineDataset | None:
     name = d4rl_file_name(env, dataset_type)
     cached = cache_dir() / "d4rl" / name
     if cached.is_file():
@@ -141,7 +147,7 @@ def _from_d4rl(
     return _from_file(cached, f"D4RL {name[:-5]} downloaded from {url} ({{n:,}} transitions)", "d4rl", env)
 
 
-def _from_bundled(env: str, dataset_type: str, tried: list[str]) -> ResolvedDataset | None:
+def _from_bundled(env: str, dataset_type: str, tried: list[str]) -> OfflineDataset | None:
     path = bundled_path(env, dataset_type)
     if path is None:
         tried.append(f"no bundled dataset for {env}-{dataset_type}")
@@ -228,7 +234,7 @@ def resolve_dataset(
     minari_id: str | None = None,
     d4rl_url: str = D4RL_BASE_URL,
     progress: bool = True,
-) -> ResolvedDataset:
+) -> OfflineDataset:
     """Finds D for ``env`` (halfcheetah | hopper | walker2d) and ``dataset_type`` from ``source``."""
     if source not in SOURCES:
         raise DatasetNotFound(f"dataset.source must be one of {', '.join(SOURCES)}, got {source!r}")
@@ -254,7 +260,7 @@ def resolve_dataset(
             f"Minari {minari_id} ({data.shape[0]:,} transitions; scores normalized with "
             f"{reference}'s references{'' if reference == 'Minari' else ', as Minari has none for it'})"
         )
-        return ResolvedDataset(data, description, "minari", low, high, reference, metadata)
+        return OfflineDataset(data, description, "minari", low, high, reference, metadata)
     tried: list[str] = []
     resolved = None
     if source in ("auto", "d4rl"):

@@ -21,6 +21,7 @@ uninterrupted one.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import errno
 import json
 import logging
@@ -28,18 +29,16 @@ import math
 import os
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from oscar_torchrl.atomic import WRITE_ERRORS, atomic_write_text
 from oscar_torchrl.data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
 from oscar_torchrl.data.scores import normalize_return
-from oscar_torchrl.data.sources import DatasetNotFound, resolve_dataset
+from oscar_torchrl.data.sources import DatasetNotFound, OfflineDataset, resolve_dataset
 from oscar_torchrl.envs import evaluate_policy, make_eval_env
 from oscar_torchrl.manifold import StateVAE, fit_state_vae, perturb_states
 from oscar_torchrl.train import run_files, run_lock
@@ -80,20 +79,10 @@ class TrainingDiverged(RuntimeError):
     """A loss became NaN or inf."""
 
 
-@dataclass
-class Dataset:
-    data: TensorDict  # TED layout, standardized when asked
-    description: str
-    ref_min_score: float
-    ref_max_score: float
-    state_mean: torch.Tensor | None = None
-    state_std: torch.Tensor | None = None
-
-
 # ---- phase 1: D ---------------------------------------------------------------------------
 
 
-def load_dataset(cfg: DictConfig) -> Dataset:
+def load_dataset(cfg: DictConfig) -> OfflineDataset:
     """D from ``dataset.source`` (a path, D4RL's cache or URL, Minari, or the bundled files),
     checked and optionally standardized."""
     resolved = resolve_dataset(
@@ -128,7 +117,7 @@ def load_dataset(cfg: DictConfig) -> Dataset:
         resolved.ref_min_score,
         resolved.ref_max_score,
     )
-    return Dataset(data, resolved.description, resolved.ref_min_score, resolved.ref_max_score, mean, std)
+    return dataclasses.replace(resolved, data=data, state_mean=mean, state_std=std)
 
 
 # ---- phase 2: the VAE (Alg. 1, lines 2-5) ----------------------------------------------------
