@@ -95,7 +95,7 @@ def batch_assembly_ms(device, transitions=1_000_000, reps=100):
     """Median ms to draw one step's batch: B transitions of D and B states of D_ood."""
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-    from oscar_torchrl import OSCARBatchSampler, make_dataset_buffer
+    from oscar_torchrl import JointBatchSource, make_dataset_buffer
 
     false = torch.zeros(transitions, 1, dtype=torch.bool)
     data = TensorDict(
@@ -114,7 +114,7 @@ def batch_assembly_ms(device, transitions=1_000_000, reps=100):
     )
     d_ood = TensorDictReplayBuffer(storage=LazyTensorStorage(transitions, device=device), batch_size=BATCH)
     d_ood.extend(TensorDict({("ood", "observation"): torch.randn(transitions, OBS)}, [transitions]))
-    sampler = OSCARBatchSampler(make_dataset_buffer(data, BATCH, device=device), d_ood)
+    sampler = JointBatchSource(make_dataset_buffer(data, BATCH, device=device), d_ood)
     times = []
     for i in range(reps + 10):
         sync(device)

@@ -2,7 +2,7 @@
 
 from oscar_torchrl.data import (
     D4RLFormatError,
-    OSCARBatchSampler,
+    JointBatchSource,
     load_d4rl_hdf5,
     load_d4rl_metadata,
     make_dataset_buffer,
@@ -27,7 +27,7 @@ __all__ = [
     "CQLHLoss",
     "D4RLFormatError",
     "OODStateTransform",
-    "OSCARBatchSampler",
+    "JointBatchSource",
     "OSCARLoss",
     "StateVAE",
     "decoder_jacobian",

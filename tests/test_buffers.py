@@ -5,8 +5,8 @@ import torch
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 
 from oscar_torchrl import (
+    JointBatchSource,
     OODStateTransform,
-    OSCARBatchSampler,
     StateVAE,
     make_dataset_buffer,
     make_ood_buffer,
@@ -44,7 +44,7 @@ def test_ood_buffer_has_one_perturbed_state_per_dataset_state(ted):
 
 def test_joint_batch_draws_d_and_d_ood_independently(ted):
     vae = StateVAE(5, latent_dim=2)
-    sampler = OSCARBatchSampler(
+    sampler = JointBatchSource(
         make_dataset_buffer(ted, batch_size=32),
         make_ood_buffer(perturb_states(vae, ted["observation"], 0.02), batch_size=32),
     )
@@ -61,7 +61,7 @@ def _paired_sampler(ted, alpha, batch_size=32):
     vae = StateVAE(5, latent_dim=2)
     rb = make_dataset_buffer(ted, batch_size=batch_size)
     d_ood = make_ood_buffer(perturb_states(vae, ted["observation"], alpha), batch_size=batch_size)
-    return OSCARBatchSampler(rb, d_ood, pairing="paired"), d_ood
+    return JointBatchSource(rb, d_ood, pairing="paired"), d_ood
 
 
 def test_paired_batch_holds_the_perturbations_of_its_own_states(ted):
@@ -101,16 +101,16 @@ def test_paired_needs_one_ood_state_per_transition_and_a_known_pairing(ted):
     rb = make_dataset_buffer(ted, batch_size=8)
     short = make_ood_buffer(torch.randn(ted.shape[0] - 1, 5), batch_size=8)
     with pytest.raises(ValueError, match="one D_ood row per transition"):
-        OSCARBatchSampler(rb, short, pairing="paired")
+        JointBatchSource(rb, short, pairing="paired")
     with pytest.raises(ValueError, match="pairing must be one of independent, paired, got 'pared'"):
-        OSCARBatchSampler(rb, short, pairing="pared")
+        JointBatchSource(rb, short, pairing="pared")
 
 
 def test_on_the_fly_mode_perturbs_each_sampled_batch(ted):
     rb = make_dataset_buffer(
         ted, batch_size=16, ood_transform=OODStateTransform(StateVAE(5, latent_dim=2), alpha=0.02)
     )
-    batch = OSCARBatchSampler(rb).sample()
+    batch = JointBatchSource(rb).sample()
     torch.testing.assert_close(
         (batch["ood", "observation"] - batch["observation"]).norm(dim=-1), torch.full((16,), 0.02)
     )

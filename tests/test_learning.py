@@ -7,7 +7,7 @@ from torchrl.data import Bounded
 from torchrl.objectives import SoftUpdate
 
 from oscar_torchrl import (
-    OSCARBatchSampler,
+    JointBatchSource,
     OSCARLoss,
     fit_state_vae,
     make_actor,
@@ -56,7 +56,7 @@ def train(data, d_ood, beta, steps=1500, seed=0):
     loss.make_value_estimator(gamma=0.9)
     updater = SoftUpdate(loss, tau=0.01)
     optim = torch.optim.Adam(loss.parameters(), lr=1e-3)
-    sampler = OSCARBatchSampler(make_dataset_buffer(data, batch_size=64), d_ood)
+    sampler = JointBatchSource(make_dataset_buffer(data, batch_size=64), d_ood)
     for _ in range(steps):
         out = loss(sampler.sample())
         optim.zero_grad()

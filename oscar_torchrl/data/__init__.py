@@ -3,7 +3,7 @@
 from oscar_torchrl.data.buffers import (
     OOD_PAIRINGS,
     TED_KEYS,
-    OSCARBatchSampler,
+    JointBatchSource,
     make_dataset_buffer,
     make_ood_buffer,
 )
@@ -14,7 +14,7 @@ __all__ = [
     "D4RLFormatError",
     "D4RL_REF_SCORES",
     "OOD_PAIRINGS",
-    "OSCARBatchSampler",
+    "JointBatchSource",
     "TED_KEYS",
     "env_family",
     "load_d4rl_hdf5",

@@ -3,7 +3,7 @@
 Algorithm 1 keeps two buffers: D, the dataset's transitions (TED layout), and
 D_ood, one perturbed state per dataset state built once after the VAE is fitted
 (line 6). Each step draws B transitions from D and, independently, B states from
-D_ood (lines 8-9); :class:`OSCARBatchSampler` returns both in one TensorDict,
+D_ood (lines 8-9); :class:`JointBatchSource` returns both in one TensorDict,
 the OOD states under ``("ood", "observation")``. With ``pairing="paired"`` (not
 the paper's Algorithm 1) each transition's OOD state is instead the perturbation
 of its own state: the D_ood row at the index D's sampler drew.
@@ -31,7 +31,7 @@ __all__ = [
     "TED_KEYS",
     "make_dataset_buffer",
     "make_ood_buffer",
-    "OSCARBatchSampler",
+    "JointBatchSource",
 ]
 
 TED_KEYS = (
@@ -152,7 +152,7 @@ def make_ood_buffer(
     return buffer
 
 
-class OSCARBatchSampler:
+class JointBatchSource:
     """One TensorDict per step: B transitions of D plus B states of D_ood (Algorithm 1, lines 8-9).
 
     ``pairing="independent"`` (the paper's) draws the B OOD states from D_ood

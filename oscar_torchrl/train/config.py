@@ -56,7 +56,7 @@ class VAEConfig:
 class OODConfig:
     alpha: float = 0.01  # 0.005 for medium-expert and expert (set by the dataset group)
     # independent: each step's OOD states are drawn apart from its transitions (Algorithm 1);
-    # paired: each transition's OOD state is its own state's perturbation (data.buffers.OSCARBatchSampler)
+    # paired: each transition's OOD state is its own state's perturbation (data.buffers.JointBatchSource)
     pairing: str = "independent"
     chunk_size: int = 4096
 

@@ -36,7 +36,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from oscar_torchrl.atomic import WRITE_ERRORS, atomic_write_text
-from oscar_torchrl.data import D4RLFormatError, OSCARBatchSampler, make_dataset_buffer, make_ood_buffer
+from oscar_torchrl.data import D4RLFormatError, JointBatchSource, make_dataset_buffer, make_ood_buffer
 from oscar_torchrl.data.scores import normalize_return
 from oscar_torchrl.data.sources import DatasetNotFound, OfflineDataset, resolve_dataset
 from oscar_torchrl.envs import evaluate_policy, make_eval_env
@@ -222,7 +222,7 @@ def make_update_step(agent: Agent, cfg: DictConfig):
 def train(
     cfg: DictConfig,
     agent: Agent,
-    sampler: OSCARBatchSampler,
+    batches: JointBatchSource,
     env,
     recorder: MetricsRecorder,
     checkpoints: CheckpointDir,
@@ -250,7 +250,7 @@ def train(
         evaluate(cfg, agent, env, recorder, state)
     while state.step < cfg.train.steps:
         step = state.step + 1
-        out = update(sampler.sample(), step)
+        out = update(batches.sample(), step)
         for key in algorithm.train_metrics:
             if key in out.keys():
                 state.sums[key] = state.sums.get(key, 0.0) + out[key]
@@ -424,7 +424,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
             d_ood, ood_stats = build_ood(cfg, states.to(device), state.vae, state.ood_seed, device)
         if resumed is not None:
             log.info("resuming from step %d (%s)", resumed["step"], checkpoints.path(resumed["step"]).name)
-        sampler = OSCARBatchSampler(
+        batches = JointBatchSource(
             make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device),
             d_ood,
             pairing=cfg.ood.pairing,
@@ -439,7 +439,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
         stop.check(state.step)  # a signal while D_ood was built: the step-0 checkpoint holds the VAE
 
         # 5. training, with evaluation and checkpoints
-        state = train(cfg, agent, sampler, env, recorder, checkpoints, state, stop)
+        state = train(cfg, agent, batches, env, recorder, checkpoints, state, stop)
         env.close()
 
         summary = {
