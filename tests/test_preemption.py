@@ -96,9 +96,11 @@ def test_a_real_signal_mid_interval_then_resume_auto(signame, tmp_path, data_fil
     args = [*TINY, f"dataset.path={data_file}", f"hydra.run.dir={run_dir}"]
     # the same run, given a longer budget so that the signal lands while it trains (train.steps may
     # change on resume; checkpoint.every=1000 leaves no periodic checkpoint before the signal)
+    # as from a terminal: the test itself may run under nohup, whose ignored SIGHUP the child would inherit
     process = subprocess.Popen(
         [sys.executable, str(ROOT / "train.py"), *args, "train.steps=2000", "checkpoint.every=1000"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_DFL),
     )  # fmt: skip
     deadline = time.time() + 120
     metrics = run_dir / "metrics.csv"
