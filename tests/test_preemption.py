@@ -111,7 +111,9 @@ def test_a_real_signal_mid_interval_then_resume_auto(signame, tmp_path, data_fil
     result = subprocess.CompletedProcess(process.args, process.returncode, "", stderr)
     line = next(line for line in stderr.splitlines() if line.startswith("interrupted at step "))
     step = int(line.split()[3].replace(",", ""))
-    assert step > 40, line  # after the first log row
+    # at or after the first log row (step 40): the signal may land between that row's write and the
+    # step's read of the signal, which then stops the run at step 40 itself
+    assert step >= 40, line
     check_interrupted(result, run_dir, step, signame)
     assert sorted(p.name for p in (run_dir / "checkpoints").glob("step_*.pt")) == [
         "step_000000000.pt",
