@@ -7,12 +7,15 @@
 #   pairing-paired, pairing-baselines
 #             "What drives OSCAR's score at this budget": OSCAR with ood.pairing=paired, and OSCAR
 #             (independent, the paper's draw) and CQL, on every bundled dataset at its preset beta;
-#             each part is one process of one thread: run the two side by side
+#             each part is one process of one thread: run the two side by side;
+#             pairing-paired-<task> and pairing-baselines-<task> run one bundled task only, into a
+#             sweep dir of that name (a study run in parts)
 #   pairing-beta-walker2d, pairing-beta-halfcheetah, pairing-alpha
 #             paired and independent at beta = 5 on walker2d-medium-replay (the paper's Table 3 dataset)
 #             and on halfcheetah-medium-replay; paired at alpha = 0.1 and 1 on halfcheetah-medium-replay
 #             (beta = 0.5 and alpha = 0.01, the presets, are the pairing-paired and pairing-baselines
-#             runs); each one process of one thread, to run beside another part
+#             runs); each one process of one thread, to run beside another part; pairing-alpha-<alpha>
+#             runs one alpha only
 #   pairing-report
 #             the study's report from the run files kept in benchmarks/runs/ (benchmarks/keep_runs.py)
 # With no part: main, beta, then their report. Wall times are printed per part.
@@ -27,6 +30,8 @@ common=(hydra/launcher=joblib hydra.launcher.n_jobs=2 "${quick[@]}" checkpoint.e
 # the pairing study keeps checkpoints every 2,000 steps for benchmarks/conservative_push.py
 study=("${quick[@]}" checkpoint.every=2000 checkpoint.keep=5)
 tasks=halfcheetah-medium,halfcheetah-medium-replay,hopper-medium-replay,walker2d-medium-replay
+# the tasks of a four-task part: all four, or the one its name ends with (pairing-paired-<task>)
+part_tasks() { if [ "$part" = "$1" ]; then echo "$tasks"; else echo "${part#"$1"-}"; fi; }
 for part in "${parts[@]}"; do
   date -u +"$part start %F %T"
   case "$part" in
@@ -40,23 +45,25 @@ for part in "${parts[@]}"; do
       oscar-report "$out/main" "$out/beta" --out benchmarks/results
       # job 15: oscar on halfcheetah-medium-replay, seed 0 (the sweep's order: task, algo, seed)
       python -m oscar_torchrl.tools.plot_ood "$out/main/15" --alpha 5 --out benchmarks/results/ood_embedding.png ;;
-    pairing-paired)
-      python train.py -m "${study[@]}" +task=$tasks algo=oscar ood.pairing=paired seed=0,1,2 \
-        hydra.sweep.dir="$out/pairing-paired" ;;
-    pairing-baselines)
-      python train.py -m "${study[@]}" +task=$tasks algo=oscar,cql seed=0,1,2 \
-        hydra.sweep.dir="$out/pairing-baselines" ;;
+    pairing-paired | pairing-paired-*)
+      python train.py -m "${study[@]}" +task="$(part_tasks pairing-paired)" algo=oscar ood.pairing=paired \
+        seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
+    pairing-baselines | pairing-baselines-*)
+      python train.py -m "${study[@]}" +task="$(part_tasks pairing-baselines)" algo=oscar,cql seed=0,1,2 \
+        hydra.sweep.dir="$out/$part" ;;
     pairing-beta-walker2d)
       python train.py -m "${study[@]}" +task=walker2d-medium-replay algo=oscar ood.pairing=paired,independent \
         loss.beta=5 seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
     pairing-beta-halfcheetah)
       python train.py -m "${study[@]}" +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired,independent \
         loss.beta=5 seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
-    pairing-alpha)
+    pairing-alpha | pairing-alpha-*)
+      alphas=0.1,1
+      [ "$part" != pairing-alpha ] && alphas="${part#pairing-alpha-}"
       python train.py -m "${study[@]}" +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired \
-        ood.alpha=0.1,1 seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
+        ood.alpha="$alphas" seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
     pairing-report)
-      oscar-report benchmarks/runs/pairing-paired benchmarks/runs/pairing-baselines --out benchmarks/results/pairing
+      oscar-report benchmarks/runs/pairing-paired* benchmarks/runs/pairing-baselines* --out benchmarks/results/pairing
       oscar-report benchmarks/runs/pairing-* --out benchmarks/results/pairing-all
       python benchmarks/conservative_push.py "$out"/pairing-paired/{0,1,2} "$out"/pairing-baselines/{0,1,2} \
         --csv benchmarks/results/pairing/conservative_push.csv --plot benchmarks/results/pairing/conservative_push.png \
