@@ -79,11 +79,11 @@ def test_cql_conservative_term_matches_a_slow_reference_on_the_datasets_states(n
     # replay the forward's draws: the TD target's next actions, Eq. 8's samples at s, then those at s'
     torch.manual_seed(11)
     loss.td_target(data.clone())
-    samples = loss.sample_ood_actions(data["observation"])
+    samples = loss.sample_ood_actions(loss._inputs(data))
     extra = ()
     if next_state_actions:
         with torch.no_grad():
-            extra = loss._policy(data["next", "observation"], (N,))
+            extra = loss._policy(loss._inputs(data["next"]), (N,))
     reference = slow_cql_h(loss, data, *samples, *extra)
     torch.testing.assert_close(out["loss_conservative"].double(), 5.0 * reference.sum(), rtol=1e-5, atol=1e-5)
 

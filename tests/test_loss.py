@@ -125,21 +125,21 @@ def test_conservative_term_matches_a_slow_reference_of_eq8():
     # replay the forward's random draws: the TD target's next actions, then Eq. 8's samples
     torch.manual_seed(11)
     loss.td_target(data.clone())
-    samples = loss.sample_ood_actions(data["ood", "observation"])
+    samples = loss.sample_ood_actions(loss.conservative_inputs(data))
     reference = slow_eq8(loss, data, *samples)
     torch.testing.assert_close(out["loss_conservative"].double(), 0.7 * reference.sum(), rtol=1e-5, atol=1e-5)
     # the sub-loss on its own, on its own draws, takes the same path
     torch.manual_seed(12)
     conservative, _ = loss.conservative_loss(data.clone())
     torch.manual_seed(12)
-    alone = slow_eq8(loss, data, *loss.sample_ood_actions(data["ood", "observation"]))
+    alone = slow_eq8(loss, data, *loss.sample_ood_actions(loss.conservative_inputs(data)))
     torch.testing.assert_close(conservative.double(), 0.7 * alone.sum(), rtol=1e-5, atol=1e-5)
 
 
 def test_uniform_samples_cover_the_action_box_and_policy_samples_are_the_actors():
     loss = make_loss(action_spec=Bounded(torch.tensor([-2.0, 0.0]), torch.tensor([2.0, 0.5]), (ACT,)))
     torch.manual_seed(0)
-    uniform, policy, log_prob = loss.sample_ood_actions(torch.randn(500, OBS))
+    uniform, policy, log_prob = loss.sample_ood_actions(TensorDict({"observation": torch.randn(500, OBS)}, [500]))
     assert uniform.shape == policy.shape == (N, 500, ACT) and log_prob.shape == (N, 500)
     assert uniform[..., 0].min() >= -2 and uniform[..., 0].max() <= 2 and uniform[..., 0].std() > 1
     assert uniform[..., 1].min() >= 0 and uniform[..., 1].max() <= 0.5
@@ -154,9 +154,9 @@ def test_td_target_is_the_soft_backup_from_the_min_target_critic():
         torch.manual_seed(5)
         target = loss.td_target(data)
         torch.manual_seed(5)
-        next_obs = data["next", "observation"]
-        action, log_prob = loss._policy(next_obs)
-        q_next = loss._qvalues(next_obs, action, loss.target_qvalue_network_params).min(0)[0]
+        next_inputs = loss._inputs(data["next"])
+        action, log_prob = loss._policy(next_inputs)
+        q_next = loss._qvalues(next_inputs, action, loss.target_qvalue_network_params).min(0)[0]
         v_next = q_next if deterministic_backup else q_next - loss._alpha * log_prob
         not_terminal = (~data["next", "terminated"]).float().squeeze(-1)
         expected = data["next", "reward"].squeeze(-1) + 0.9 * not_terminal * v_next

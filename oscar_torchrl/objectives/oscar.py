@@ -519,18 +519,8 @@ class OSCARLoss(LossModule):
         inputs.set(keys.observation, observation)
         return inputs
 
-    @staticmethod
-    def _as_inputs(observation_or_inputs, key: NestedKey) -> TensorDictBase:
-        if isinstance(observation_or_inputs, TensorDictBase):
-            return observation_or_inputs
-        return TensorDict({key: observation_or_inputs}, observation_or_inputs.shape[:-1])
-
-    def _policy(self, inputs, sample_shape=()) -> tuple[Tensor, Tensor]:
-        """Reparameterised a ~ pi(.|s) and log pi(a|s) with the current actor parameters.
-
-        ``inputs`` is a TensorDict of the actor's inputs, or an observation tensor.
-        """
-        inputs = self._as_inputs(inputs, self.tensor_keys.observation)
+    def _policy(self, inputs: TensorDictBase, sample_shape=()) -> tuple[Tensor, Tensor]:
+        """Reparameterised a ~ pi(.|s) and log pi(a|s) at the actor's ``inputs``, with the current parameters."""
         with (
             set_exploration_type(ExplorationType.RANDOM),
             self.actor_network_params.to_module(self.actor_network, preserve_module_state=False),
@@ -538,9 +528,8 @@ class OSCARLoss(LossModule):
             dist = self.actor_network.get_dist(inputs.copy())  # get_dist writes its parameters in place
         return _rsample_and_log_prob(dist, sample_shape)
 
-    def _qvalues(self, inputs, action: Tensor, params: TensorDictBase) -> Tensor:
-        """Q_k(s, a) for every critic k: (K, *batch). ``inputs``: a TensorDict of the critic's other inputs, or states."""
-        inputs = self._as_inputs(inputs, self.tensor_keys.observation)
+    def _qvalues(self, inputs: TensorDictBase, action: Tensor, params: TensorDictBase) -> Tensor:
+        """Q_k(s, a) for every critic k: (K, *batch), at the critic's other ``inputs``."""
         batch = action.shape[:-1]
         if inputs.batch_size != batch:
             inputs = inputs.expand(batch)
@@ -562,13 +551,12 @@ class OSCARLoss(LossModule):
             td.set(("next", self.value_estimator.tensor_keys.value), next_value.min(0)[0].unsqueeze(-1))
             return self.value_estimator.value_estimate(td).squeeze(-1)
 
-    def sample_ood_actions(self, ood_inputs) -> tuple[Tensor, Tensor, Tensor]:
-        """Eq. 8's 2N action samples per OOD state (a TensorDict of the actor's inputs, or states).
+    def sample_ood_actions(self, ood_inputs: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
+        """Eq. 8's 2N action samples per OOD state, at the actor's ``ood_inputs`` (B rows).
 
         Returns N uniform actions (N, B, A), N current-policy actions (N, B, A)
         and their log pi(a|s) (N, B), all without gradient.
         """
-        ood_inputs = self._as_inputs(ood_inputs, self.tensor_keys.observation)
         n, batch = self.num_random, ood_inputs.batch_size[0]
         with torch.no_grad():
             policy_action, policy_log_prob = self._policy(ood_inputs, (n,))
