@@ -7,19 +7,18 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, DoubleToFloat, EnvBase, GymEnv, ObservationNorm, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["GYM_IDS", "gym_id", "make_eval_env", "evaluate_policy"]
+from oscar_torchrl.tasks import ENVIRONMENTS
 
-#: the Gymnasium MuJoCo env each D4RL locomotion env is evaluated (and its datasets generated) in
-GYM_IDS = {"halfcheetah": "HalfCheetah-v5", "hopper": "Hopper-v5", "walker2d": "Walker2d-v5"}
+__all__ = ["gym_id", "make_eval_env", "evaluate_policy"]
 
 
 def gym_id(env_name: str) -> str:
-    """GYM_IDS's id for ``env_name`` (the trainer's ``env.gym_id`` default)."""
-    if env_name not in GYM_IDS:
+    """The Gymnasium env a D4RL env is evaluated in (the trainer's ``env.gym_id`` default)."""
+    if env_name not in ENVIRONMENTS:
         raise KeyError(
-            f"no Gymnasium env known for {env_name!r}; known: {sorted(GYM_IDS)} (or set env.gym_id)"
+            f"no Gymnasium env known for {env_name!r}; known: {', '.join(ENVIRONMENTS)} (or set env.gym_id)"
         )
-    return GYM_IDS[env_name]
+    return ENVIRONMENTS[env_name].gym_id
 
 
 def make_eval_env(

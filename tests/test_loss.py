@@ -139,7 +139,9 @@ def test_conservative_term_matches_a_slow_reference_of_eq8():
 def test_uniform_samples_cover_the_action_box_and_policy_samples_are_the_actors():
     loss = make_loss(action_spec=Bounded(torch.tensor([-2.0, 0.0]), torch.tensor([2.0, 0.5]), (ACT,)))
     torch.manual_seed(0)
-    uniform, policy, log_prob = loss.sample_ood_actions(TensorDict({"observation": torch.randn(500, OBS)}, [500]))
+    uniform, policy, log_prob = loss.sample_ood_actions(
+        TensorDict({"observation": torch.randn(500, OBS)}, [500])
+    )
     assert uniform.shape == policy.shape == (N, 500, ACT) and log_prob.shape == (N, 500)
     assert uniform[..., 0].min() >= -2 and uniform[..., 0].max() <= 2 and uniform[..., 0].std() > 1
     assert uniform[..., 1].min() >= 0 and uniform[..., 1].max() <= 0.5

@@ -320,6 +320,36 @@ def test_a_failing_job_does_not_lose_the_others(tmp_path, hopper_file):
     assert "failed jobs:" in report.stdout and "loss.num_random must be >= 1" in report.stdout
 
 
+
+def test_presets_do_not_depend_on_the_defaults_order_and_the_groups_come_from_the_registry(tmp_path):
+    from oscar_torchrl.data.sources import bundled_tasks
+    from oscar_torchrl.tasks import DATASET_TYPES, ENVIRONMENTS
+    from oscar_torchrl.train.config import APPENDIX_B, register_configs
+
+    register_configs()
+    user_conf = tmp_path / "my_conf" / "dataset"
+    user_conf.mkdir(parents=True)
+    (user_conf / "mine.yaml").write_text("name: mine\npath: /data/mine.hdf5\n")
+    with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
+        # an algorithm's own beta wins over the dataset's preset, whichever group comes last
+        for overrides in (["algo=cql", "dataset=expert"], ["dataset=expert", "algo=cql"]):
+            cql = compose("config", overrides=overrides)
+            assert (cql.ood.alpha, cql.loss.beta) == (0.005, 5.0)
+        assert compose("config", overrides=["algo=sac-n", "dataset=expert"]).loss.beta == 0.0
+        for dataset in DATASET_TYPES:
+            cfg = compose("config", overrides=[f"dataset={dataset}"])
+            assert (cfg.ood.alpha, cfg.loss.beta) == APPENDIX_B.get(dataset, APPENDIX_B[None])
+        for env in ENVIRONMENTS.values():
+            assert compose("config", overrides=[f"env={env.name}"]).env.gym_id == env.gym_id
+        assert len(bundled_tasks()) == 4
+        for env, dataset in bundled_tasks():
+            cfg = compose("config", overrides=[f"+task={env}-{dataset}"])
+            assert (cfg.env.name, cfg.dataset.name) == (env, dataset)
+        # a dataset of the user's own takes the preset of "every other dataset"
+        cfg = compose("config", overrides=["dataset=mine", f"hydra.searchpath=[file://{tmp_path / 'my_conf'}]"])
+        assert (cfg.dataset.path, cfg.ood.alpha, cfg.loss.beta) == ("/data/mine.hdf5", 0.01, 0.5)
+
+
 def test_quick_preset_composes():
     from oscar_torchrl.train.config import register_configs
 

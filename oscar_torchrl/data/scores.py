@@ -7,14 +7,12 @@ import re
 import numpy as np
 import torch
 
+from oscar_torchrl.tasks import ENVIRONMENTS
+
 __all__ = ["D4RL_REF_SCORES", "env_family", "normalize_return", "normalized_score"]
 
-# D4RL's references for the MuJoCo locomotion tasks (the same for v0-v2).
-D4RL_REF_SCORES = {
-    "halfcheetah": (-280.178953, 12135.0),
-    "hopper": (-20.272305, 3234.3),
-    "walker2d": (1.629008, 4592.3),
-}
+#: D4RL's (random, expert) returns per env, read from the registry (oscar_torchrl.tasks)
+D4RL_REF_SCORES = {env.name: (env.ref_min, env.ref_max) for env in ENVIRONMENTS.values()}
 
 
 def env_family(env_name: str) -> str:

@@ -40,6 +40,7 @@ __all__ = [
     "DatasetNotFound",
     "OfflineDataset",
     "bundled_path",
+    "bundled_tasks",
     "cache_dir",
     "d4rl_file_name",
     "download",
@@ -87,6 +88,12 @@ def d4rl_file_name(env: str, dataset_type: str) -> str:
 def bundled_path(env: str, dataset_type: str) -> Path | None:
     path = resources.files("oscar_torchrl.data") / "bundled" / f"{env}-{dataset_type}-v5.hdf5"
     return Path(str(path)) if path.is_file() else None
+
+
+def bundled_tasks() -> list[tuple[str, str]]:
+    """The (env, dataset type) pairs with a bundled file, from the files' names."""
+    names = sorted(p.name for p in (resources.files("oscar_torchrl.data") / "bundled").iterdir())
+    return [tuple(name.removesuffix("-v5.hdf5").split("-", 1)) for name in names if name.endswith("-v5.hdf5")]
 
 
 def download(url: str, destination: Path, timeout: float = 30.0, progress: bool = True) -> Path:

@@ -33,10 +33,28 @@ from torchrl.objectives.utils import (
 from oscar_torchrl.data.buffers import OOD_KEY
 from oscar_torchrl.modules.ensemble import CriticEnsemble
 
-__all__ = ["LOSS_FUNCTIONS", "OSCARLoss"]
+__all__ = ["LOSS_FUNCTIONS", "OSCARLoss", "check_hyperparameters"]
 
 #: the TD error's distance functions (torchrl's distance_loss)
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+
+
+def check_hyperparameters(*, num_qvalue_nets: int, beta: float, num_random: int, loss_function: str) -> None:
+    """Raises ValueError naming the first of OSCARLoss's hyperparameters that is out of range."""
+    checks = (
+        (num_qvalue_nets >= 1, f"num_qvalue_nets must be >= 1, got {num_qvalue_nets}"),
+        (beta >= 0, f"beta must be >= 0, got {beta}"),
+        (num_random >= 1, f"num_random must be >= 1, got {num_random}"),
+        (
+            loss_function in LOSS_FUNCTIONS,
+            f"loss_function must be one of {', '.join(LOSS_FUNCTIONS)}, got {loss_function!r}",
+        ),
+    )
+    for ok, message in checks:
+        if not ok:
+            raise ValueError(message)
+
+
 _DISCRETE_SPECS = (OneHot, Categorical, Binary)  # MultiOneHot, MultiCategorical subclass these
 _DISCRETE_DISTRIBUTIONS = (D.Categorical, D.OneHotCategorical, D.Bernoulli, D.Binomial)
 
@@ -248,16 +266,9 @@ class OSCARLoss(LossModule):
     ) -> None:
         if gamma is not None:
             raise TypeError(_GAMMA_LMBDA_DEPREC_ERROR)
-        if num_qvalue_nets < 1:
-            raise ValueError(f"num_qvalue_nets must be >= 1, got {num_qvalue_nets}")
-        if beta < 0:
-            raise ValueError(f"beta must be >= 0, got {beta}")
-        if num_random < 1:
-            raise ValueError(f"num_random must be >= 1, got {num_random}")
-        if loss_function not in LOSS_FUNCTIONS:
-            raise ValueError(
-                f"loss_function must be one of {', '.join(map(repr, LOSS_FUNCTIONS))}, got {loss_function!r}"
-            )
+        check_hyperparameters(
+            num_qvalue_nets=num_qvalue_nets, beta=beta, num_random=num_random, loss_function=loss_function
+        )
         self._in_keys = None
         self._out_keys = None
         super().__init__()

@@ -1,8 +1,9 @@
 """The jobs of Hydra multirun dirs, read from their files only, and how they are grouped.
 
-A job dir is one holding .hydra/config.yaml; its outcome is summary.json, error.txt or
-interrupted.txt, its learning curve metrics.csv (file names in
-:mod:`oscar_torchrl.train.run_files`). Jobs are grouped by task (env, dataset), algorithm
+A job dir is one holding .hydra/config.yaml; its config is the resolved config.yaml the run
+wrote once its inputs were checked (Hydra's own, unresolved, for a job that failed before),
+its outcome summary.json, error.txt or interrupted.txt, its learning curve metrics.csv
+(file names in :mod:`oscar_torchrl.train.run_files`). Jobs are grouped by task (env, dataset), algorithm
 and any swept key (an override whose value differs between jobs).
 """
 
@@ -100,6 +101,7 @@ def collect_jobs(*directories: Path) -> list[Job]:
             job_dir = config_path.parent.parent
             summary_path, error_path = job_dir / run_files.SUMMARY, job_dir / run_files.ERROR
             interrupted_path = job_dir / run_files.INTERRUPTED
+            resolved = job_dir / run_files.CONFIG
             summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
             interrupted = error = None
             if summary is None and interrupted_path.exists():
@@ -111,7 +113,9 @@ def collect_jobs(*directories: Path) -> list[Job]:
             jobs.append(
                 Job(
                     directory=job_dir,
-                    config=OmegaConf.to_container(OmegaConf.load(config_path)),
+                    config=OmegaConf.to_container(
+                        OmegaConf.load(resolved if resolved.exists() else config_path)
+                    ),
                     overrides=_read_overrides(config_path.parent / "overrides.yaml"),
                     summary=summary,
                     error=error,

@@ -48,12 +48,11 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from oscar_torchrl.data.buffers import TED_KEYS
 from oscar_torchrl.data.hdf5 import save_d4rl_hdf5
 from oscar_torchrl.data.scores import env_family, normalized_score
-from oscar_torchrl.envs import GYM_IDS, evaluate_policy
+from oscar_torchrl.envs import evaluate_policy, gym_id
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
+from oscar_torchrl.tasks import DATASET_TYPES
 
 log = logging.getLogger("oscar_torchrl.tools.collect")
-
-DATASET_TYPES = ("random", "medium", "medium-replay", "expert", "medium-expert", "full-replay")
 
 
 @dataclass
@@ -202,7 +201,7 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
     from oscar_torchrl import __version__
 
     family = env_family(cfg.env)
-    gym_id = GYM_IDS[family]
+    env_id = gym_id(family)
     wanted = DATASET_TYPES if cfg.dataset == "all" else tuple(cfg.dataset.split("+"))
     unknown = [t for t in wanted if t not in DATASET_TYPES]
     if unknown:
@@ -215,22 +214,22 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
     info: dict = {"sac_steps": 0}
     if "random" in wanted:
         torch.manual_seed(cfg.seed)
-        env = make_env(gym_id, cfg.seed)
+        env = make_env(env_id, cfg.seed)
         policy = make_actor(env.observation_spec["observation"].shape[-1], env.action_spec, tuple(cfg.hidden))
-        datasets["random"] = rollout(policy, gym_id, cfg.rollout_steps, cfg.seed + 2)
+        datasets["random"] = rollout(policy, env_id, cfg.rollout_steps, cfg.seed + 2)
     if set(wanted) - {"random"}:
         only_medium = set(wanted) <= {"random", "medium", "medium-replay"}
         medium_policy, medium_replay, expert_policy, full_replay, info = run_sac(
-            cfg, gym_id, stop_at_medium=only_medium
+            cfg, env_id, stop_at_medium=only_medium
         )
         if "medium-replay" in wanted:
             datasets["medium-replay"] = medium_replay
         if "full-replay" in wanted:
             datasets["full-replay"] = full_replay
         if {"medium", "medium-expert"} & set(wanted):
-            datasets["medium"] = rollout(medium_policy, gym_id, cfg.rollout_steps, cfg.seed + 3)
+            datasets["medium"] = rollout(medium_policy, env_id, cfg.rollout_steps, cfg.seed + 3)
         if {"expert", "medium-expert"} & set(wanted):
-            datasets["expert"] = rollout(expert_policy, gym_id, cfg.rollout_steps, cfg.seed + 4)
+            datasets["expert"] = rollout(expert_policy, env_id, cfg.rollout_steps, cfg.seed + 4)
         if "medium-expert" in wanted:
             half = cfg.rollout_steps // 2
             datasets["medium-expert"] = torch.cat(
@@ -244,7 +243,7 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
         data = datasets[kind]
         behaviour_return = mean_episode_return(data)
         metadata = {
-            "env_id": gym_id,
+            "env_id": env_id,
             "dataset_type": kind,
             "generator": f"oscar_torchrl {__version__} (oscar_torchrl.tools.collect)",
             "note": "D4RL-style dataset recorded on a Gymnasium v5 MuJoCo env; not one of D4RL's files",
@@ -252,7 +251,7 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
             "sac_steps": int(info["sac_steps"]) if kind != "random" else 0,
             "medium_reached_at": int(info.get("medium_reached_at", -1)),
             "behaviour_return": behaviour_return,
-            "behaviour_normalized_score": float(normalized_score(gym_id, behaviour_return)),
+            "behaviour_normalized_score": float(normalized_score(env_id, behaviour_return)),
             "transitions": data.shape[0],
         }
         path = Path(cfg.out) if cfg.out else Path(cfg.out_dir) / dataset_file_name(family, kind)

@@ -30,7 +30,7 @@ from torchrl.modules import MLP, TanhModule, ValueOperator
 from torchrl.objectives import IQLLoss, LossModule, SoftUpdate, TD3BCLoss
 
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
-from oscar_torchrl.objectives import CQLHLoss, OSCARLoss
+from oscar_torchrl.objectives import LOSS_FUNCTIONS, CQLHLoss, OSCARLoss, check_hyperparameters
 
 __all__ = ["ALGORITHMS", "Agent", "Algorithm", "get_algorithm", "train_metric_names"]
 
@@ -87,6 +87,27 @@ class Algorithm:
     def train_metrics(self) -> tuple[str, ...]:
         return self.loss_keys + self.diagnostics
 
+    def check(self, cfg: DictConfig) -> str | None:
+        """The first problem with the settings this algorithm reads, as one line, or None."""
+        if cfg.ood.pairing == "paired" and not self.uses_ood_states:
+            return f"ood.pairing=paired pairs D_ood's states with the batch's, but algo={self.name} builds no D_ood"
+        for key, value, used in (
+            ("compile", cfg.compile, cfg.compile),
+            ("train.precision", cfg.train.precision, cfg.train.precision != "fp32"),
+            ("cudagraphs", cfg.cudagraphs, cfg.cudagraphs),
+        ):
+            if used and key.split(".")[-1] not in self.speedups:
+                return f"algo={self.name} does not support {key}={value}"
+        return self.check_loss(cfg)
+
+    def check_loss(self, cfg: DictConfig) -> str | None:
+        """The ``loss`` node's checks for a TorchRL loss (OSCAR's own loss checks itself)."""
+        if cfg.loss.num_qvalue_nets < 1:
+            return f"loss.num_qvalue_nets must be >= 1, got {cfg.loss.num_qvalue_nets}"
+        if cfg.loss.loss_function not in LOSS_FUNCTIONS:
+            return f"loss.loss_function must be one of {', '.join(LOSS_FUNCTIONS)}, got {cfg.loss.loss_function!r}"
+        return None
+
     def prepare_dataset(self, cfg: DictConfig, data: TensorDict) -> str | None:
         """Changes D's training copy in place (e.g. reward scaling); returns a line for the log."""
         return None
@@ -132,6 +153,18 @@ class OSCAR(Algorithm):
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
         return {"ood_alpha": cfg.ood.alpha, "beta": cfg.loss.beta, "ood_pairing": cfg.ood.pairing}
 
+    def check_loss(self, cfg: DictConfig) -> str | None:
+        try:
+            check_hyperparameters(
+                num_qvalue_nets=cfg.loss.num_qvalue_nets,
+                beta=cfg.loss.beta,
+                num_random=cfg.loss.num_random,
+                loss_function=cfg.loss.loss_function,
+            )
+        except ValueError as error:
+            return f"loss.{error}"
+        return None
+
     def loss_kwargs(self, cfg: DictConfig) -> dict:
         return {}
 
@@ -169,6 +202,14 @@ class SACN(OSCAR):
 
     name = "sac-n"
     uses_ood_states = False  # so q_ood and conservative_gap stay empty
+
+    def check(self, cfg: DictConfig) -> str | None:
+        if cfg.loss.beta != 0:
+            return (
+                f"algo=sac-n is OSCAR with beta = 0 and no D_ood, got loss.beta={cfg.loss.beta}: "
+                "use algo=oscar for beta > 0"
+            )
+        return super().check(cfg)
 
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
         return {"ood_alpha": None, "beta": cfg.loss.beta, "ood_pairing": None}
@@ -209,6 +250,13 @@ class TD3BC(Algorithm):
     speedups = ()  # its step calls TD3BCLoss's sub-losses directly, eagerly, in fp32
     loss_keys = ("loss_qvalue", "loss_actor")
     diagnostics = ("bc_loss", "lmbd", "q_data")
+
+    def check(self, cfg: DictConfig) -> str | None:
+        if cfg.td3bc.policy_delay < 1:
+            return f"td3bc.policy_delay must be >= 1, got {cfg.td3bc.policy_delay}"
+        if cfg.td3bc.noise_clip < 0:
+            return f"td3bc.noise_clip must be >= 0, got {cfg.td3bc.noise_clip}"
+        return super().check(cfg)
 
     def make_agent(self, cfg: DictConfig, obs_dim: int, action_spec, device) -> Agent:
         loss = TD3BCLoss(
@@ -252,6 +300,13 @@ class IQL(Algorithm):
     name = "iql"
     loss_keys = ("loss_qvalue", "loss_value", "loss_actor")
     diagnostics = ("entropy",)
+
+    def check(self, cfg: DictConfig) -> str | None:
+        if not 0 < cfg.iql.expectile < 1:
+            return f"iql.expectile must be in (0, 1), got {cfg.iql.expectile}"
+        if cfg.iql.temperature <= 0:
+            return f"iql.temperature must be > 0, got {cfg.iql.temperature}"
+        return super().check(cfg)
 
     def prepare_dataset(self, cfg: DictConfig, data: TensorDict) -> str | None:
         if not cfg.iql.scale_rewards:

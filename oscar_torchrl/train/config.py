@@ -3,7 +3,9 @@
 The YAML files in conf/ fill these schemas: a typo or a wrong type in an override
 fails in Hydra before anything runs. Values that are well-typed but out of range
 are caught by :func:`check_config` with a one-line :class:`ConfigError`.
-Defaults are the paper's (Table A1, Appendix B).
+Defaults are the paper's (Table A1, and Appendix B's :data:`APPENDIX_B` presets).
+The ``env``, ``dataset`` and ``task`` groups are stored from the registry
+(:mod:`oscar_torchrl.tasks`) and the bundled files, not written out as YAML.
 """
 
 from dataclasses import dataclass, field
@@ -13,12 +15,22 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
 from oscar_torchrl.data.buffers import OOD_PAIRINGS
-from oscar_torchrl.data.sources import D4RL_BASE_URL
+from oscar_torchrl.data.sources import D4RL_BASE_URL, bundled_tasks
 from oscar_torchrl.manifold import default_latent_dim
-from oscar_torchrl.objectives import LOSS_FUNCTIONS
+from oscar_torchrl.tasks import DATASET_TYPES, ENVIRONMENTS
 from oscar_torchrl.train import run_files
 
-__all__ = ["Config", "ConfigError", "check_config", "register_configs"]
+__all__ = ["APPENDIX_B", "Config", "ConfigError", "appendix_b", "check_config", "register_configs"]
+
+#: Appendix B's presets, (ood.alpha, loss.beta) per dataset type: alpha 0.005 and beta 5 for
+#: medium-expert and expert, alpha 0.01 and beta 0.5 for every other dataset (None)
+APPENDIX_B = {"medium-expert": (0.005, 5.0), "expert": (0.005, 5.0), None: (0.01, 0.5)}
+
+
+def appendix_b(key: str, dataset: str) -> float:
+    """Appendix B's ``alpha`` or ``beta`` for ``dataset``: the defaults of ood.alpha and loss.beta."""
+    alpha, beta = APPENDIX_B.get(dataset, APPENDIX_B[None])
+    return {"alpha": alpha, "beta": beta}[key]
 
 
 class ConfigError(ValueError):
@@ -27,8 +39,8 @@ class ConfigError(ValueError):
 
 @dataclass
 class EnvConfig:
-    name: str = MISSING  # halfcheetah | hopper | walker2d
-    # the Gymnasium MuJoCo env evaluated through torchrl's GymEnv: evaluation.GYM_IDS[name] unless overridden
+    name: str = MISSING  # halfcheetah | hopper | walker2d (oscar_torchrl.tasks.ENVIRONMENTS)
+    # the Gymnasium MuJoCo env evaluated through torchrl's GymEnv: the registry's unless overridden
     gym_id: str = "${oscar_gym_id:${.name}}"
     max_episode_steps: int = 1000
 
@@ -54,7 +66,7 @@ class VAEConfig:
 
 @dataclass
 class OODConfig:
-    alpha: float = 0.01  # 0.005 for medium-expert and expert (set by the dataset group)
+    alpha: float = "${oscar_appendix_b:alpha,${dataset.name}}"  # the dataset's APPENDIX_B preset
     # independent: each step's OOD states are drawn apart from its transitions (Algorithm 1);
     # paired: each transition's OOD state is its own state's perturbation (data.buffers.JointBatchSource)
     pairing: str = "independent"
@@ -63,7 +75,7 @@ class OODConfig:
 
 @dataclass
 class LossConfig:
-    beta: float = 0.5  # 5 for medium-expert and expert (set by the dataset group)
+    beta: float = "${oscar_appendix_b:beta,${dataset.name}}"  # the dataset's APPENDIX_B preset
     num_random: int = 10
     num_qvalue_nets: int = 3
     gamma: float = 0.99
@@ -159,16 +171,28 @@ class Config:
 
 
 def register_configs() -> None:
-    """Registers the schema as ``base_config`` for conf/config.yaml's defaults list."""
+    """Registers the schema as ``base_config`` for conf/config.yaml's defaults list, and the groups
+    ``env`` (each registry env), ``dataset`` (each D4RL dataset type) and ``task`` (each bundled
+    env and dataset pair, for sweeping pairs: ``+task=halfcheetah-medium,hopper-medium-replay``)."""
     from oscar_torchrl.envs import gym_id
 
-    if not OmegaConf.has_resolver("oscar_gym_id"):
-        OmegaConf.register_new_resolver("oscar_gym_id", gym_id)
-    ConfigStore.instance().store(name="base_config", node=Config)
+    for name, resolver in (("oscar_gym_id", gym_id), ("oscar_appendix_b", appendix_b)):
+        if not OmegaConf.has_resolver(name):
+            OmegaConf.register_new_resolver(name, resolver)
+    store = ConfigStore.instance()
+    store.store(name="base_config", node=Config)
+    for env in ENVIRONMENTS:
+        store.store(group="env", name=env, node={"name": env})
+    for dataset in DATASET_TYPES:
+        store.store(group="dataset", name=dataset, node={"name": dataset})
+    for env, dataset in bundled_tasks():
+        defaults = [{"override /env": env}, {"override /dataset": dataset}]
+        store.store(group="task", name=f"{env}-{dataset}", node={"defaults": defaults}, package="_global_")
 
 
 def check_config(cfg) -> None:
-    """Out-of-range values, caught before any work starts (one line each)."""
+    """Out-of-range values, caught before any work starts (one line each): the shared nodes here,
+    then the algorithm's own (``Algorithm.check``)."""
     from oscar_torchrl.train.algorithms import ALGORITHMS
 
     checks = [
@@ -176,28 +200,13 @@ def check_config(cfg) -> None:
             cfg.algo.name in ALGORITHMS,
             f"algo.name must be one of {', '.join(ALGORITHMS)}, got {cfg.algo.name!r}",
         ),
-        (
-            cfg.algo.name != "sac-n" or cfg.loss.beta == 0,
-            f"algo=sac-n is OSCAR with beta = 0 and no D_ood, got loss.beta={cfg.loss.beta}: use algo=oscar for beta > 0",
-        ),
-        (cfg.td3bc.policy_delay >= 1, f"td3bc.policy_delay must be >= 1, got {cfg.td3bc.policy_delay}"),
-        (cfg.td3bc.noise_clip >= 0, f"td3bc.noise_clip must be >= 0, got {cfg.td3bc.noise_clip}"),
-        (0 < cfg.iql.expectile < 1, f"iql.expectile must be in (0, 1), got {cfg.iql.expectile}"),
-        (cfg.iql.temperature > 0, f"iql.temperature must be > 0, got {cfg.iql.temperature}"),
         (cfg.ood.alpha > 0, f"ood.alpha must be > 0, got {cfg.ood.alpha}"),
         (
             cfg.ood.pairing in OOD_PAIRINGS,
             f"ood.pairing must be one of {', '.join(OOD_PAIRINGS)}, got {cfg.ood.pairing!r}",
         ),
-        (cfg.loss.beta >= 0, f"loss.beta must be >= 0, got {cfg.loss.beta}"),
-        (cfg.loss.num_random >= 1, f"loss.num_random must be >= 1, got {cfg.loss.num_random}"),
-        (cfg.loss.num_qvalue_nets >= 1, f"loss.num_qvalue_nets must be >= 1, got {cfg.loss.num_qvalue_nets}"),
         (0 < cfg.loss.gamma <= 1, f"loss.gamma must be in (0, 1], got {cfg.loss.gamma}"),
         (0 < cfg.loss.tau <= 1, f"loss.tau must be in (0, 1], got {cfg.loss.tau}"),
-        (
-            cfg.loss.loss_function in LOSS_FUNCTIONS,
-            f"loss.loss_function must be one of {', '.join(LOSS_FUNCTIONS)}, got {cfg.loss.loss_function!r}",
-        ),
         (
             cfg.vae.latent_dim is None or cfg.vae.latent_dim >= 1,
             f"vae.latent_dim must be >= 1, got {cfg.vae.latent_dim}",
@@ -227,21 +236,9 @@ def check_config(cfg) -> None:
     for ok, message in checks:
         if not ok:
             raise ConfigError(message)
-    algorithm = ALGORITHMS[cfg.algo.name]
-    if cfg.ood.pairing == "paired" and not algorithm.uses_ood_states:
-        raise ConfigError(
-            f"ood.pairing=paired pairs D_ood's states with the batch's, but algo={algorithm.name} builds no D_ood"
-        )
-    for option, used in (
-        ("compile", cfg.compile),
-        ("precision", cfg.train.precision != "fp32"),
-        ("cudagraphs", cfg.cudagraphs),
-    ):
-        if used and option not in algorithm.speedups:
-            name = "train.precision" if option == "precision" else option
-            raise ConfigError(
-                f"algo={algorithm.name} does not support {name}={cfg.get(option, cfg.train.precision)}"
-            )
+    problem = ALGORITHMS[cfg.algo.name].check(cfg)
+    if problem is not None:
+        raise ConfigError(problem)
 
 
 RESUME_MODES = ("false", "true", "auto")

@@ -3,7 +3,6 @@ defaults:
   - base_config
   - env: halfcheetah
   - dataset: medium-replay
-  # after dataset: an algorithm's own loss.beta (cql, sac-n) wins over the dataset's preset
   - algo: oscar
   - _self_
 

@@ -1,5 +1,5 @@
 # @package _global_
-# SAC with N critics: OSCARLoss with beta = 0 and no VAE or D_ood (the paper's beta = 0 ablation, Table 3).
+# SAC with N critics, the paper's beta = 0 ablation (Table 3): see algorithms.SACN.
 algo:
   name: sac-n
 loss:

@@ -1,8 +1,0 @@
-# @package _global_
-# Appendix B: alpha 0.01 and beta 0.5 for every dataset but medium-expert and expert.
-dataset:
-  name: random
-ood:
-  alpha: 0.01
-loss:
-  beta: 0.5
