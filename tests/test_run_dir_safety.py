@@ -184,3 +184,49 @@ def test_a_full_disk_is_one_line_that_names_the_file_and_what_was_kept(tmp_path,
     with open(run_dir / "metrics.csv", newline="") as handle:
         steps = [int(r["step"]) for r in csv.DictReader(handle)]
     assert steps[-1] == int(metrics_step.replace(",", ""))
+
+
+@pytest.mark.parametrize("mode", ["RUN", "MULTIRUN"])
+def test_a_failed_job_writes_its_error_line_while_it_still_holds_the_run_dir(tmp_path, monkeypatch, mode):
+    from hydra import compose, initialize_config_module
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    from oscar_torchrl.train import run_files, run_lock, trainer
+    from oscar_torchrl.train.config import ConfigError, register_configs
+
+    register_configs()
+    job_dir = tmp_path / "job"
+    with initialize_config_module("oscar_torchrl.train.conf", version_base="1.3"):
+        cfg = compose("config", overrides=[f"hydra.run.dir={job_dir}"], return_hydra_config=True)
+    cfg.hydra.runtime.output_dir = str(job_dir)
+    cfg.hydra.mode = RunMode[mode]
+    monkeypatch.setattr(HydraConfig.instance(), "cfg", HydraConfig.instance().cfg)  # restored afterwards
+    HydraConfig.instance().set_config(cfg)
+
+    def failing_run(cfg, run_dir, stop):
+        raise ConfigError("loss.beta must be >= 0, got -1")
+
+    held_while_writing = []
+    write_text = type(job_dir).write_text
+
+    def spying_write_text(self, *args, **kwargs):
+        if self.name == run_files.ERROR:
+            held_while_writing.append(run_lock.held(self.parent))
+        return write_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(trainer, "run", failing_run)
+    monkeypatch.setattr(type(job_dir), "write_text", spying_write_text)
+    job_dir.mkdir()
+    if mode == "MULTIRUN":
+        # a sweep job: the error line is written before the lock goes, so no other process sees the dir
+        # between the failure and its record
+        with pytest.raises(ConfigError):
+            trainer.hydra_entry(cfg)
+        assert held_while_writing == [True]
+        assert (job_dir / run_files.ERROR).read_text() == "loss.beta must be >= 0, got -1\n"
+    else:
+        with pytest.raises(SystemExit) as exited:
+            trainer.hydra_entry(cfg)
+        assert exited.value.code == 2 and held_while_writing == []
+    assert not run_lock.held(job_dir)

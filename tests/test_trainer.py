@@ -320,7 +320,6 @@ def test_a_failing_job_does_not_lose_the_others(tmp_path, hopper_file):
     assert "failed jobs:" in report.stdout and "loss.num_random must be >= 1" in report.stdout
 
 
-
 def test_presets_do_not_depend_on_the_defaults_order_and_the_groups_come_from_the_registry(tmp_path):
     from oscar_torchrl.data.sources import bundled_tasks
     from oscar_torchrl.tasks import DATASET_TYPES, ENVIRONMENTS
@@ -346,7 +345,9 @@ def test_presets_do_not_depend_on_the_defaults_order_and_the_groups_come_from_th
             cfg = compose("config", overrides=[f"+task={env}-{dataset}"])
             assert (cfg.env.name, cfg.dataset.name) == (env, dataset)
         # a dataset of the user's own takes the preset of "every other dataset"
-        cfg = compose("config", overrides=["dataset=mine", f"hydra.searchpath=[file://{tmp_path / 'my_conf'}]"])
+        cfg = compose(
+            "config", overrides=["dataset=mine", f"hydra.searchpath=[file://{tmp_path / 'my_conf'}]"]
+        )
         assert (cfg.dataset.path, cfg.ood.alpha, cfg.loss.beta) == ("/data/mine.hdf5", 0.01, 0.5)
 
 

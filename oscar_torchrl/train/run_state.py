@@ -35,6 +35,16 @@ class RunState:
     counts: dict[str, int] = field(default_factory=dict)  # and how many steps computed each
     wall_time_base: float = 0.0  # the wall time of the attempts before this one
 
+    @classmethod
+    def start(cls, ref_scores, start_time: float, ood_seed: int, resumed: dict | None, device) -> RunState:
+        """A fresh run's state, or a resumed one's VAE and D_ood seed (its other fields come with
+        :meth:`restore`, once the agent exists)."""
+        if resumed is None:
+            return cls(ref_scores, start_time, ood_seed=ood_seed)
+        return cls(
+            ref_scores, start_time, vae=cls.vae_from_checkpoint(resumed, device), ood_seed=resumed["ood_seed"]
+        )
+
     def wall_time(self) -> float:
         return self.wall_time_base + time.time() - self.start_time
 

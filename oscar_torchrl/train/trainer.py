@@ -82,17 +82,17 @@ class TrainingDiverged(RuntimeError):
 # ---- phase 1: D ---------------------------------------------------------------------------
 
 
-def load_dataset(cfg: DictConfig) -> OfflineDataset:
-    """D from ``dataset.source`` (a path, D4RL's cache or URL, Minari, or the bundled files),
-    checked and optionally standardized."""
+def load_dataset(dataset: DictConfig, env_name: str, progress: bool = False) -> OfflineDataset:
+    """D for ``env_name`` from the ``dataset`` node's source (a path, D4RL's cache or URL, Minari,
+    or the bundled files), checked and optionally standardized."""
     resolved = resolve_dataset(
-        cfg.env.name,
-        cfg.dataset.name,
-        source=cfg.dataset.source,
-        path=cfg.dataset.path,
-        minari_id=cfg.dataset.minari_id,
-        d4rl_url=cfg.dataset.d4rl_url,
-        progress=cfg.progress,
+        env_name,
+        dataset.name,
+        source=dataset.source,
+        path=dataset.path,
+        minari_id=dataset.minari_id,
+        d4rl_url=dataset.d4rl_url,
+        progress=progress,
     )
     data = resolved.data
     action = data.get("action")
@@ -102,7 +102,7 @@ def load_dataset(cfg: DictConfig) -> OfflineDataset:
         )
     data.set("action", action.clamp(-1, 1))
     mean = std = None
-    if cfg.dataset.normalize_states:
+    if dataset.normalize_states:
         mean = data.get("observation").mean(0)
         std = data.get("observation").std(0) + STATE_STD_EPS
         for key in ("observation", ("next", "observation")):
@@ -124,34 +124,37 @@ def load_dataset(cfg: DictConfig) -> OfflineDataset:
 
 
 def fit_vae(
-    cfg: DictConfig,
+    vae_cfg: DictConfig,
     states: torch.Tensor,
     recorder: MetricsRecorder,
     device,
+    *,
+    seed: int,
     progress: bool,
     stop: StopSignals | None = None,
 ) -> StateVAE:
-    bar = tqdm(total=cfg.vae.steps, desc="VAE", disable=not progress, dynamic_ncols=True)
-    every = max(1, cfg.vae.steps // 20)
+    """The state VAE, fitted with the ``vae`` node's sizes; its losses recorded 20 times."""
+    bar = tqdm(total=vae_cfg.steps, desc="VAE", disable=not progress, dynamic_ncols=True)
+    every = max(1, vae_cfg.steps // 20)
 
     def callback(step: int, losses: dict) -> None:
         bar.update(1)
         if stop is not None:
             stop.check(None)  # nothing to checkpoint yet: the fit is lost, a resume starts again
-        if step % every == 0 or step == cfg.vae.steps:
+        if step % every == 0 or step == vae_cfg.steps:
             bar.set_postfix(loss=f"{losses['loss']:.4g}")
             recorder.record(step, "vae", {f"vae_{k}": v for k, v in losses.items()})
 
     vae = fit_state_vae(
         states,
-        steps=cfg.vae.steps,
-        batch_size=cfg.vae.batch_size,
-        lr=cfg.vae.lr,
-        seed=cfg.seed,
+        steps=vae_cfg.steps,
+        batch_size=vae_cfg.batch_size,
+        lr=vae_cfg.lr,
+        seed=seed,
         device=device,
         callback=callback,
-        latent_dim=cfg.vae.latent_dim,
-        hidden=list(cfg.vae.hidden),
+        latent_dim=vae_cfg.latent_dim,
+        hidden=list(vae_cfg.hidden),
     )
     bar.close()
     return vae
@@ -160,18 +163,28 @@ def fit_vae(
 # ---- phase 3: D_ood (Alg. 1, line 6) ------------------------------------------------------------
 
 
-def build_ood(cfg: DictConfig, states: torch.Tensor, vae: StateVAE, ood_seed: int, device):
-    """D_ood and the paper's Table 2 statistics (l2 distance; VAE reconstruction error of D and D_ood)."""
+def build_ood(
+    ood_cfg: DictConfig,
+    states: torch.Tensor,
+    vae: StateVAE,
+    ood_seed: int,
+    device,
+    *,
+    batch_size: int,
+    compile: bool = False,
+):
+    """D_ood at the ``ood`` node's alpha, drawn from ``ood_seed``, and the paper's Table 2 statistics
+    (l2 distance; VAE reconstruction error of D and D_ood)."""
     generator = torch.Generator(device=device).manual_seed(ood_seed)
     ood_states = perturb_states(
-        vae, states, cfg.ood.alpha, generator=generator, chunk_size=cfg.ood.chunk_size, compile=cfg.compile
+        vae, states, ood_cfg.alpha, generator=generator, chunk_size=ood_cfg.chunk_size, compile=compile
     )
-    d_ood = make_ood_buffer(ood_states, cfg.train.batch_size, device=device)
+    d_ood = make_ood_buffer(ood_states, batch_size, device=device)
     distance = (ood_states - states).norm(dim=-1)
 
     def mean_reconstruction_error(x: torch.Tensor) -> float:
         with torch.no_grad():
-            return torch.cat([(c - vae(c)).pow(2).sum(-1) for c in x.split(cfg.ood.chunk_size)]).mean().item()
+            return torch.cat([(c - vae(c)).pow(2).sum(-1) for c in x.split(ood_cfg.chunk_size)]).mean().item()
 
     stats = {
         "min": distance.min().item(),
@@ -331,6 +344,82 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def check_inputs(cfg: DictConfig, run_dir: Path) -> None:
+    """The checks that need neither the dataset nor the run dir's lock: the config, the dir, the env."""
+    check_config(cfg)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"output dir {run_dir} cannot be written: {err.strerror or err}") from None
+    try:
+        OmegaConf.to_container(cfg.env, resolve=True)  # gym_id: the registry's unless overridden
+    except Exception as err:  # noqa: BLE001 - omegaconf wraps the resolver's KeyError
+        raise ConfigError(f"env.name={cfg.env.name!r}: {str(err).splitlines()[0]}") from None
+
+
+def set_up_device(cfg: DictConfig) -> torch.device:
+    device = resolve_device(cfg.device)
+    if cfg.cudagraphs and device.type != "cuda":
+        raise ConfigError(f"cudagraphs=true needs a CUDA device, got device={cfg.device} ({device})")
+    if cfg.num_threads is not None:
+        torch.set_num_threads(cfg.num_threads)
+    return device
+
+
+def open_checkpoints(cfg: DictConfig, run_dir: Path, device) -> tuple[CheckpointDir, dict | None]:
+    """The run dir's checkpoints, and the newest good one's payload under ``resume`` (None: start)."""
+    checkpoints = CheckpointDir(run_dir / "checkpoints", keep=cfg.checkpoint.keep)
+    mode = resume_mode(cfg)
+    if checkpoints.paths() and mode == "false":
+        raise ConfigError(
+            f"{run_dir} already holds checkpoints: pass resume=auto (or true) to continue it, "
+            f"or choose another hydra.run.dir"
+        )
+    if checkpoints.paths() and (run_dir / run_files.CONFIG).exists():
+        check_resumable(OmegaConf.load(run_dir / run_files.CONFIG), cfg, run_dir)
+    checkpoints.remove_partial_writes()
+    if mode == "false":
+        return checkpoints, None
+    resumed = checkpoints.load_latest(map_location=device)
+    if resumed is None:
+        log.info(
+            "resume=%s: %s holds no usable checkpoint, starting from the beginning",
+            mode,
+            checkpoints.directory,
+        )
+    else:
+        log.info("resuming from step %d (%s)", resumed["step"], checkpoints.path(resumed["step"]).name)
+    return checkpoints, resumed
+
+
+def make_checked_eval_env(cfg: DictConfig, dataset: OfflineDataset):
+    """The evaluation env, refused if its state or action size is not the dataset's."""
+    states, actions = dataset.data.get("observation"), dataset.data.get("action")
+    env = make_eval_env(cfg.env.gym_id, state_mean=dataset.state_mean, state_std=dataset.state_std)
+    env_obs_dim, env_act_dim = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
+    if (env_obs_dim, env_act_dim) != (states.shape[-1], actions.shape[-1]):
+        raise ConfigError(
+            f"{dataset.description}: states of dim {states.shape[-1]} and actions of dim {actions.shape[-1]} "
+            f"do not match {cfg.env.gym_id} ({env_obs_dim} and {env_act_dim})"
+        )
+    return env
+
+
+def open_outputs(cfg: DictConfig, run_dir: Path, resumed: dict | None) -> MetricsRecorder:
+    """Every input is checked: the resolved config, and metrics.csv cut back to the checkpoint resumed."""
+    logger = make_torchrl_logger(cfg.logger, run_dir, f"{cfg.algo.name}-{cfg.env.name}-{cfg.dataset.name}")
+    (run_dir / run_files.CONFIG).write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    # an earlier attempt's outcome no longer holds: this attempt writes its own
+    for name in (run_files.INTERRUPTED, run_files.ERROR, run_files.SUMMARY):
+        (run_dir / name).unlink(missing_ok=True)
+    recorder = MetricsRecorder(run_dir / run_files.METRICS, logger)
+    if resumed is not None:
+        recorder.truncate_after(resumed["step"])
+    else:
+        recorder.clear()  # rows of an attempt killed before its first checkpoint
+    return recorder
+
+
 def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = None) -> dict:
     """Algorithm 1, top to bottom. Returns the summary that is also written to summary.json.
 
@@ -339,91 +428,44 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
     """
     start_time = time.time()
     stop = stop if stop is not None else StopSignals()  # not entered: never requested
-    check_config(cfg)
     run_dir = Path(run_dir)
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ConfigError(f"output dir {run_dir} cannot be written: {err.strerror or err}") from None
-    try:
-        OmegaConf.to_container(cfg.env, resolve=True)  # gym_id: evaluation.GYM_IDS unless overridden
-    except Exception as err:  # noqa: BLE001 - omegaconf wraps the resolver's KeyError
-        raise ConfigError(f"env.name={cfg.env.name!r}: {str(err).splitlines()[0]}") from None
+    check_inputs(cfg, run_dir)
     with run_lock.holding(run_dir, lock_wait_seconds(cfg)):  # before the run writes anything
-        device = resolve_device(cfg.device)
-        if cfg.cudagraphs and device.type != "cuda":
-            raise ConfigError(f"cudagraphs=true needs a CUDA device, got device={cfg.device} ({device})")
-        if cfg.num_threads is not None:
-            torch.set_num_threads(cfg.num_threads)
-        checkpoints = CheckpointDir(run_dir / "checkpoints", keep=cfg.checkpoint.keep)
-        mode = resume_mode(cfg)
-        if checkpoints.paths() and mode == "false":
-            raise ConfigError(
-                f"{run_dir} already holds checkpoints: pass resume=auto (or true) to continue it, "
-                f"or choose another hydra.run.dir"
-            )
-        if checkpoints.paths() and (run_dir / run_files.CONFIG).exists():
-            check_resumable(OmegaConf.load(run_dir / run_files.CONFIG), cfg, run_dir)
-        checkpoints.remove_partial_writes()
-        resumed = checkpoints.load_latest(map_location=device) if mode != "false" else None
-        if mode != "false" and resumed is None:
-            log.info(
-                "resume=%s: %s holds no usable checkpoint, starting from the beginning",
-                mode,
-                checkpoints.directory,
-            )
+        device = set_up_device(cfg)
+        checkpoints, resumed = open_checkpoints(cfg, run_dir, device)
+        algorithm = get_algorithm(cfg.algo.name)
 
         # 1. D
-        algorithm = get_algorithm(cfg.algo.name)
-        dataset = load_dataset(cfg)
+        dataset = load_dataset(cfg.dataset, cfg.env.name, cfg.progress)
         states = dataset.data.get("observation")
-        env = make_eval_env(cfg.env.gym_id, state_mean=dataset.state_mean, state_std=dataset.state_std)
-        env_obs_dim = env.observation_spec["observation"].shape[-1]
-        if (
-            env_obs_dim != states.shape[-1]
-            or env.action_spec.shape[-1] != dataset.data.get("action").shape[-1]
-        ):
-            raise ConfigError(
-                f"{dataset.description}: states of dim {states.shape[-1]} and actions of dim "
-                f"{dataset.data.get('action').shape[-1]} "
-                f"do not match {cfg.env.gym_id} ({env_obs_dim} and {env.action_spec.shape[-1]})"
-            )
+        env = make_checked_eval_env(cfg, dataset)
         check_against_data(cfg, states.shape[-1], states.shape[0])
-        logger = make_torchrl_logger(
-            cfg.logger, run_dir, f"{algorithm.name}-{cfg.env.name}-{cfg.dataset.name}"
-        )
-        # every input is checked: from here on the run writes
-        (run_dir / run_files.CONFIG).write_text(OmegaConf.to_yaml(cfg, resolve=True))
-        # an earlier attempt's outcome no longer holds: this attempt writes its own
-        for name in (run_files.INTERRUPTED, run_files.ERROR, run_files.SUMMARY):
-            (run_dir / name).unlink(missing_ok=True)
-        recorder = MetricsRecorder(run_dir / run_files.METRICS, logger)
-        if resumed is not None:
-            recorder.truncate_after(resumed["step"])
-        else:
-            recorder.clear()  # rows of an attempt killed before its first checkpoint
+        recorder = open_outputs(cfg, run_dir, resumed)
         note = algorithm.prepare_dataset(cfg, dataset.data)  # on the training copy only: evaluation stays raw
         if note:
             log.info(note)
         torch.manual_seed(cfg.seed)
-
-        state = RunState(
-            (dataset.ref_min_score, dataset.ref_max_score), start_time, ood_seed=cfg.seed + 10_007
+        state = RunState.start(
+            (dataset.ref_min_score, dataset.ref_max_score), start_time, cfg.seed + 10_007, resumed, device
         )
+
         ood_stats, d_ood = None, None
         if algorithm.uses_ood_states:
-            # 2. the VAE
-            if resumed is not None:
-                state.vae = RunState.vae_from_checkpoint(resumed, device)
-            else:
-                state.vae = fit_vae(cfg, states, recorder, device, cfg.progress, stop)
-
+            # 2. the VAE (a resumed run's comes from its checkpoint)
+            if state.vae is None:
+                state.vae = fit_vae(
+                    cfg.vae, states, recorder, device, seed=cfg.seed, progress=cfg.progress, stop=stop
+                )
             # 3. D_ood, rebuilt bit for bit from its seed on resume
-            if resumed is not None:
-                state.ood_seed = resumed["ood_seed"]
-            d_ood, ood_stats = build_ood(cfg, states.to(device), state.vae, state.ood_seed, device)
-        if resumed is not None:
-            log.info("resuming from step %d (%s)", resumed["step"], checkpoints.path(resumed["step"]).name)
+            d_ood, ood_stats = build_ood(
+                cfg.ood,
+                states.to(device),
+                state.vae,
+                state.ood_seed,
+                device,
+                batch_size=cfg.train.batch_size,
+                compile=cfg.compile,
+            )
         batches = JointBatchSource(
             make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device),
             d_ood,
@@ -441,36 +483,42 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
         # 5. training, with evaluation and checkpoints
         state = train(cfg, agent, batches, env, recorder, checkpoints, state, stop)
         env.close()
+        return write_summary(cfg, run_dir, algorithm, dataset, state, ood_stats, device)
 
-        summary = {
-            "algo": algorithm.name,
-            "final_return": state.last_return,
-            "final_normalized_score": state.last_score,
-            "best_normalized_score": state.best_score,
-            "steps": state.step,
-            "ood_distance": {key: ood_stats[key] for key in ("min", "mean", "median", "max")}
+
+def write_summary(
+    cfg: DictConfig, run_dir: Path, algorithm, dataset, state: RunState, ood_stats, device
+) -> dict:
+    """summary.json: the last and best scores, D_ood's Table 2 statistics and the knobs that set them."""
+    summary = {
+        "algo": algorithm.name,
+        "final_return": state.last_return,
+        "final_normalized_score": state.last_score,
+        "best_normalized_score": state.best_score,
+        "steps": state.step,
+        "ood_distance": {key: ood_stats[key] for key in ("min", "mean", "median", "max")}
+        if ood_stats
+        else None,
+        "ood_reconstruction_error": (
+            {"data": ood_stats["recon_error_data"], "ood": ood_stats["recon_error_ood"]}
             if ood_stats
-            else None,
-            "ood_reconstruction_error": (
-                {"data": ood_stats["recon_error_data"], "ood": ood_stats["recon_error_ood"]}
-                if ood_stats
-                else None
-            ),
-            "dataset": dataset.description,
-            "normalize_states": bool(cfg.dataset.normalize_states),
-            **algorithm.summary_hyperparameters(cfg),
-            "seed": cfg.seed,
-            "wall_time_s": state.wall_time(),
-        }
-        if device.type == "cuda":
-            summary["peak_gpu_memory_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
-        atomic_write_text(run_dir / run_files.SUMMARY, json.dumps(summary, indent=2))
-        log.info(
-            "done: final normalized score %.1f (best %.1f)",
-            summary["final_normalized_score"],
-            summary["best_normalized_score"],
-        )
-        return summary
+            else None
+        ),
+        "dataset": dataset.description,
+        "normalize_states": bool(cfg.dataset.normalize_states),
+        **algorithm.summary_hyperparameters(cfg),
+        "seed": cfg.seed,
+        "wall_time_s": state.wall_time(),
+    }
+    if device.type == "cuda":
+        summary["peak_gpu_memory_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
+    atomic_write_text(run_dir / run_files.SUMMARY, json.dumps(summary, indent=2))
+    log.info(
+        "done: final normalized score %.1f (best %.1f)",
+        summary["final_normalized_score"],
+        summary["best_normalized_score"],
+    )
+    return summary
 
 
 def resume_command(run_dir: Path, overrides: list[str]) -> str:
@@ -517,8 +565,10 @@ def hydra_entry(cfg: DictConfig) -> float:
     multirun = hydra_cfg.mode == RunMode.MULTIRUN
     # a log line that cannot be written (a full disk) must not print a traceback of its own
     logging.raiseExceptions = False
-    with StopSignals() as stop:
+    # the lock is held until this attempt's outcome (interrupted.txt, error.txt) is written
+    with StopSignals() as stop, contextlib.ExitStack() as lock:
         try:
+            lock.enter_context(run_lock.holding(run_dir, lock_wait_seconds(cfg)))
             return run(cfg, run_dir, stop)["final_normalized_score"]
         except RunInterrupted as err:
             message = f"{err}, resume with {resume_command(run_dir, list(hydra_cfg.overrides.task))}"
