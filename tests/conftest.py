@@ -1,3 +1,4 @@
+import json
 import math
 import os
 import subprocess
@@ -52,18 +53,43 @@ def ted():
 SEAMS = Path(__file__).parent / "seams"  # the fault seam (seams/sitecustomize.py), inert unless asked
 
 
-def run_train(*overrides, env=None, timeout=300):
-    """train.py as a user runs it: a subprocess in the repository root; ``env`` adds variables
-    (``OSCAR_FAULT``... for the fault seam)."""
+def _train_env(env=None) -> dict:
     pythonpath = os.pathsep.join(filter(None, [str(SEAMS), os.environ.get("PYTHONPATH")]))
-    return subprocess.run(
-        [sys.executable, str(ROOT / "train.py"), *overrides],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env={**os.environ, "PYTHONPATH": pythonpath, **(env or {})},
-    )
+    return {**os.environ, "PYTHONPATH": pythonpath, **(env or {})}
+
+
+_warm_train = None
+
+
+def _warm_train_process() -> subprocess.Popen:
+    """This worker's seams/warm_train.py, started on first use: it forks each run from warm imports."""
+    global _warm_train
+    if _warm_train is None or _warm_train.poll() is not None:
+        _warm_train = subprocess.Popen(
+            [sys.executable, str(SEAMS / "warm_train.py")],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            cwd=ROOT,
+            env=_train_env(),
+        )
+    return _warm_train
+
+
+def run_train(*overrides, env=None, timeout=300):
+    """train.py as a user runs it: a process of its own in the repository root, its stdout and
+    stderr captured; ``env`` adds variables (``OSCAR_FAULT``... for the fault seam). The process is
+    forked from a warm one (seams/warm_train.py) that has imported torch and the rest once."""
+    argv = [str(ROOT / "train.py"), *overrides]
+    request = {"argv": argv, "env": _train_env(env), "cwd": str(ROOT), "timeout": timeout}
+    warm = _warm_train_process()
+    warm.stdin.write(json.dumps(request) + "\n")
+    warm.stdin.flush()
+    reply = json.loads(warm.stdout.readline())
+    if reply["timed_out"]:
+        raise subprocess.TimeoutExpired(argv, timeout, reply["stdout"], reply["stderr"])
+    return subprocess.CompletedProcess(argv, reply["returncode"], reply["stdout"], reply["stderr"])
 
 
 def run_report(*args):
