@@ -5,8 +5,10 @@
 Each step is the loss forward and backward, the Adam step and the target update.
 OSCAR's is the trainer's own (make_agent + make_update_step, its default config);
 CQL's and SAC's are TorchRL's losses with a plain Adam, as in TorchRL's recipes.
-After warm-up the three alternate step by step in one process, so machine noise
-hits them alike; the medians and the OSCAR/CQL ratio are printed, with OSCAR's
+The trainer's SAC-N (OSCARLoss at beta = 0, no D_ood) runs beside SACLoss with 3
+critics: the SAC half of OSCARLoss against TorchRL's own, the same maths (tested).
+After warm-up the four alternate step by step in one process, so machine noise
+hits them alike; the medians, the OSCAR/CQL and SAC-N/SACLoss ratios are printed, with OSCAR's
 achieved GFLOP/s (MLP FLOPs only) against the faster of a dense bmm and
 per-critic mm of the step's shapes.
 """
@@ -47,7 +49,7 @@ def batch(device):
     ).to(device)
 
 
-def trainer_config():
+def trainer_config(*overrides):
     """The trainer's own default config (the paper's), as train.py composes it."""
     from hydra import compose, initialize_config_dir
 
@@ -56,7 +58,7 @@ def trainer_config():
         config_dir=str(Path(__file__).resolve().parents[1] / "oscar_torchrl" / "train" / "conf"),
         version_base="1.3",
     ):
-        cfg = compose("config")
+        cfg = compose("config", overrides=list(overrides))
     assert (cfg.loss.num_qvalue_nets, cfg.loss.num_random, cfg.train.batch_size) == (3, N, BATCH)
     assert tuple(cfg.train.critic_hidden) == HIDDEN
     return cfg
@@ -64,9 +66,9 @@ def trainer_config():
 
 def make_step(kind, device, compile=False, precision="fp32", cudagraphs=False):
     spec = Bounded(-1.0, 1.0, (ACT,), device=device)
-    if kind == "oscar":
+    if kind in ("oscar", "sac-n"):
         # exactly the trainer's step: make_agent (OSCARLoss, fused Adam, SoftUpdate) + make_update_step
-        cfg = trainer_config()
+        cfg = trainer_config(f"algo={kind}")
         cfg.cudagraphs, cfg.compile, cfg.train.precision = cudagraphs, compile, precision
         update = make_update_step(make_agent(cfg, OBS, spec, device), cfg)
         return lambda data: update(data, 1)
@@ -193,6 +195,7 @@ def main():
         "oscar": make_step("oscar", device, args.compile, args.precision, args.cudagraphs),
         "cql": make_step("cql", device),
         "sac3": make_step("sac3", device),
+        "sac-n": make_step("sac-n", device),
     }
     for _ in range(args.warmup):
         for step in steps.values():
@@ -214,6 +217,7 @@ def main():
         ("oscar", "OSCARLoss, 3 critics"),
         ("cql", "CQLLoss, 2 critics"),
         ("sac3", "SACLoss, 3 critics"),
+        ("sac-n", "SAC-N (OSCARLoss, b=0)"),
     ):
         t = sorted(times[kind])
         print(
@@ -222,6 +226,8 @@ def main():
         )
     oscar, cql = statistics.median(times["oscar"]), statistics.median(times["cql"])
     print(f"  OSCAR/CQL ratio {oscar / cql:.3f}")
+    sac_n, sac = statistics.median(times["sac-n"]), statistics.median(times["sac3"])
+    print(f"  SAC-N/SACLoss ratio {sac_n / sac:.3f} (OSCARLoss's SAC half against TorchRL's SACLoss)")
     if device.type == "cuda":
         print(
             f"  peak GPU memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB (all three losses)"
