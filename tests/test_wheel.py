@@ -3,6 +3,7 @@ outside the checkout: oscar-train on the bundled data, a user's --config-dir, a 
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -20,8 +21,13 @@ SMALL = [
 def installed(tmp_path_factory):
     """(site dir, bin dir) of the wheel installed with pip --target; its dependencies are the venv's."""
     build = tmp_path_factory.mktemp("wheel")
+    # from a copy of the tree without build/: setuptools builds in place, and a build/lib left by an
+    # earlier build would put files the tree no longer has into the wheel
+    source = tmp_path_factory.mktemp("source") / "oscar_torchrl"
+    skipped = ("build", ".venv", ".git", "*.egg-info", "__pycache__", "multirun", "outputs", "benchmarks")
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(*skipped))
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(build), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(build), str(source)],
         check=True, capture_output=True,
     )  # fmt: skip
     (wheel,) = build.glob("oscar_torchrl-*.whl")
