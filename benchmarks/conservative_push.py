@@ -67,7 +67,7 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
     cfg = OmegaConf.load(run_dir / "config.yaml")
     if cfg.algo.name != "oscar":
         raise SystemExit(f"error: {run_dir} ran algo={cfg.algo.name}; the push is measured on OSCAR runs")
-    data = load_dataset(cfg.dataset, cfg.env.name).data.select(*TED_KEYS)
+    data = load_dataset(cfg.dataset, cfg.env.name, cfg.progress).data.select(*TED_KEYS)
     states = data.get("observation")
     env = make_eval_env(cfg.env.gym_id)
     agent = make_agent(cfg, states.shape[-1], env.action_spec, torch.device("cpu"))

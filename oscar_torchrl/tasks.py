@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["DATASET_TYPES", "ENVIRONMENTS", "Environment", "environment"]
+__all__ = ["DATASET_TYPES", "ENVIRONMENTS", "Environment"]
 
 
 @dataclass(frozen=True)
@@ -31,10 +31,3 @@ ENVIRONMENTS = {
 
 #: D4RL's dataset types for the locomotion environments
 DATASET_TYPES = ("random", "medium", "medium-replay", "full-replay", "medium-expert", "expert")
-
-
-def environment(name: str) -> Environment:
-    """The registry's entry for ``name``, or a KeyError that lists the known ones."""
-    if name not in ENVIRONMENTS:
-        raise KeyError(f"no D4RL locomotion env {name!r}; known: {', '.join(ENVIRONMENTS)}")
-    return ENVIRONMENTS[name]

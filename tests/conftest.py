@@ -59,34 +59,52 @@ def _train_env(env=None) -> dict:
 
 
 _warm_train = None
+WARM_TRAIN_LOG = Path(os.environ.get("TMPDIR", "/tmp")) / f"warm_train.{os.getpid()}.log"
 
 
 def _warm_train_process() -> subprocess.Popen:
     """This worker's seams/warm_train.py, started on first use: it forks each run from warm imports."""
     global _warm_train
     if _warm_train is None or _warm_train.poll() is not None:
-        _warm_train = subprocess.Popen(
-            [sys.executable, str(SEAMS / "warm_train.py")],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-            cwd=ROOT,
-            env=_train_env(),
-        )
+        with WARM_TRAIN_LOG.open("a") as log:
+            _warm_train = subprocess.Popen(
+                [sys.executable, str(SEAMS / "warm_train.py")],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=log,
+                text=True,
+                cwd=ROOT,
+                env=_train_env(),
+            )
     return _warm_train
 
 
-def run_train(*overrides, env=None, timeout=300):
+def run_train(*overrides, env=None, timeout=300, fresh=False):
     """train.py as a user runs it: a process of its own in the repository root, its stdout and
-    stderr captured; ``env`` adds variables (``OSCAR_FAULT``... for the fault seam). The process is
-    forked from a warm one (seams/warm_train.py) that has imported torch and the rest once."""
+    stderr captured; ``env`` adds variables (``OSCAR_FAULT``... for the fault seam).
+
+    The process is forked from a warm one (seams/warm_train.py) that has imported torch and the
+    rest once; with ``fresh``, or an ``env`` beyond the fault seam's variables (which the imports
+    could have read), it is a new interpreter, ``python train.py``.
+    """
     argv = [str(ROOT / "train.py"), *overrides]
+    if fresh or any(not key.startswith("OSCAR_") for key in env or {}):
+        return subprocess.run(
+            [sys.executable, *argv],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env=_train_env(env),
+        )
     request = {"argv": argv, "env": _train_env(env), "cwd": str(ROOT), "timeout": timeout}
     warm = _warm_train_process()
     warm.stdin.write(json.dumps(request) + "\n")
     warm.stdin.flush()
-    reply = json.loads(warm.stdout.readline())
+    line = warm.stdout.readline()
+    if not line:
+        raise RuntimeError(f"seams/warm_train.py ended without a reply (its log: {WARM_TRAIN_LOG})")
+    reply = json.loads(line)
     if reply["timed_out"]:
         raise subprocess.TimeoutExpired(argv, timeout, reply["stdout"], reply["stderr"])
     return subprocess.CompletedProcess(argv, reply["returncode"], reply["stdout"], reply["stderr"])

@@ -153,7 +153,8 @@ def test_bad_input_catalogue(case, files, earlier_run):
     args = [*TINY, f"dataset.path={files['good']}", *overrides]
     if not any(o.startswith("hydra.run.dir") for o in overrides):
         args.append(f"hydra.run.dir={run_dir}")
-    result = train(*args)
+    # one case in a new interpreter, as a user starts it: what its imports print comes first too
+    result = train(*args, fresh=case == "beta < 0")
     assert result.returncode != 0
     assert "Traceback" not in result.stderr, result.stderr[-3000:]
     first_lines = [line for line in result.stderr.splitlines() if line.strip()]

@@ -215,7 +215,7 @@ def test_a_failed_job_writes_its_error_line_while_it_still_holds_the_run_dir(tmp
             held_while_writing.append(run_lock.held(self.parent))
         return write_text(self, *args, **kwargs)
 
-    monkeypatch.setattr(trainer, "run", failing_run)
+    monkeypatch.setattr(trainer, "run_checked", failing_run)
     monkeypatch.setattr(type(job_dir), "write_text", spying_write_text)
     job_dir.mkdir()
     if mode == "MULTIRUN":
@@ -230,3 +230,19 @@ def test_a_failed_job_writes_its_error_line_while_it_still_holds_the_run_dir(tmp
             trainer.hydra_entry(cfg)
         assert exited.value.code == 2 and held_while_writing == []
     assert not run_lock.held(job_dir)
+
+
+@pytest.mark.slow
+def test_resuming_an_oscar_run_from_a_checkpoint_without_a_vae_is_one_line_that_writes_nothing(
+    tmp_path, data_file
+):
+    run_dir = tmp_path / "run"
+    base = [*TINY, "train.steps=60", f"dataset.path={data_file}", f"hydra.run.dir={run_dir}"]
+    assert train(*base, "algo=sac-n").returncode == 0
+    (run_dir / "config.yaml").unlink()  # so that the config check cannot tell the runs apart
+    before = (run_dir / "metrics.csv").read_bytes()
+    resumed = train(*base, "algo=oscar", "resume=auto")
+    assert resumed.returncode == 2 and "Traceback" not in resumed.stderr, resumed.stderr[-2000:]
+    errors = [line for line in resumed.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and "step_000000060.pt holds no VAE, which algo=oscar needs" in errors[0]
+    assert (run_dir / "metrics.csv").read_bytes() == before and not (run_dir / "config.yaml").exists()

@@ -50,7 +50,8 @@ def read_csv(path):
 @pytest.mark.slow
 def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     run_dir = tmp_path / "run"
-    result = train(*TINY, f"dataset.path={hopper_file}", f"hydra.run.dir={run_dir}")
+    # a new interpreter, exactly as a user starts it (the other tests fork theirs from a warm one)
+    result = train(*TINY, f"dataset.path={hopper_file}", f"hydra.run.dir={run_dir}", fresh=True)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "[eval] step 200" in result.stderr and "normalized score" in result.stderr
 
@@ -335,6 +336,7 @@ def test_presets_do_not_depend_on_the_defaults_order_and_the_groups_come_from_th
             cql = compose("config", overrides=overrides)
             assert (cql.ood.alpha, cql.loss.beta) == (0.005, 5.0)
         assert compose("config", overrides=["algo=sac-n", "dataset=expert"]).loss.beta == 0.0
+        assert set(APPENDIX_B) - {None} <= set(DATASET_TYPES)  # a misspelt key would never match
         for dataset in DATASET_TYPES:
             cfg = compose("config", overrides=[f"dataset={dataset}"])
             assert (cfg.ood.alpha, cfg.loss.beta) == APPENDIX_B.get(dataset, APPENDIX_B[None])

@@ -34,6 +34,7 @@ from tqdm.auto import tqdm
 from oscar_torchrl.atomic import atomic_path
 from oscar_torchrl.data.hdf5 import D4RLFormatError, load_d4rl_hdf5, load_d4rl_metadata
 from oscar_torchrl.data.scores import D4RL_REF_SCORES, env_family
+from oscar_torchrl.tasks import DATASET_TYPES, ENVIRONMENTS
 
 __all__ = [
     "D4RL_BASE_URL",
@@ -41,6 +42,7 @@ __all__ = [
     "OfflineDataset",
     "bundled_path",
     "bundled_tasks",
+    "generated_file_name",
     "cache_dir",
     "d4rl_file_name",
     "download",
@@ -85,15 +87,20 @@ def d4rl_file_name(env: str, dataset_type: str) -> str:
     return f"{env}_{dataset_type.replace('-', '_')}-v2.hdf5"
 
 
+def generated_file_name(env: str, dataset_type: str) -> str:
+    """A dataset generated on the Gymnasium v5 env (the bundled ones, tools.collect's): D4RL's naming
+    with the Gymnasium version, halfcheetah-medium-replay-v5.hdf5."""
+    return f"{env}-{dataset_type}-v5.hdf5"
+
+
 def bundled_path(env: str, dataset_type: str) -> Path | None:
-    path = resources.files("oscar_torchrl.data") / "bundled" / f"{env}-{dataset_type}-v5.hdf5"
+    path = resources.files("oscar_torchrl.data") / "bundled" / generated_file_name(env, dataset_type)
     return Path(str(path)) if path.is_file() else None
 
 
 def bundled_tasks() -> list[tuple[str, str]]:
-    """The (env, dataset type) pairs with a bundled file, from the files' names."""
-    names = sorted(p.name for p in (resources.files("oscar_torchrl.data") / "bundled").iterdir())
-    return [tuple(name.removesuffix("-v5.hdf5").split("-", 1)) for name in names if name.endswith("-v5.hdf5")]
+    """The (env, dataset type) pairs of the registry with a bundled file."""
+    return [(env, kind) for env in ENVIRONMENTS for kind in DATASET_TYPES if bundled_path(env, kind)]
 
 
 def download(url: str, destination: Path, timeout: float = 30.0, progress: bool = True) -> Path:

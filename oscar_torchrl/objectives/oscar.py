@@ -39,12 +39,15 @@ __all__ = ["LOSS_FUNCTIONS", "OSCARLoss", "check_hyperparameters"]
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 
 
-def check_hyperparameters(*, num_qvalue_nets: int, beta: float, num_random: int, loss_function: str) -> None:
-    """Raises ValueError naming the first of OSCARLoss's hyperparameters that is out of range."""
+def check_hyperparameters(
+    *, num_qvalue_nets: int, loss_function: str, beta: float | None = None, num_random: int | None = None
+) -> None:
+    """Raises ValueError naming the first of OSCARLoss's hyperparameters that is out of range
+    (``beta`` and ``num_random`` only if given: the other critic losses have none)."""
     checks = (
         (num_qvalue_nets >= 1, f"num_qvalue_nets must be >= 1, got {num_qvalue_nets}"),
-        (beta >= 0, f"beta must be >= 0, got {beta}"),
-        (num_random >= 1, f"num_random must be >= 1, got {num_random}"),
+        (beta is None or beta >= 0, f"beta must be >= 0, got {beta}"),
+        (num_random is None or num_random >= 1, f"num_random must be >= 1, got {num_random}"),
         (
             loss_function in LOSS_FUNCTIONS,
             f"loss_function must be one of {', '.join(LOSS_FUNCTIONS)}, got {loss_function!r}",

@@ -48,6 +48,7 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from oscar_torchrl.data.buffers import TED_KEYS
 from oscar_torchrl.data.hdf5 import save_d4rl_hdf5
 from oscar_torchrl.data.scores import env_family, normalized_score
+from oscar_torchrl.data.sources import generated_file_name
 from oscar_torchrl.envs import evaluate_policy, gym_id
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.tasks import DATASET_TYPES
@@ -79,11 +80,6 @@ class CollectConfig:
 
 
 ConfigStore.instance().store(name="collect_config", node=CollectConfig)
-
-
-def dataset_file_name(env: str, dataset: str) -> str:
-    """D4RL's naming, with the Gymnasium version: halfcheetah-medium-replay-v5.hdf5."""
-    return f"{env}-{dataset}-v5.hdf5"
 
 
 def make_env(gym_id: str, seed: int):
@@ -254,7 +250,7 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
             "behaviour_normalized_score": float(normalized_score(env_id, behaviour_return)),
             "transitions": data.shape[0],
         }
-        path = Path(cfg.out) if cfg.out else Path(cfg.out_dir) / dataset_file_name(family, kind)
+        path = Path(cfg.out) if cfg.out else Path(cfg.out_dir) / generated_file_name(family, kind)
         if not cfg.next_observations:
             data = data.exclude(("next", "observation"))
         save_d4rl_hdf5(data, path, metadata=metadata)

@@ -53,7 +53,7 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     vae = StateVAE(**checkpoint["vae_config"]).to(device)
     vae.load_state_dict(checkpoint["vae"])
     vae.eval()
-    states = load_dataset(cfg.dataset, cfg.env.name).data.get("observation").to(device)
+    states = load_dataset(cfg.dataset, cfg.env.name, cfg.progress).data.get("observation").to(device)
     alpha = cfg.ood.alpha if alpha is None else alpha
     # the whole of D_ood from its seed, so that each drawn pair is the run's own (v scaled to alpha)
     generator = torch.Generator(device=device).manual_seed(checkpoint["ood_seed"])

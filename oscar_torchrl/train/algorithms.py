@@ -30,7 +30,7 @@ from torchrl.modules import MLP, TanhModule, ValueOperator
 from torchrl.objectives import IQLLoss, LossModule, SoftUpdate, TD3BCLoss
 
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
-from oscar_torchrl.objectives import LOSS_FUNCTIONS, CQLHLoss, OSCARLoss, check_hyperparameters
+from oscar_torchrl.objectives import CQLHLoss, OSCARLoss, check_hyperparameters
 
 __all__ = ["ALGORITHMS", "Agent", "Algorithm", "get_algorithm", "train_metric_names"]
 
@@ -100,12 +100,16 @@ class Algorithm:
                 return f"algo={self.name} does not support {key}={value}"
         return self.check_loss(cfg)
 
+    #: the ``loss`` node's keys the algorithm's loss takes, beyond num_qvalue_nets and loss_function
+    loss_hyperparameters: tuple[str, ...] = ()
+
     def check_loss(self, cfg: DictConfig) -> str | None:
-        """The ``loss`` node's checks for a TorchRL loss (OSCAR's own loss checks itself)."""
-        if cfg.loss.num_qvalue_nets < 1:
-            return f"loss.num_qvalue_nets must be >= 1, got {cfg.loss.num_qvalue_nets}"
-        if cfg.loss.loss_function not in LOSS_FUNCTIONS:
-            return f"loss.loss_function must be one of {', '.join(LOSS_FUNCTIONS)}, got {cfg.loss.loss_function!r}"
+        """The ``loss`` node's keys, through the library's check (objectives.check_hyperparameters)."""
+        keys = ("num_qvalue_nets", "loss_function", *self.loss_hyperparameters)
+        try:
+            check_hyperparameters(**{key: cfg.loss[key] for key in keys})
+        except ValueError as error:
+            return f"loss.{error}"
         return None
 
     def prepare_dataset(self, cfg: DictConfig, data: TensorDict) -> str | None:
@@ -147,23 +151,12 @@ class OSCAR(Algorithm):
     uses_ood_states = True
     speedups = ("compile", "precision", "cudagraphs")
     loss_class = OSCARLoss
+    loss_hyperparameters = ("beta", "num_random")
     loss_keys = tuple(key for key in OSCARLoss.default_out_keys if key.startswith("loss_"))
     diagnostics = tuple(key for key in OSCARLoss.default_out_keys if not key.startswith("loss_"))
 
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
         return {"ood_alpha": cfg.ood.alpha, "beta": cfg.loss.beta, "ood_pairing": cfg.ood.pairing}
-
-    def check_loss(self, cfg: DictConfig) -> str | None:
-        try:
-            check_hyperparameters(
-                num_qvalue_nets=cfg.loss.num_qvalue_nets,
-                beta=cfg.loss.beta,
-                num_random=cfg.loss.num_random,
-                loss_function=cfg.loss.loss_function,
-            )
-        except ValueError as error:
-            return f"loss.{error}"
-        return None
 
     def loss_kwargs(self, cfg: DictConfig) -> dict:
         return {}

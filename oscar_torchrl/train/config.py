@@ -39,7 +39,7 @@ class ConfigError(ValueError):
 
 @dataclass
 class EnvConfig:
-    name: str = MISSING  # halfcheetah | hopper | walker2d (oscar_torchrl.tasks.ENVIRONMENTS)
+    name: str = MISSING  # one of oscar_torchrl.tasks.ENVIRONMENTS, or a user's env group entry
     # the Gymnasium MuJoCo env evaluated through torchrl's GymEnv: the registry's unless overridden
     gym_id: str = "${oscar_gym_id:${.name}}"
     max_episode_steps: int = 1000
@@ -170,15 +170,23 @@ class Config:
     progress: bool = True
 
 
-def register_configs() -> None:
-    """Registers the schema as ``base_config`` for conf/config.yaml's defaults list, and the groups
-    ``env`` (each registry env), ``dataset`` (each D4RL dataset type) and ``task`` (each bundled
-    env and dataset pair, for sweeping pairs: ``+task=halfcheetah-medium,hopper-medium-replay``)."""
+def _register_resolvers() -> None:
+    """The resolvers the schema's defaults name; on import, so that any process that reads a config
+    (a launcher's worker too) has them."""
     from oscar_torchrl.envs import gym_id
 
     for name, resolver in (("oscar_gym_id", gym_id), ("oscar_appendix_b", appendix_b)):
         if not OmegaConf.has_resolver(name):
             OmegaConf.register_new_resolver(name, resolver)
+
+
+_register_resolvers()
+
+
+def register_configs() -> None:
+    """Registers the schema as ``base_config`` for conf/config.yaml's defaults list, and the groups
+    ``env`` (each registry env), ``dataset`` (each D4RL dataset type) and ``task`` (each bundled
+    env and dataset pair, for sweeping pairs: ``+task=halfcheetah-medium,hopper-medium-replay``)."""
     store = ConfigStore.instance()
     store.store(name="base_config", node=Config)
     for env in ENVIRONMENTS:

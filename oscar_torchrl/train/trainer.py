@@ -345,7 +345,8 @@ def resolve_device(name: str) -> torch.device:
 
 
 def check_inputs(cfg: DictConfig, run_dir: Path) -> None:
-    """The checks that need neither the dataset nor the run dir's lock: the config, the dir, the env."""
+    """The checks that need neither the dataset nor the run dir's lock: the config, the dir, the env
+    (before the lock, so that a bad override is reported at once, not after a lock wait)."""
     check_config(cfg)
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -426,64 +427,74 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
     ``stop`` (entered by :func:`hydra_entry`) turns SIGTERM, SIGUSR2, SIGINT and SIGHUP into a
     checkpoint at the next safe point and :class:`~oscar_torchrl.train.preemption.RunInterrupted`.
     """
-    start_time = time.time()
-    stop = stop if stop is not None else StopSignals()  # not entered: never requested
     run_dir = Path(run_dir)
     check_inputs(cfg, run_dir)
     with run_lock.holding(run_dir, lock_wait_seconds(cfg)):  # before the run writes anything
-        device = set_up_device(cfg)
-        checkpoints, resumed = open_checkpoints(cfg, run_dir, device)
-        algorithm = get_algorithm(cfg.algo.name)
+        return run_checked(cfg, run_dir, stop)
 
-        # 1. D
-        dataset = load_dataset(cfg.dataset, cfg.env.name, cfg.progress)
-        states = dataset.data.get("observation")
-        env = make_checked_eval_env(cfg, dataset)
-        check_against_data(cfg, states.shape[-1], states.shape[0])
-        recorder = open_outputs(cfg, run_dir, resumed)
-        note = algorithm.prepare_dataset(cfg, dataset.data)  # on the training copy only: evaluation stays raw
-        if note:
-            log.info(note)
-        torch.manual_seed(cfg.seed)
-        state = RunState.start(
-            (dataset.ref_min_score, dataset.ref_max_score), start_time, cfg.seed + 10_007, resumed, device
+
+def run_checked(cfg: DictConfig, run_dir: Path, stop: StopSignals | None = None) -> dict:
+    """:func:`run` once :func:`check_inputs` has passed and the run dir's lock is held."""
+    start_time = time.time()
+    stop = stop if stop is not None else StopSignals()  # not entered: never requested
+    device = set_up_device(cfg)
+    checkpoints, resumed = open_checkpoints(cfg, run_dir, device)
+    algorithm = get_algorithm(cfg.algo.name)
+    if resumed is not None and algorithm.uses_ood_states and resumed.get("vae") is None:
+        raise UnsafeCheckpoint(
+            f"{checkpoints.path(resumed['step'])} holds no VAE, which algo={algorithm.name} needs: it is "
+            f"not a checkpoint of this run; move it away, or choose another hydra.run.dir"
         )
 
-        ood_stats, d_ood = None, None
-        if algorithm.uses_ood_states:
-            # 2. the VAE (a resumed run's comes from its checkpoint)
-            if state.vae is None:
-                state.vae = fit_vae(
-                    cfg.vae, states, recorder, device, seed=cfg.seed, progress=cfg.progress, stop=stop
-                )
-            # 3. D_ood, rebuilt bit for bit from its seed on resume
-            d_ood, ood_stats = build_ood(
-                cfg.ood,
-                states.to(device),
-                state.vae,
-                state.ood_seed,
-                device,
-                batch_size=cfg.train.batch_size,
-                compile=cfg.compile,
+    # 1. D
+    dataset = load_dataset(cfg.dataset, cfg.env.name, cfg.progress)
+    states = dataset.data.get("observation")
+    env = make_checked_eval_env(cfg, dataset)
+    check_against_data(cfg, states.shape[-1], states.shape[0])
+    recorder = open_outputs(cfg, run_dir, resumed)
+    note = algorithm.prepare_dataset(cfg, dataset.data)  # on the training copy only: evaluation stays raw
+    if note:
+        log.info(note)
+    torch.manual_seed(cfg.seed)
+    state = RunState.start(
+        (dataset.ref_min_score, dataset.ref_max_score), start_time, cfg.seed + 10_007, resumed, device
+    )
+
+    ood_stats, d_ood = None, None
+    if algorithm.uses_ood_states:
+        # 2. the VAE (a resumed run's comes from its checkpoint)
+        if state.vae is None:
+            state.vae = fit_vae(
+                cfg.vae, states, recorder, device, seed=cfg.seed, progress=cfg.progress, stop=stop
             )
-        batches = JointBatchSource(
-            make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device),
-            d_ood,
-            pairing=cfg.ood.pairing,
+        # 3. D_ood, rebuilt bit for bit from its seed on resume
+        d_ood, ood_stats = build_ood(
+            cfg.ood,
+            states.to(device),
+            state.vae,
+            state.ood_seed,
+            device,
+            batch_size=cfg.train.batch_size,
+            compile=cfg.compile,
         )
+    batches = JointBatchSource(
+        make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device),
+        d_ood,
+        pairing=cfg.ood.pairing,
+    )
 
-        # 4. the agent
-        agent = make_agent(cfg, states.shape[-1], env.action_spec.to(device), device)
-        if resumed is not None:
-            state.restore(agent, resumed)
-        else:
-            save_checkpoint(checkpoints, agent, state)
-        stop.check(state.step)  # a signal while D_ood was built: the step-0 checkpoint holds the VAE
+    # 4. the agent
+    agent = make_agent(cfg, states.shape[-1], env.action_spec.to(device), device)
+    if resumed is not None:
+        state.restore(agent, resumed)
+    else:
+        save_checkpoint(checkpoints, agent, state)
+    stop.check(state.step)  # a signal while D_ood was built: the step-0 checkpoint holds the VAE
 
-        # 5. training, with evaluation and checkpoints
-        state = train(cfg, agent, batches, env, recorder, checkpoints, state, stop)
-        env.close()
-        return write_summary(cfg, run_dir, algorithm, dataset, state, ood_stats, device)
+    # 5. training, with evaluation and checkpoints
+    state = train(cfg, agent, batches, env, recorder, checkpoints, state, stop)
+    env.close()
+    return write_summary(cfg, run_dir, algorithm, dataset, state, ood_stats, device)
 
 
 def write_summary(
@@ -568,8 +579,9 @@ def hydra_entry(cfg: DictConfig) -> float:
     # the lock is held until this attempt's outcome (interrupted.txt, error.txt) is written
     with StopSignals() as stop, contextlib.ExitStack() as lock:
         try:
+            check_inputs(cfg, run_dir)
             lock.enter_context(run_lock.holding(run_dir, lock_wait_seconds(cfg)))
-            return run(cfg, run_dir, stop)["final_normalized_score"]
+            return run_checked(cfg, run_dir, stop)["final_normalized_score"]
         except RunInterrupted as err:
             message = f"{err}, resume with {resume_command(run_dir, list(hydra_cfg.overrides.task))}"
             atomic_write_text(run_dir / run_files.INTERRUPTED, message + "\n")  # the sweep report reads it
@@ -588,7 +600,8 @@ def hydra_entry(cfg: DictConfig) -> float:
             if multirun:
                 # the other jobs go on; the sweep report reads this line (not in a dir another process holds)
                 if not isinstance(err, run_lock.RunDirLocked):
-                    with contextlib.suppress(OSError):
+                    # under the lock (already held, or taken now if free): never in a dir another holds
+                    with contextlib.suppress(OSError, run_lock.RunDirLocked), run_lock.holding(run_dir):
                         (run_dir / run_files.ERROR).write_text(message + "\n")
                         (run_dir / run_files.INTERRUPTED).unlink(missing_ok=True)
                 raise
