@@ -134,7 +134,7 @@ def plot(rows: list[dict], curves: dict[tuple, list[list[dict]]], curve_task: st
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 4.8))
+    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 6.2))
     groups = sorted({(r["task"], r["beta"]) for r in rows})
     colours = dict(zip(groups, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
     for group in groups:
@@ -150,8 +150,10 @@ def plot(rows: list[dict], curves: dict[tuple, list[list[dict]]], curve_task: st
     left.set_yscale("log")
     left.set_xlabel("gradient step of the checkpoint")
     left.set_ylabel("batch-to-batch std of beta * Eq. 8's push on V(s)\n/ that of the TD term's push")
-    left.set_title("noise of the conservative push, paired vs independent OOD states", fontsize="medium")
-    left.legend(fontsize=7)
+    left.set_title(
+        "noise of the conservative push: independent (solid) vs paired (dashed) OOD states", fontsize="medium"
+    )
+    left.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2)
     for (pairing, beta), runs in sorted(curves.items()):
         style = "--" if pairing == "paired" else "-"
         steps = [int(r["step"]) for r in runs[0]]
@@ -205,6 +207,13 @@ def main(argv: list[str] | None = None) -> int:
                 for r in csv.DictReader(handle)
             ]
     for run_dir in args.runs:
+        algo = OmegaConf.load(run_dir / "config.yaml").algo.name
+        if algo != "oscar":
+            print(
+                f"{run_dir}: skipped, it ran algo={algo} (the push is measured on OSCAR runs)",
+                file=sys.stderr,
+            )
+            continue
         rows += run_pushes(run_dir, batches=args.batches, probes=args.probes)
         for row in rows[-2:]:
             print(

@@ -65,9 +65,10 @@ for part in "${parts[@]}"; do
     pairing-report)
       oscar-report benchmarks/runs/pairing-paired* benchmarks/runs/pairing-baselines* --out benchmarks/results/pairing
       oscar-report benchmarks/runs/pairing-* --out benchmarks/results/pairing-all
-      python benchmarks/conservative_push.py "$out"/pairing-paired/{0,1,2} "$out"/pairing-baselines/{0,1,2} \
+      # every OSCAR run at alpha = 0.01 (the CQL runs are skipped); the alpha sweep is left out
+      python benchmarks/conservative_push.py "$out"/pairing-{paired,baselines,beta}*/[0-9]* \
         --csv benchmarks/results/pairing/conservative_push.csv --plot benchmarks/results/pairing/conservative_push.png \
-        --metrics-from benchmarks/runs/pairing-*/* ;;
+        --metrics-from benchmarks/runs/pairing-{paired,baselines,beta}*/* ;;
     *) echo "unknown part: $part" >&2; exit 2 ;;
   esac
   date -u +"$part done %F %T"

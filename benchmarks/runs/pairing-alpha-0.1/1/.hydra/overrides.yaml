@@ -1,0 +1,12 @@
+- +experiment=quick
+- train.steps=10000
+- eval.every=2000
+- num_threads=1
+- progress=False
+- checkpoint.every=2000
+- checkpoint.keep=5
+- +task=halfcheetah-medium-replay
+- algo=oscar
+- ood.pairing=paired
+- ood.alpha=0.1
+- seed=1

@@ -1,0 +1,10 @@
+- +experiment=quick
+- train.steps=10000
+- eval.every=2000
+- num_threads=1
+- progress=False
+- checkpoint.every=2000
+- checkpoint.keep=5
+- +task=walker2d-medium-replay
+- algo=oscar
+- seed=1
