@@ -1,4 +1,4 @@
-"""OSCAR's trainer: Algorithm 1 read top to bottom in :func:`run`, one function per phase.
+"""OSCAR's trainer: Algorithm 1 read top to bottom in :func:`run_checked`, one function per phase.
 
 1. :func:`load_dataset`   D, in TorchRL's TED layout (optionally standardized).
 2. :func:`fit_vae`        the state VAE (Alg. 1 lines 2-5).
@@ -58,6 +58,7 @@ from oscar_torchrl.train.run_state import RunState
 
 __all__ = [
     "run",
+    "run_checked",
     "hydra_entry",
     "load_dataset",
     "fit_vae",
