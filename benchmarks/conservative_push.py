@@ -66,7 +66,11 @@ def _directional_change(value_fn, params: list[torch.Tensor], direction: list[to
 def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int = 0) -> list[dict]:
     cfg = OmegaConf.load(run_dir / "config.yaml")
     if cfg.algo.name != "oscar":
-        raise SystemExit(f"error: {run_dir} ran algo={cfg.algo.name}; the push is measured on OSCAR runs")
+        print(
+            f"{run_dir}: skipped, it ran algo={cfg.algo.name} (the push is measured on OSCAR runs)",
+            file=sys.stderr,
+        )
+        return []
     data = load_dataset(cfg.dataset, cfg.env.name, cfg.progress).data.select(*TED_KEYS)
     states = data.get("observation")
     env = make_eval_env(cfg.env.gym_id)
@@ -207,15 +211,9 @@ def main(argv: list[str] | None = None) -> int:
                 for r in csv.DictReader(handle)
             ]
     for run_dir in args.runs:
-        algo = OmegaConf.load(run_dir / "config.yaml").algo.name
-        if algo != "oscar":
-            print(
-                f"{run_dir}: skipped, it ran algo={algo} (the push is measured on OSCAR runs)",
-                file=sys.stderr,
-            )
-            continue
-        rows += run_pushes(run_dir, batches=args.batches, probes=args.probes)
-        for row in rows[-2:]:
+        pushes = run_pushes(run_dir, batches=args.batches, probes=args.probes)
+        rows += pushes
+        for row in pushes[-2:]:
             print(
                 ", ".join(
                     f"{k}={row[k]:.4g}" if isinstance(row[k], float) else f"{k}={row[k]}" for k in FIELDS

@@ -3,6 +3,7 @@ import math
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import h5py
@@ -59,7 +60,7 @@ def _train_env(env=None) -> dict:
 
 
 _warm_train = None
-WARM_TRAIN_LOG = Path(os.environ.get("TMPDIR", "/tmp")) / f"warm_train.{os.getpid()}.log"
+WARM_TRAIN_LOG = Path(tempfile.gettempdir()) / f"warm_train.{os.getpid()}.log"
 
 
 def _warm_train_process() -> subprocess.Popen:

@@ -104,12 +104,13 @@ def collect_jobs(*directories: Path) -> list[Job]:
             resolved = job_dir / run_files.CONFIG
             summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
             interrupted = error = None
-            if summary is None and interrupted_path.exists():
-                interrupted = interrupted_path.read_text().strip().splitlines()[0]
-            elif summary is None and error_path.exists():
-                error = error_path.read_text().strip().splitlines()[0]
-            elif summary is None:
-                error = "no summary.json (the job did not finish)"
+            if summary is None:
+                if interrupted_path.exists():
+                    interrupted = interrupted_path.read_text().strip().splitlines()[0]
+                elif error_path.exists():
+                    error = error_path.read_text().strip().splitlines()[0]
+                else:
+                    error = "no summary.json (the job did not finish)"
             jobs.append(
                 Job(
                     directory=job_dir,

@@ -82,6 +82,8 @@ class Algorithm:
     diagnostics: tuple[str, ...] = ()
     #: the update-step options it honours, of compile, precision (bf16) and cudagraphs
     speedups: tuple[str, ...] = ("compile", "precision")
+    #: the ``loss`` node's keys the algorithm's loss takes, beyond num_qvalue_nets and loss_function
+    loss_hyperparameters: tuple[str, ...] = ()
 
     @property
     def train_metrics(self) -> tuple[str, ...]:
@@ -99,9 +101,6 @@ class Algorithm:
             if used and key.split(".")[-1] not in self.speedups:
                 return f"algo={self.name} does not support {key}={value}"
         return self.check_loss(cfg)
-
-    #: the ``loss`` node's keys the algorithm's loss takes, beyond num_qvalue_nets and loss_function
-    loss_hyperparameters: tuple[str, ...] = ()
 
     def check_loss(self, cfg: DictConfig) -> str | None:
         """The ``loss`` node's keys, through the library's check (objectives.check_hyperparameters)."""
