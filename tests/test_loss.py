@@ -207,14 +207,38 @@ def test_keyword_dispatch():
     assert dict(zip(loss.out_keys, outputs))["loss_conservative"].ndim == 0
 
 
-def test_diagnostics_and_reduction_none():
-    loss = make_loss(reduction="none")
-    out = loss(make_batch())
-    assert out["loss_qvalue"].shape == (B,) and out["loss_actor"].shape == (B,)
-    assert out["loss_conservative"].shape == ()
-    for key in ("alpha", "entropy", "q_data", "q_ood", "conservative_gap", "td_error"):
+def test_diagnostics_are_detached():
+    out = make_loss()(make_batch())
+    for key in ("alpha", "entropy", "q_data", "q_ood", "conservative_gap", "conservative_term", "td_error"):
         assert not out[key].requires_grad, key
     torch.testing.assert_close(out["conservative_gap"], out["q_data"] - out["q_ood"])
+
+
+@pytest.mark.parametrize("batch_shape", [(B,), (3, 4)])
+def test_reduction_none_gives_every_loss_per_transition_and_averages_to_the_mean(batch_shape):
+    """Row i of Eq. 8 is the logsumexp at the i-th OOD state minus Q at the i-th pair: its mean is Eq. 8."""
+    data = make_batch().reshape(batch_shape)
+    per_sample = make_loss(reduction="none", scalar_output_mode="non_tensor")
+    mean = make_loss(reduction="mean")
+    summed = make_loss(reduction="sum")
+    outs = {}
+    for name, loss in (("none", per_sample), ("mean", mean), ("sum", summed)):
+        torch.manual_seed(3)
+        outs[name] = loss(data.clone())
+    for key in ("loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha"):
+        assert outs["none"][key].shape == batch_shape, key
+        torch.testing.assert_close(outs["none"][key].mean(), outs["mean"][key], msg=key)
+        torch.testing.assert_close(outs["none"][key].sum(), outs["sum"][key], msg=key)
+    assert outs["none"].batch_size == batch_shape
+    torch.testing.assert_close(outs["none"]["q_data"], outs["mean"]["q_data"])  # a non-tensor entry
+
+
+def test_reduction_none_with_more_ood_states_than_transitions_is_one_line():
+    data = make_batch()
+    data["ood", "observation"] = torch.randn(B, 2, OBS)  # two OOD states per transition
+    make_loss(reduction="mean")(data.clone())  # Eq. 8's means need no pairing
+    with pytest.raises(ValueError, match=f"the batch has {B} transitions and {2 * B} OOD states"):
+        make_loss(reduction="none", scalar_output_mode="exclude")(data)
 
 
 def test_beta_positive_without_ood_states_is_a_clear_error():

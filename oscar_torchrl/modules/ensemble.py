@@ -95,14 +95,22 @@ class CriticEnsemble:
         critic: a TensorDictModule writing one value per row under ``out_key``.
         out_key: the critic's output key (e.g. ``"state_action_value"``).
         randomness: vmap's randomness for the generic path (TorchRL's ``vmap_randomness``).
+        pseudo_vmap: the generic path as a loop over the K parameter sets instead of vmap
+            (TorchRL's ``deactivate_vmap``), for critics that vmap cannot trace.
     """
 
-    def __init__(self, critic: TensorDictModule, out_key: NestedKey, randomness: str = "error") -> None:
+    def __init__(
+        self,
+        critic: TensorDictModule,
+        out_key: NestedKey,
+        randomness: str = "error",
+        pseudo_vmap: bool = False,
+    ) -> None:
         self.critic = critic
         self.out_key = out_key
         self.in_keys = list(critic.in_keys)
         self.layers = relu_mlp_layers(critic)
-        self._vmap = _vmap_func(critic, (None, 0), randomness=randomness)
+        self._vmap = _vmap_func(critic, (None, 0), randomness=randomness, pseudo_vmap=pseudo_vmap)
 
     @property
     def fast(self) -> bool:

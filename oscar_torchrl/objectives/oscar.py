@@ -6,6 +6,7 @@ CQLHLoss is the same loss with Eq. 8 taken at the dataset's states: CQL(H).
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -14,6 +15,7 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import (
     ProbabilisticTensorDictSequential,
     TensorDictModule,
+    composite_lp_aggregate,
     dispatch,
     set_composite_lp_aggregate,
 )
@@ -21,6 +23,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.data.tensor_specs import Binary, Categorical, Composite, OneHot, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import TanhNormal
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import (
@@ -39,8 +42,20 @@ __all__ = ["LOSS_FUNCTIONS", "OSCARLoss", "check_hyperparameters"]
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 
 
+#: ``reduction``'s values, and ``scalar_output_mode``'s (what ``reduction="none"`` does with scalars)
+REDUCTIONS = ("mean", "sum", "none")
+SCALAR_OUTPUT_MODES = ("exclude", "non_tensor")
+
+
 def check_hyperparameters(
-    *, num_qvalue_nets: int, loss_function: str, beta: float | None = None, num_random: int | None = None
+    *,
+    num_qvalue_nets: int,
+    loss_function: str,
+    beta: float | None = None,
+    num_random: int | None = None,
+    with_lagrange: bool = False,
+    reduction: str = "mean",
+    scalar_output_mode: str | None = None,
 ) -> None:
     """Raises ValueError naming the first of OSCARLoss's hyperparameters that is out of range
     (``beta`` and ``num_random`` only if given: the other critic losses have none)."""
@@ -51,6 +66,15 @@ def check_hyperparameters(
         (
             loss_function in LOSS_FUNCTIONS,
             f"loss_function must be one of {', '.join(LOSS_FUNCTIONS)}, got {loss_function!r}",
+        ),
+        (
+            not with_lagrange or (beta is not None and beta > 0),
+            f"with_lagrange tunes the conservative weight beta * alpha_prime, so it needs beta > 0, got {beta}",
+        ),
+        (reduction in REDUCTIONS, f"reduction must be one of {', '.join(REDUCTIONS)}, got {reduction!r}"),
+        (
+            scalar_output_mode is None or scalar_output_mode in SCALAR_OUTPUT_MODES,
+            f"scalar_output_mode must be one of {', '.join(SCALAR_OUTPUT_MODES)}, got {scalar_output_mode!r}",
         ),
     )
     for ok, message in checks:
@@ -109,10 +133,13 @@ class OSCARLoss(LossModule):
 
     Returned entries: ``loss_qvalue`` (TD part, summed over critics as in TorchRL's
     SACLoss and d3rlpy), ``loss_conservative`` (beta times Eq. 8, summed over
-    critics), ``loss_actor`` (Eq. 9), ``loss_alpha``, and detached diagnostics:
-    ``alpha``, ``entropy``, ``q_data`` (mean Q on dataset pairs), ``q_ood`` (mean
-    Q on OOD states with policy actions), ``conservative_gap`` (``q_data - q_ood``),
-    ``td_error`` (mean absolute TD error).
+    critics), ``loss_actor`` (Eq. 9), ``loss_alpha``, ``loss_alpha_prime`` (with
+    ``with_lagrange``), and detached diagnostics: ``alpha``, ``entropy``, ``q_data``
+    (mean Q on dataset pairs), ``q_ood`` (mean Q on OOD states with policy actions),
+    ``conservative_gap`` (``q_data - q_ood``), ``conservative_term`` (Eq. 8, averaged
+    over critics, without beta), ``alpha_prime`` (with ``with_lagrange``), ``td_error``
+    (mean absolute TD error). Each call writes the per-transition TD error (the max
+    over critics) under the ``priority`` key of the batch, for prioritized replay.
 
     Dtypes: the batch's states and actions must have the networks' floating dtype
     (float32 for the default modules); nothing is cast silently, and a mismatch
@@ -125,25 +152,47 @@ class OSCARLoss(LossModule):
             OOD states substitutes only the observation.
         qvalue_network: a critic reading the observation, the action and any
             other keys, writing ``"state_action_value"``; copied
-            ``num_qvalue_nets`` times with independent initialisations and
-            evaluated for all of them at once (:class:`~oscar_torchrl.modules.ensemble.CriticEnsemble`).
+            ``num_qvalue_nets`` times with independent initialisations, or a list
+            of critics, and evaluated for all of them at once
+            (:class:`~oscar_torchrl.modules.ensemble.CriticEnsemble`).
 
     Keyword Args:
         num_qvalue_nets: critics in the ensemble (Table A1: 3).
         beta: weight of the conservative term (0.5; 5 for medium-expert and expert).
         num_random: N, the uniform and the policy samples per OOD state (10).
-        action_spec: a bounded continuous action spec for the uniform samples;
-            defaults to the actor's spec.
+        action_spec: the action box for the uniform samples; defaults to the actor's
+            spec. An unbounded spec takes the bounds of the actor's TanhNormal; with
+            neither, the loss is refused.
         alpha_init, min_alpha, max_alpha, fixed_alpha, target_entropy: SAC's
             temperature; ``target_entropy="auto"`` is -|A|.
         deterministic_backup: drop the entropy term from the TD target.
+        max_q_backup: CQL's backup, min_k max_j Q'_k(s', a'_j) over N policy
+            actions at s' (no entropy term). Not the paper's.
+        with_lagrange, lagrange_thresh: tune the conservative weight by dual
+            gradient descent, as CQL(H) with a Lagrange multiplier: the term
+            becomes beta * alpha' * (Eq. 8 - lagrange_thresh), and
+            ``loss_alpha_prime`` = -alpha' * (Eq. 8 - lagrange_thresh) trains
+            ``log_alpha_prime`` (initial alpha' = 1), so alpha' grows while Eq. 8
+            stays above the threshold and shrinks below it. Not the paper's.
         loss_function: the TD error's distance: ``"l2"`` (the default, the paper's
             squared error :math:`(Q-y)^2`, without its 1/2), ``"l1"`` or
             ``"smooth_l1"``. TorchRL's SACLoss defaults to ``"smooth_l1"``.
+        delay_actor: keep a target actor for the TD target (updated by ``SoftUpdate``).
         delay_qvalue: keep target critics (updated by ``SoftUpdate``).
-        reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``; ``"none"`` gives
-            per-transition TD, actor and temperature losses, while
-            ``loss_conservative`` stays a scalar (it compares two independent batches).
+        separate_losses: parameters the critic shares with the actor are trained
+            by the actor's loss only.
+        skip_done_states: run the actor and critics only at next states that are
+            not terminated (the target masks the others; truncations still bootstrap).
+        deactivate_vmap: evaluate a critic off the fused path with a loop instead of vmap.
+        use_prioritized_weights: ``"auto"`` or ``True`` weights the TD, actor and
+            temperature losses by the batch's ``priority_weight`` where present;
+            Eq. 8 compares the batch with OOD states the sampler did not draw, and
+            is not weighted.
+        reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``; ``"none"`` gives every
+            loss per transition, in the batch's shape, with Eq. 8's row i taken at the
+            i-th OOD state (so as many OOD states as transitions are needed).
+        scalar_output_mode: with ``reduction="none"``, ``"exclude"`` leaves the
+            scalar diagnostics out, ``"non_tensor"`` keeps them as non-tensor entries.
 
     gamma goes through :meth:`make_value_estimator`.
 
@@ -195,6 +244,10 @@ class OSCARLoss(LossModule):
     class _AcceptedKeys:
         """Configurable tensordict keys, set with ``.set_keys(name=key)``.
 
+        The observation, action and log-prob keys default to the actor's, as in
+        TorchRL's SACLoss: its single input key that the critic also reads, its
+        sample key and its log-prob key.
+
         Attributes:
             observation: dataset states s (and, under "next", s'). Defaults to ``"observation"``.
             action: dataset actions a. Defaults to ``"action"``.
@@ -204,7 +257,8 @@ class OSCARLoss(LossModule):
             value: the next-state value written for the value estimator.
             state_action_value: the critic's output key.
             log_prob: where :meth:`OSCARLoss.actor_loss`'s metadata carries
-                log pi(a|s) for :meth:`OSCARLoss.alpha_loss`. Defaults to ``"_log_prob"``.
+                log pi(a|s) for :meth:`OSCARLoss.alpha_loss`. Defaults to SACLoss's
+                (``"sample_log_prob"`` or ``"action_log_prob"``).
             priority: where the per-sample TD error is written (for prioritized replay).
             priority_weight: importance weights read for prioritized replay.
         """
@@ -217,26 +271,31 @@ class OSCARLoss(LossModule):
         terminated: NestedKey = "terminated"
         value: NestedKey = "state_value"
         state_action_value: NestedKey = "state_action_value"
-        log_prob: NestedKey = "_log_prob"
+        log_prob: NestedKey | None = None
         priority: NestedKey = "td_error"
         priority_weight: NestedKey = "priority_weight"
+
+        def __post_init__(self):
+            if self.log_prob is None:
+                self.log_prob = (
+                    "sample_log_prob" if composite_lp_aggregate(nowarn=True) else "action_log_prob"
+                )
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     default_value_estimator = ValueEstimators.TD0
     # offline batches are independent transitions, not trajectories: only the one-step target applies
     SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
-    #: forward's entries: the losses, then the detached diagnostics
-    default_out_keys = (
-        "loss_qvalue",
-        "loss_conservative",
-        "loss_actor",
-        "loss_alpha",
+    #: forward's loss entries (``loss_alpha_prime`` with ``with_lagrange``), then its detached diagnostics
+    loss_keys = ("loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha", "loss_alpha_prime")
+    diagnostic_keys = (
         "alpha",
         "entropy",
         "q_data",
         "q_ood",
         "conservative_gap",
+        "conservative_term",
+        "alpha_prime",
         "td_error",
     )
 
@@ -245,12 +304,12 @@ class OSCARLoss(LossModule):
     actor_network_params: TensorDictParams
     qvalue_network_params: TensorDictParams
     target_qvalue_network_params: TensorDictParams
-    target_actor_network_params: None
+    target_actor_network_params: TensorDictParams | None
 
     def __init__(
         self,
         actor_network: ProbabilisticTensorDictSequential,
-        qvalue_network: TensorDictModule,
+        qvalue_network: TensorDictModule | list[TensorDictModule],
         *,
         num_qvalue_nets: int = 3,
         beta: float = 0.5,
@@ -262,32 +321,62 @@ class OSCARLoss(LossModule):
         fixed_alpha: bool = False,
         target_entropy: str | float = "auto",
         deterministic_backup: bool = False,
+        max_q_backup: bool = False,
+        with_lagrange: bool = False,
+        lagrange_thresh: float = 0.0,
         loss_function: str = "l2",
+        delay_actor: bool = False,
         delay_qvalue: bool = True,
+        separate_losses: bool = False,
+        skip_done_states: bool = False,
+        deactivate_vmap: bool = False,
+        use_prioritized_weights: str | bool = "auto",
         reduction: str | None = None,
+        scalar_output_mode: str | None = None,
         gamma: float | None = None,
     ) -> None:
         if gamma is not None:
             raise TypeError(_GAMMA_LMBDA_DEPREC_ERROR)
+        if isinstance(qvalue_network, (list, tuple)) and len(qvalue_network) != num_qvalue_nets:
+            num_qvalue_nets = len(qvalue_network)  # a list of critics sets the ensemble's size, as in SACLoss
+        reduction = "mean" if reduction is None else reduction
         check_hyperparameters(
-            num_qvalue_nets=num_qvalue_nets, beta=beta, num_random=num_random, loss_function=loss_function
+            num_qvalue_nets=num_qvalue_nets,
+            beta=beta,
+            num_random=num_random,
+            loss_function=loss_function,
+            with_lagrange=with_lagrange,
+            reduction=reduction,
+            scalar_output_mode=scalar_output_mode,
         )
         self._in_keys = None
         self._out_keys = None
         super().__init__()
-        self.reduction = "mean" if reduction is None else reduction
+        self.reduction = reduction
+        self.use_prioritized_weights = use_prioritized_weights
+        self.deactivate_vmap = deactivate_vmap
         self._check_continuous_policy(actor_network)
 
-        self.convert_to_functional(actor_network, "actor_network", create_target_params=False)
+        self.delay_actor = delay_actor
+        self.convert_to_functional(actor_network, "actor_network", create_target_params=delay_actor)
         self.delay_qvalue = delay_qvalue
         self.num_qvalue_nets = num_qvalue_nets
+        # separate_losses: parameters the critic shares with the actor (a trunk) are the actor's,
+        # detached in the critic's copy, so only the actor's loss trains them
         self.convert_to_functional(
-            qvalue_network, "qvalue_network", num_qvalue_nets, create_target_params=delay_qvalue
+            qvalue_network,
+            "qvalue_network",
+            num_qvalue_nets,
+            create_target_params=delay_qvalue,
+            compare_against=list(self.actor_network_params.values(True, True)) if separate_losses else None,
         )
+        self.separate_losses = separate_losses
         self.beta = float(beta)
         self.num_random = int(num_random)
         self.loss_function = loss_function
         self.deterministic_backup = deterministic_backup
+        self.max_q_backup = max_q_backup
+        self.skip_done_states = skip_done_states
 
         device = next(self.parameters()).device
         self.register_buffer("alpha_init", torch.tensor(alpha_init, device=device))
@@ -302,21 +391,57 @@ class OSCARLoss(LossModule):
             self.register_buffer("log_alpha", log_alpha)
         else:
             self.register_parameter("log_alpha", torch.nn.Parameter(log_alpha))
+        self.with_lagrange = with_lagrange
+        if with_lagrange:
+            self.lagrange_thresh = float(lagrange_thresh)
+            self.register_parameter("log_alpha_prime", torch.nn.Parameter(torch.zeros((), device=device)))
 
-        action_spec = self._resolve_action_spec(action_spec, actor_network)
-        low, high = action_spec.space.low, action_spec.space.high
-        low = torch.as_tensor(low, device=device, dtype=torch.float32).expand(action_spec.shape).clone()
-        high = torch.as_tensor(high, device=device, dtype=torch.float32).expand(action_spec.shape).clone()
-        self.register_buffer("action_low", low)
-        self.register_buffer("action_high", high)
+        self._make_vmap()
+        self._set_keys_from_actor(actor_network)
+        low, high = self._action_bounds(action_spec, actor_network)
+        self.register_buffer("action_low", low.to(device))
+        self.register_buffer("action_high", high.to(device))
         # log U(a) for the uniform distribution over the action box
-        self.register_buffer("uniform_log_prob", -(high - low).log().sum())
+        self.register_buffer("uniform_log_prob", -(high - low).log().sum().to(device))
         if target_entropy == "auto":
-            target_entropy = -float(action_spec.shape.numel())
+            target_entropy = -float(low.numel())
         self.register_buffer("target_entropy", torch.tensor(float(target_entropy), device=device))
+
+        if reduction == "none" and scalar_output_mode is None:
+            warnings.warn(
+                f"{type(self).__name__} with reduction='none' leaves its scalar diagnostics (alpha, entropy, "
+                "q_data, ...) out of the output; pass scalar_output_mode='exclude' to silence this, or "
+                "'non_tensor' to keep them as non-tensor entries (as TorchRL's SACLoss)",
+                category=UserWarning,
+                stacklevel=2,
+            )
+            scalar_output_mode = "exclude"
+        self.scalar_output_mode = scalar_output_mode
+
+    def _make_vmap(self) -> None:
+        """The critic ensemble's evaluator (rebuilt by ``set_vmap_randomness``)."""
         self.critic_ensemble = CriticEnsemble(
-            self.qvalue_network, self.tensor_keys.state_action_value, randomness=self.vmap_randomness
+            self.qvalue_network,
+            self.tensor_keys.state_action_value,
+            randomness=self.vmap_randomness,
+            pseudo_vmap=self.deactivate_vmap,
         )
+
+    def _set_keys_from_actor(self, actor_network) -> None:
+        """The action and log-prob keys from the actor's, and the observation key from its one input
+        the critic reads too, as TorchRL's SACLoss takes them."""
+        keys = {}
+        samples = list(getattr(actor_network, "dist_sample_keys", None) or [])
+        log_probs = list(getattr(actor_network, "log_prob_keys", None) or [])
+        if len(samples) == 1:
+            keys["action"] = samples[0]
+        if len(log_probs) == 1:
+            keys["log_prob"] = log_probs[0]
+        shared = [k for k in actor_network.in_keys if k in self.qvalue_network.in_keys]
+        if len(shared) == 1 and self.tensor_keys.observation not in actor_network.in_keys:
+            keys["observation"] = shared[0]
+        if keys:
+            self.set_keys(**keys)
 
     @staticmethod
     def _check_continuous_policy(actor_network) -> None:
@@ -330,7 +455,10 @@ class OSCARLoss(LossModule):
                 f"OSCARLoss is for continuous actions only: the actor's distribution is {distribution.__name__}"
             )
 
-    def _resolve_action_spec(self, action_spec, actor_network) -> TensorSpec:
+    def _action_bounds(self, action_spec, actor_network) -> tuple[Tensor, Tensor]:
+        """The action box of Eq. 8's uniform samples: the spec's bounds, or, for an unbounded spec,
+        the bounds of the actor's TanhNormal (whose support they are)."""
+        name = type(self).__name__
         if action_spec is None:
             action_spec = getattr(actor_network, "spec", None)
         if isinstance(action_spec, Composite):
@@ -339,16 +467,38 @@ class OSCARLoss(LossModule):
             action_spec is not None and not action_spec.dtype.is_floating_point
         ):
             raise ValueError(
-                f"OSCARLoss is for continuous actions only: got a {type(action_spec).__name__} action spec "
+                f"{name} is for continuous actions only: got a {type(action_spec).__name__} action spec "
                 f"of dtype {action_spec.dtype}; Eq. 8 draws uniform actions from a bounded box of real actions"
             )
+        shape = None if action_spec is None else action_spec.shape
         space = getattr(action_spec, "space", None)
-        if space is None or not hasattr(space, "low"):
+        bounds = (space.low, space.high) if space is not None and hasattr(space, "low") else None
+        if bounds is None or not all(torch.isfinite(torch.as_tensor(b)).all() for b in bounds):
+            bounds = self._tanh_normal_bounds(actor_network)
+        if bounds is None:
             raise ValueError(
-                "OSCARLoss needs a bounded action spec for its uniform action samples: "
-                "pass action_spec=Bounded(low, high, shape) or give the actor a spec"
+                f"{name} needs a bounded action box for Eq. 8's uniform samples: the action spec "
+                f"({type(action_spec).__name__}) has no finite bounds and the actor's distribution is no "
+                f"TanhNormal; pass action_spec=Bounded(low, high, shape)"
             )
-        return action_spec
+        low, high = (torch.as_tensor(b, dtype=torch.float32) for b in bounds)
+        if shape is None or len(shape) == 0:
+            if low.ndim == 0:
+                raise ValueError(
+                    f"{name} cannot tell the action's dim: the actor has no action spec; "
+                    f"pass action_spec=Bounded(low, high, shape)"
+                )
+            shape = low.shape
+        return low.expand(shape).clone(), high.expand(shape).clone()
+
+    @staticmethod
+    def _tanh_normal_bounds(actor_network):
+        for module in actor_network.modules():
+            distribution = getattr(module, "distribution_class", None)
+            if isinstance(distribution, type) and issubclass(distribution, TanhNormal):
+                kwargs = getattr(module, "distribution_kwargs", None) or {}
+                return kwargs.get("low", -1.0), kwargs.get("high", 1.0)  # TanhNormal's defaults
+        return None
 
     # ---- keys and value estimator, as in TorchRL's losses -------------------------------
 
@@ -419,8 +569,13 @@ class OSCARLoss(LossModule):
 
     @property
     def out_keys(self):
+        """forward's entries, in order (the tuple a keyword call returns)."""
         if self._out_keys is None:
-            self._out_keys = list(self.default_out_keys)
+            losses = [k for k in self.loss_keys if k != "loss_alpha_prime" or self.with_lagrange]
+            diagnostics = [k for k in self.diagnostic_keys if k != "alpha_prime" or self.with_lagrange]
+            if self.reduction == "none" and self.scalar_output_mode == "exclude":
+                diagnostics = []
+            self._out_keys = losses + diagnostics
         return self._out_keys
 
     @out_keys.setter
@@ -432,6 +587,11 @@ class OSCARLoss(LossModule):
         if self.min_log_alpha is not None or self.max_log_alpha is not None:
             self.log_alpha.data.clamp_(self.min_log_alpha, self.max_log_alpha)
         return self.log_alpha.detach().exp()
+
+    @property
+    def _alpha_prime(self) -> Tensor:
+        """The Lagrange multiplier on the conservative term (``with_lagrange``), capped as in CQLLoss."""
+        return self.log_alpha_prime.exp().clamp_max(1e6)
 
     # ---- checks at the door ----------------------------------------------------------------
 
@@ -533,11 +693,13 @@ class OSCARLoss(LossModule):
         inputs.set(keys.observation, observation)
         return inputs
 
-    def _policy(self, inputs: TensorDictBase, sample_shape=()) -> tuple[Tensor, Tensor]:
-        """Reparameterised a ~ pi(.|s) and log pi(a|s) at the actor's ``inputs``, with the current parameters."""
+    def _policy(self, inputs: TensorDictBase, sample_shape=(), params=None) -> tuple[Tensor, Tensor]:
+        """Reparameterised a ~ pi(.|s) and log pi(a|s) at the actor's ``inputs``, with ``params``
+        (default: the current parameters)."""
+        params = self.actor_network_params if params is None else params
         with (
             set_exploration_type(ExplorationType.RANDOM),
-            self.actor_network_params.to_module(self.actor_network, preserve_module_state=False),
+            params.to_module(self.actor_network, preserve_module_state=False),
         ):
             dist = self.actor_network.get_dist(inputs.copy())  # get_dist writes its parameters in place
         return _rsample_and_log_prob(dist, sample_shape)
@@ -553,16 +715,39 @@ class OSCARLoss(LossModule):
         critic_inputs.set(self.tensor_keys.action, action)
         return self.critic_ensemble(critic_inputs, params)
 
+    def _next_state_value(self, next_inputs: TensorDictBase) -> Tensor:
+        """V(s') = min_k Q'_k(s', a') - tau log pi(a'|s'), a' ~ pi(s'), or with ``max_q_backup``
+        min_k max_j Q'_k(s', a'_j) over N policy actions (CQL's backup, without the entropy term)."""
+        actor_params = self.target_actor_network_params if self.delay_actor else self.actor_network_params
+        critics = self.target_qvalue_network_params
+        if self.max_q_backup:
+            actions, _ = self._policy(next_inputs, (self.num_random,), actor_params)
+            return self._qvalues(next_inputs, actions, critics).max(1)[0].min(0)[0]
+        action, log_prob = self._policy(next_inputs, (), actor_params)
+        value = self._qvalues(next_inputs, action, critics)
+        if not self.deterministic_backup:
+            value = value - self._alpha * log_prob
+        return value.min(0)[0]
+
     def td_target(self, tensordict: TensorDictBase) -> Tensor:
-        """y = r + gamma (1 - terminated) [min_k Q'_k(s', a') - tau log pi(a'|s')], a' ~ pi(s')."""
+        """y = r + gamma (1 - terminated) V(s'), V as in :meth:`_next_state_value` (Eq. 3's target).
+
+        With ``skip_done_states`` the actor and the critics run only at the next states that
+        are not terminated: the target masks the others' value, so it is unchanged (a
+        truncated state is still bootstrapped).
+        """
         with torch.no_grad():
-            next_inputs = self._inputs(tensordict.get("next"))
-            next_action, next_log_prob = self._policy(next_inputs)
-            next_value = self._qvalues(next_inputs, next_action, self.target_qvalue_network_params)
-            if not self.deterministic_backup:
-                next_value = next_value - self._alpha * next_log_prob
+            next_td = tensordict.get("next")
+            next_inputs = self._inputs(next_td)
+            if self.skip_done_states:
+                live = ~next_td.get(self.tensor_keys.terminated).reshape(next_td.shape)
+                next_value = torch.zeros(next_td.shape, device=live.device)
+                if live.any():
+                    next_value[live] = self._next_state_value(next_inputs[live]).to(next_value.dtype)
+            else:
+                next_value = self._next_state_value(next_inputs)
             td = tensordict.clone(False)
-            td.set(("next", self.value_estimator.tensor_keys.value), next_value.min(0)[0].unsqueeze(-1))
+            td.set(("next", self.value_estimator.tensor_keys.value), next_value.unsqueeze(-1))
             return self.value_estimator.value_estimate(td).squeeze(-1)
 
     def sample_ood_actions(self, ood_inputs: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
@@ -604,13 +789,27 @@ class OSCARLoss(LossModule):
         return torch.cat([self.uniform_log_prob.expand_as(policy_log_prob), policy_log_prob.detach()])
 
     @staticmethod
-    def weighted_logsumexp_penalty(q_data: Tensor, q_samples: Tensor, log_weight: Tensor) -> Tensor:
+    def weighted_logsumexp(q_samples: Tensor, log_weight: Tensor) -> Tensor:
+        """Eq. 8's first term per critic and conservative state: log (1/M) sum_j exp(Q_k(s, a_j) - log w_j).
+
+        Args:
+            q_samples: (K, M, B_s) Q on the M samples of each conservative state.
+            log_weight: (M, B_s) the samples' log importance weights.
+
+        Returns:
+            (K, B_s).
+        """
+        return torch.logsumexp(q_samples - log_weight, dim=1) - math.log(q_samples.shape[1])
+
+    @classmethod
+    def weighted_logsumexp_penalty(cls, q_data: Tensor, q_samples: Tensor, log_weight: Tensor) -> Tensor:
         """Eq. 8 per critic k: mean_s [log (1/M) sum_j exp(Q_k(s, a_j) - log w_j)] - mean_D Q_k(s, a).
 
         The logsumexp runs over all M importance-weighted samples of each conservative
         state (OSCAR: N uniform actions, w = U(a), and N policy actions, w = pi(a|s)
         detached, at each OOD state; M = 2N). The one code path of Eq. 8, for training
-        and for every sub-loss.
+        and for every sub-loss (per sample, with ``reduction="none"``, its row i is
+        the logsumexp at the i-th conservative state minus Q at the i-th pair).
 
         Args:
             q_data: (K, B) Q on the dataset pairs.
@@ -620,9 +819,7 @@ class OSCARLoss(LossModule):
         Returns:
             (K,) the penalty per critic.
         """
-        m = q_samples.shape[1]
-        conservative = (torch.logsumexp(q_samples - log_weight, dim=1) - math.log(m)).mean(-1)
-        return conservative - q_data.mean(-1)
+        return cls.weighted_logsumexp(q_samples, log_weight).mean(-1) - q_data.mean(-1)
 
     def _data_and_sample_values(
         self,
@@ -649,6 +846,48 @@ class OSCARLoss(LossModule):
     def _flat(self, tensordict: TensorDictBase) -> TensorDictBase:
         return tensordict.reshape(-1) if tensordict.ndim != 1 else tensordict
 
+    def _per_sample(self, loss: Tensor, tensordict: TensorDictBase, batch: TensorDictBase, weights=None):
+        """``loss`` (one value per row of the flattened ``batch``) reduced, or in the caller's batch shape."""
+        reduced = self._reduce_loss(loss, tensordict=batch, weights=weights)
+        return reduced.reshape(tensordict.shape) if self.reduction == "none" else reduced
+
+    def _conservative_terms(self, tensordict, q_data, q_samples, log_weight) -> dict:
+        """``loss_conservative``: beta * Eq. 8 summed over critics, with ``with_lagrange``
+        beta * alpha' * (Eq. 8 - lagrange_thresh), alpha' detached; and ``loss_alpha_prime``,
+        -alpha' * (mean_k Eq. 8_k - lagrange_thresh), Eq. 8 detached (dual gradient descent).
+
+        With reduction ``"sum"`` or ``"none"`` each transition is paired with one conservative
+        state, and row i is Eq. 8's logsumexp at the i-th state minus Q at the i-th pair.
+        """
+        lse = self.weighted_logsumexp(q_samples, log_weight)  # (K, B_s)
+        per_critic = lse.mean(-1) - q_data.mean(-1)  # Eq. 8, (K,)
+        out = {"conservative_term": per_critic.detach().mean()}
+        if self.reduction == "mean":
+            penalty = per_critic
+        else:
+            if lse.shape[-1] != q_data.shape[-1]:
+                raise ValueError(
+                    f"{type(self).__name__}: reduction={self.reduction!r} pairs each transition with one "
+                    f"conservative state, but the batch has {q_data.shape[-1]} transitions and "
+                    f"{lse.shape[-1]} OOD states: draw as many OOD states as transitions"
+                )
+            penalty = lse - q_data  # (K, B)
+        terms = {}
+        if self.with_lagrange:
+            alpha_prime = self._alpha_prime
+            terms["loss_conservative"] = self.beta * alpha_prime.detach() * (penalty - self.lagrange_thresh).sum(0)
+            terms["loss_alpha_prime"] = -alpha_prime * (penalty.detach().mean(0) - self.lagrange_thresh)
+            out["alpha_prime"] = alpha_prime.detach()
+        else:
+            terms["loss_conservative"] = self.beta * penalty.sum(0)
+        for key, value in terms.items():
+            if self.reduction == "sum":
+                value = value.sum()
+            elif self.reduction == "none":
+                value = value.reshape(tensordict.shape)
+            out[key] = value
+        return out
+
     def _critic_terms(self, tensordict: TensorDictBase, *, td: bool, conservative: bool) -> dict:
         """The TD (Eq. 3) and conservative (beta * Eq. 8) terms, the ensemble evaluated once for both."""
         keys = self.tensor_keys
@@ -661,23 +900,22 @@ class OSCARLoss(LossModule):
             inputs = self.conservative_inputs(batch)
             sample_actions, log_weight = self.conservative_action_samples(inputs, batch)
             q_data, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
-            out["loss_conservative"] = (
-                self.beta * self.weighted_logsumexp_penalty(q_data, q_samples, log_weight).sum()
-            )
-            out["q_ood"] = (
-                q_samples[:, self.num_random : 2 * self.num_random].detach().mean()
-            )  # the policy samples
+            out.update(self._conservative_terms(tensordict, q_data, q_samples, log_weight))
+            # Q at the policy samples
+            out["q_ood"] = q_samples[:, self.num_random : 2 * self.num_random].detach().mean()
         else:
             q_data = self._qvalues(data_inputs, action, self.qvalue_network_params)
             if conservative:
-                out["loss_conservative"] = q_data.new_zeros(())
+                zero = q_data.new_zeros(tensordict.shape if self.reduction == "none" else ())
+                out["loss_conservative"] = zero
         out["q_data"] = q_data.detach().mean()
         if target is not None:
-            weights = self._maybe_get_priority_weight(batch)
             loss_qvalue = distance_loss(
                 q_data, target.expand_as(q_data), loss_function=self.loss_function
             ).sum(0)
-            out["loss_qvalue"] = self._reduce_loss(loss_qvalue, tensordict=batch, weights=weights)
+            out["loss_qvalue"] = self._per_sample(
+                loss_qvalue, tensordict, batch, self._maybe_get_priority_weight(batch)
+            )
             td_error = (q_data - target).detach().abs()
             out["td_error"] = td_error.mean()
             # on the caller's tensordict, in its own shape, for prioritized replay
@@ -691,7 +929,8 @@ class OSCARLoss(LossModule):
         return out.pop("loss_qvalue"), out
 
     def conservative_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
-        """beta times Eq. 8, summed over critics; metadata: ``q_data``, ``q_ood``."""
+        """beta times Eq. 8, summed over critics; metadata: ``q_data``, ``q_ood``, ``conservative_term``
+        and, with ``with_lagrange``, ``loss_alpha_prime`` and ``alpha_prime``."""
         self.check_batch(tensordict, self._conservative_keys())
         out = self._critic_terms(tensordict, td=False, conservative=True)
         return out.pop("loss_conservative"), out
@@ -703,19 +942,43 @@ class OSCARLoss(LossModule):
             needed.append(keys.ood_observation)
         return list(dict.fromkeys(needed))
 
+    def _actor_keys(self) -> list[NestedKey]:
+        keys = self.tensor_keys
+        return list(dict.fromkeys([keys.observation, keys.action, *self.context_keys]))
+
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
         """Eq. 9 on dataset states, tau log pi(a|s) - min_k Q_k(s, a); metadata: log pi (under ``log_prob``), ``entropy``."""
         keys = self.tensor_keys
-        self.check_batch(tensordict, list(dict.fromkeys([keys.observation, keys.action, *self.context_keys])))
+        self.check_batch(tensordict, self._actor_keys())
         batch = self._flat(tensordict)
         inputs = self._inputs(batch)
         new_action, log_prob = self._policy(inputs)
         q_new = self._qvalues(inputs, new_action, self.qvalue_network_params.detach())
         loss_actor = self._alpha * log_prob - q_new.min(0)[0]
-        loss_actor = self._reduce_loss(
-            loss_actor, tensordict=batch, weights=self._maybe_get_priority_weight(batch)
-        )
+        loss_actor = self._per_sample(loss_actor, tensordict, batch, self._maybe_get_priority_weight(batch))
         return loss_actor, {keys.log_prob: log_prob.detach(), "entropy": -log_prob.detach().mean()}
+
+    def actor_bc_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
+        """Behaviour cloning with SAC's entropy term, tau log pi(a~|s) - log pi(a|s) at the dataset's (s, a):
+        CQLLoss's ``loss_actor_bc``, the reference CQL recipe's warm-up before Eq. 9. The data's
+        actions are clipped into the open action box, where the TanhNormal's log-density is finite.
+        Metadata: ``bc_log_prob`` (mean log pi(a|s))."""
+        self.check_batch(tensordict, self._actor_keys())
+        batch = self._flat(tensordict)
+        inputs = self._inputs(batch)
+        with (
+            set_exploration_type(ExplorationType.RANDOM),
+            self.actor_network_params.to_module(self.actor_network, preserve_module_state=False),
+        ):
+            dist = self.actor_network.get_dist(inputs.copy())
+        _, log_prob = _rsample_and_log_prob(dist)
+        margin = 1e-6 * (self.action_high - self.action_low)
+        data_action = batch.get(self.tensor_keys.action)
+        data_action = torch.minimum(torch.maximum(data_action, self.action_low + margin), self.action_high - margin)
+        bc_log_prob = dist.log_prob(data_action)
+        loss = self._alpha * log_prob - bc_log_prob
+        loss = self._per_sample(loss, tensordict, batch, self._maybe_get_priority_weight(batch))
+        return loss, {"bc_log_prob": bc_log_prob.detach().mean()}
 
     def alpha_loss(self, tensordict, mask_tensordict: TensorDictBase | None = None) -> tuple[Tensor, dict]:
         """SAC's temperature loss towards ``target_entropy``.
@@ -729,11 +992,10 @@ class OSCARLoss(LossModule):
             with torch.no_grad():
                 _, log_prob = self._policy(self._inputs(self._flat(tensordict)))
         loss_alpha = -self.log_alpha * (log_prob.detach() + self.target_entropy)
-        weights = (
-            None if mask_tensordict is None else self._maybe_get_priority_weight(self._flat(mask_tensordict))
-        )
-        reduce_on = None if mask_tensordict is None else self._flat(mask_tensordict)
-        return self._reduce_loss(loss_alpha, tensordict=reduce_on, weights=weights), {}
+        if mask_tensordict is None:
+            return self._reduce_loss(loss_alpha), {}
+        batch = self._flat(mask_tensordict)
+        return self._per_sample(loss_alpha, mask_tensordict, batch, self._maybe_get_priority_weight(batch)), {}
 
     def _ood_policy_q(self, inputs: TensorDictBase) -> Tensor:
         """Q on OOD states with one policy action, for the diagnostics when beta = 0."""
@@ -747,11 +1009,17 @@ class OSCARLoss(LossModule):
         out = self._critic_terms(tensordict, td=True, conservative=True)
         loss_actor, actor_metadata = self.actor_loss(tensordict)
         loss_alpha, _ = self.alpha_loss(actor_metadata, mask_tensordict=tensordict)
-        result = {
+        losses = {
             "loss_qvalue": out["loss_qvalue"],
             "loss_conservative": out["loss_conservative"],
             "loss_actor": loss_actor,
             "loss_alpha": loss_alpha,
+        }
+        if self.with_lagrange:
+            losses["loss_alpha_prime"] = out.get(
+                "loss_alpha_prime", out["loss_conservative"].new_zeros(out["loss_conservative"].shape)
+            )
+        diagnostics = {
             "alpha": self._alpha,
             "entropy": actor_metadata["entropy"],
             "q_data": out["q_data"],
@@ -762,6 +1030,16 @@ class OSCARLoss(LossModule):
             if inputs is not None:
                 out["q_ood"] = self._ood_policy_q(inputs).mean()
         if "q_ood" in out:
-            result["q_ood"] = out["q_ood"]
-            result["conservative_gap"] = result["q_data"] - result["q_ood"]
-        return TensorDict(result, batch_size=[])
+            diagnostics["q_ood"] = out["q_ood"]
+            diagnostics["conservative_gap"] = diagnostics["q_data"] - diagnostics["q_ood"]
+        for key in ("conservative_term", "alpha_prime"):
+            if key in out:
+                diagnostics[key] = out[key]
+        diagnostics = {key: diagnostics[key] for key in self.diagnostic_keys if key in diagnostics}
+        if self.reduction != "none":
+            return TensorDict({**losses, **diagnostics}, batch_size=[])
+        result = TensorDict(losses, batch_size=tensordict.shape)
+        if self.scalar_output_mode == "non_tensor":
+            for key, value in diagnostics.items():
+                result.set_non_tensor(key, value)
+        return result

@@ -133,7 +133,7 @@ class Algorithm:
         def update(batch: TensorDict, step: int) -> TensorDict:
             with torch.autocast(device_type, dtype=torch.bfloat16, enabled=autocast):
                 out = loss_module(batch)
-            total = sum(out[key] for key in loss_keys)
+            total = sum(out[key] for key in loss_keys if key in out.keys())
             agent.optimizer.zero_grad(set_to_none=True)
             total.backward()
             agent.optimizer.step()
@@ -151,8 +151,8 @@ class OSCAR(Algorithm):
     speedups = ("compile", "precision", "cudagraphs")
     loss_class = OSCARLoss
     loss_hyperparameters = ("beta", "num_random")
-    loss_keys = tuple(key for key in OSCARLoss.default_out_keys if key.startswith("loss_"))
-    diagnostics = tuple(key for key in OSCARLoss.default_out_keys if not key.startswith("loss_"))
+    loss_keys = OSCARLoss.loss_keys
+    diagnostics = OSCARLoss.diagnostic_keys
 
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
         return {"ood_alpha": cfg.ood.alpha, "beta": cfg.loss.beta, "ood_pairing": cfg.ood.pairing}
