@@ -16,6 +16,10 @@
 #             (beta = 0.5 and alpha = 0.01, the presets, are the pairing-paired and pairing-baselines
 #             runs); each one process of one thread, to run beside another part; pairing-alpha-<alpha>
 #             runs one alpha only
+#   lagrange, lagrange-<task>
+#             "A first look at the self-tuning weight": OSCAR (the paper's draw) with loss.with_lagrange=true
+#             from beta = 5 at the thresholds ${thresholds} (default -2,2) on halfcheetah-medium-replay and
+#             walker2d-medium-replay, 3 seeds; lagrange-<task> runs one task, into a sweep dir of that name
 #   pairing-report
 #             the study's report from the run files kept in benchmarks/runs/ (benchmarks/keep_runs.py)
 # With no part: main, beta, then their report. Wall times are printed per part.
@@ -62,6 +66,11 @@ for part in "${parts[@]}"; do
       [ "$part" != pairing-alpha ] && alphas="${part#pairing-alpha-}"
       python train.py -m "${study[@]}" +task=halfcheetah-medium-replay algo=oscar ood.pairing=paired \
         ood.alpha="$alphas" seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
+    lagrange | lagrange-*)
+      lagrange_tasks=halfcheetah-medium-replay,walker2d-medium-replay
+      [ "$part" != lagrange ] && lagrange_tasks="${part#lagrange-}"
+      python train.py -m "${quick[@]}" checkpoint.every=10000 +task="$lagrange_tasks" algo=oscar loss.beta=5 \
+        loss.with_lagrange=true loss.lagrange_thresh="${thresholds:--2,2}" seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
     pairing-report)
       oscar-report benchmarks/runs/pairing-paired* benchmarks/runs/pairing-baselines* --out benchmarks/results/pairing
       oscar-report benchmarks/runs/pairing-* --out benchmarks/results/pairing-all

@@ -21,13 +21,14 @@ from collections.abc import Iterator
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, TensorDictPrioritizedReplayBuffer, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 from torchrl.envs.transforms import Transform
 
 __all__ = [
     "OOD_KEY",
     "OOD_PAIRINGS",
+    "SAMPLERS",
     "TED_KEYS",
     "make_dataset_buffer",
     "make_ood_buffer",
@@ -47,6 +48,8 @@ OOD_KEY = ("ood", "observation")
 # how each step's OOD states relate to its transitions: "independent" (Algorithm 1, lines 8-9)
 # or "paired" (the perturbations of the transitions' own states)
 OOD_PAIRINGS = ("independent", "paired")
+#: how D's transitions are drawn: uniformly (the paper's), or by TorchRL's prioritized sampler
+SAMPLERS = ("uniform", "prioritized")
 
 
 def _check_batch_size(batch_size: int, n: int, what: str) -> None:
@@ -60,11 +63,19 @@ def make_dataset_buffer(
     *,
     device: torch.device | str | None = None,
     ood_transform: Transform | None = None,
+    sampler: str = "uniform",
+    priority_alpha: float = 0.6,
+    priority_beta: float = 0.4,
+    priority_key: NestedKey = "td_error",
 ) -> TensorDictReplayBuffer:
     """D: a TensorDictReplayBuffer over the dataset's transitions in TED layout.
 
     Batches of ``batch_size`` are drawn uniformly with replacement (torch's global
-    RNG, as TorchRL's samplers do).
+    RNG, as TorchRL's samplers do), or with ``sampler="prioritized"`` by TorchRL's
+    TensorDictPrioritizedReplayBuffer: P(i) proportional to p_i ** priority_alpha,
+    each batch carrying its importance weights under ``"priority_weight"`` (which
+    OSCARLoss reads), and ``buffer.update_tensordict_priority(batch)`` after the loss
+    has written the batch's TD errors under ``priority_key``.
 
     Args:
         data: the transitions, one batch dimension, holding :data:`TED_KEYS`
@@ -74,6 +85,11 @@ def make_dataset_buffer(
         ood_transform: e.g. an :class:`~oscar_torchrl.OODStateTransform`, appended to
             the buffer: each sampled batch then also carries fresh OOD states of its
             own transitions (D_ood on the fly, instead of :func:`make_ood_buffer`).
+        sampler: one of :data:`SAMPLERS`.
+        priority_alpha, priority_beta: the prioritized sampler's exponents (Schaul et
+            al., 2016): how strongly priorities skew the draw, and how fully the
+            importance weights correct for it.
+        priority_key: where the batch carries the priorities (OSCARLoss's ``priority`` key).
 
     Returns:
         The TensorDictReplayBuffer, filled.
@@ -96,11 +112,19 @@ def make_dataset_buffer(
     if data.ndim != 1:
         raise ValueError(f"dataset TensorDict must have one batch dimension, got {data.batch_size}")
     _check_batch_size(batch_size, data.shape[0], "the dataset")
-    buffer = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(data.shape[0], device=device or data.device or "cpu"),
-        sampler=RandomSampler(),
-        batch_size=batch_size,
-    )
+    if sampler not in SAMPLERS:
+        raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, got {sampler!r}")
+    storage = LazyTensorStorage(data.shape[0], device=device or data.device or "cpu")
+    if sampler == "prioritized":
+        buffer = TensorDictPrioritizedReplayBuffer(
+            alpha=priority_alpha,
+            beta=priority_beta,
+            priority_key=priority_key,
+            storage=storage,
+            batch_size=batch_size,
+        )
+    else:
+        buffer = TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size)
     buffer.extend(data.select(*TED_KEYS))
     if ood_transform is not None:
         buffer.append_transform(ood_transform)
@@ -204,6 +228,11 @@ class JointBatchSource:
             ood = self.ood_buffer.sample(batch.shape[0])
         batch.set(self.ood_key, ood.get(OOD_KEY))
         return batch
+
+    def update_priority(self, batch: TensorDictBase) -> None:
+        """Hands a trained batch's TD errors to D's sampler, if it is prioritized (a no-op otherwise)."""
+        if isinstance(self.dataset_buffer, TensorDictPrioritizedReplayBuffer):
+            self.dataset_buffer.update_tensordict_priority(batch)
 
     def __iter__(self) -> Iterator[TensorDictBase]:
         while True:

@@ -875,7 +875,9 @@ class OSCARLoss(LossModule):
         terms = {}
         if self.with_lagrange:
             alpha_prime = self._alpha_prime
-            terms["loss_conservative"] = self.beta * alpha_prime.detach() * (penalty - self.lagrange_thresh).sum(0)
+            terms["loss_conservative"] = (
+                self.beta * alpha_prime.detach() * (penalty - self.lagrange_thresh).sum(0)
+            )
             terms["loss_alpha_prime"] = -alpha_prime * (penalty.detach().mean(0) - self.lagrange_thresh)
             out["alpha_prime"] = alpha_prime.detach()
         else:
@@ -974,7 +976,9 @@ class OSCARLoss(LossModule):
         _, log_prob = _rsample_and_log_prob(dist)
         margin = 1e-6 * (self.action_high - self.action_low)
         data_action = batch.get(self.tensor_keys.action)
-        data_action = torch.minimum(torch.maximum(data_action, self.action_low + margin), self.action_high - margin)
+        data_action = torch.minimum(
+            torch.maximum(data_action, self.action_low + margin), self.action_high - margin
+        )
         bc_log_prob = dist.log_prob(data_action)
         loss = self._alpha * log_prob - bc_log_prob
         loss = self._per_sample(loss, tensordict, batch, self._maybe_get_priority_weight(batch))
@@ -995,7 +999,9 @@ class OSCARLoss(LossModule):
         if mask_tensordict is None:
             return self._reduce_loss(loss_alpha), {}
         batch = self._flat(mask_tensordict)
-        return self._per_sample(loss_alpha, mask_tensordict, batch, self._maybe_get_priority_weight(batch)), {}
+        return self._per_sample(
+            loss_alpha, mask_tensordict, batch, self._maybe_get_priority_weight(batch)
+        ), {}
 
     def _ood_policy_q(self, inputs: TensorDictBase) -> Tensor:
         """Q on OOD states with one policy action, for the diagnostics when beta = 0."""

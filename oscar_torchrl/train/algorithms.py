@@ -84,6 +84,9 @@ class Algorithm:
     speedups: tuple[str, ...] = ("compile", "precision")
     #: the ``loss`` node's keys the algorithm's loss takes, beyond num_qvalue_nets and loss_function
     loss_hyperparameters: tuple[str, ...] = ()
+    #: the optional settings it honours, of loss.with_lagrange, loss.max_q_backup, train.bc_steps
+    #: and train.sampler (prioritized); any other algorithm refuses them
+    options: tuple[str, ...] = ()
 
     @property
     def train_metrics(self) -> tuple[str, ...]:
@@ -100,6 +103,18 @@ class Algorithm:
         ):
             if used and key.split(".")[-1] not in self.speedups:
                 return f"algo={self.name} does not support {key}={value}"
+        optional = (
+            ("loss.with_lagrange", cfg.loss.with_lagrange, cfg.loss.with_lagrange),
+            ("loss.max_q_backup", cfg.loss.max_q_backup, cfg.loss.max_q_backup),
+            ("train.bc_steps", cfg.train.bc_steps, cfg.train.bc_steps > 0),
+            ("train.sampler", cfg.train.sampler, cfg.train.sampler != "uniform"),
+        )
+        for key, value, used in optional:
+            if used and key not in self.options:
+                return f"algo={self.name} does not support {key}={value}"
+            if used and cfg.cudagraphs and key in ("train.bc_steps", "train.sampler"):
+                # the graph replays one captured step: neither a changing actor loss nor priorities fit
+                return f"cudagraphs does not support {key}={value}"
         return self.check_loss(cfg)
 
     def check_loss(self, cfg: DictConfig) -> str | None:
@@ -116,9 +131,9 @@ class Algorithm:
         return None
 
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
-        """summary.json's ``ood_alpha`` (the OOD distance), ``beta`` and ``ood_pairing`` (None where the
-        algorithm has no such knob)."""
-        return {"ood_alpha": None, "beta": None, "ood_pairing": None}
+        """summary.json's ``ood_alpha`` (the OOD distance), ``beta``, ``ood_pairing``, ``with_lagrange``
+        and ``lagrange_thresh`` (None where the algorithm has no such knob)."""
+        return dict.fromkeys(("ood_alpha", "beta", "ood_pairing", "with_lagrange", "lagrange_thresh"))
 
     def make_agent(self, cfg: DictConfig, obs_dim: int, action_spec, device) -> Agent:
         raise NotImplementedError
@@ -129,10 +144,13 @@ class Algorithm:
         device_type = next(agent.loss.parameters()).device.type
         autocast = cfg.train.precision == "bf16"
         loss_keys = self.loss_keys
+        bc_steps = cfg.train.bc_steps
 
         def update(batch: TensorDict, step: int) -> TensorDict:
             with torch.autocast(device_type, dtype=torch.bfloat16, enabled=autocast):
                 out = loss_module(batch)
+                if step <= bc_steps:  # the warm-up: behaviour cloning in place of Eq. 9
+                    out.set("loss_actor", agent.loss.actor_bc_loss(batch)[0])
             total = sum(out[key] for key in loss_keys if key in out.keys())
             agent.optimizer.zero_grad(set_to_none=True)
             total.backward()
@@ -150,12 +168,20 @@ class OSCAR(Algorithm):
     uses_ood_states = True
     speedups = ("compile", "precision", "cudagraphs")
     loss_class = OSCARLoss
-    loss_hyperparameters = ("beta", "num_random")
+    loss_hyperparameters = ("beta", "num_random", "with_lagrange")
+    options = ("loss.with_lagrange", "loss.max_q_backup", "train.bc_steps", "train.sampler")
     loss_keys = OSCARLoss.loss_keys
     diagnostics = OSCARLoss.diagnostic_keys
 
     def summary_hyperparameters(self, cfg: DictConfig) -> dict:
-        return {"ood_alpha": cfg.ood.alpha, "beta": cfg.loss.beta, "ood_pairing": cfg.ood.pairing}
+        lagrange = bool(cfg.loss.with_lagrange)
+        return {
+            "ood_alpha": cfg.ood.alpha if self.uses_ood_states else None,
+            "beta": cfg.loss.beta,
+            "ood_pairing": cfg.ood.pairing if self.uses_ood_states else None,
+            "with_lagrange": lagrange,
+            "lagrange_thresh": cfg.loss.lagrange_thresh if lagrange else None,
+        }
 
     def loss_kwargs(self, cfg: DictConfig) -> dict:
         return {}
@@ -172,11 +198,16 @@ class OSCAR(Algorithm):
             fixed_alpha=cfg.loss.fixed_alpha,
             target_entropy="auto" if cfg.loss.target_entropy is None else cfg.loss.target_entropy,
             deterministic_backup=cfg.loss.deterministic_backup,
+            max_q_backup=cfg.loss.max_q_backup,
+            with_lagrange=cfg.loss.with_lagrange,
+            lagrange_thresh=cfg.loss.lagrange_thresh,
             loss_function=cfg.loss.loss_function,
             **self.loss_kwargs(cfg),
         ).to(device)
-        temperature = [] if cfg.loss.fixed_alpha else [{"params": [loss.log_alpha], "lr": cfg.train.alpha_lr}]
-        return _agent(loss, cfg, *temperature)
+        groups = [] if cfg.loss.fixed_alpha else [{"params": [loss.log_alpha], "lr": cfg.train.alpha_lr}]
+        if cfg.loss.with_lagrange:
+            groups.append({"params": [loss.log_alpha_prime], "lr": cfg.train.alpha_prime_lr})
+        return _agent(loss, cfg, *groups)
 
     def make_update_step(self, agent: Agent, cfg: DictConfig) -> UpdateStep:
         update = super().make_update_step(agent, cfg)
@@ -203,9 +234,6 @@ class SACN(OSCAR):
             )
         return super().check(cfg)
 
-    def summary_hyperparameters(self, cfg: DictConfig) -> dict:
-        return {"ood_alpha": None, "beta": cfg.loss.beta, "ood_pairing": None}
-
 
 class CQL(OSCAR):
     """CQL(H): CQLHLoss, Eq. 8 at the dataset's states; the same critics, sizes and optimiser as OSCAR."""
@@ -216,9 +244,6 @@ class CQL(OSCAR):
 
     def loss_kwargs(self, cfg: DictConfig) -> dict:
         return {"next_state_actions": cfg.cql.next_state_actions}
-
-    def summary_hyperparameters(self, cfg: DictConfig) -> dict:
-        return {"ood_alpha": None, "beta": cfg.loss.beta, "ood_pairing": None}
 
 
 def make_deterministic_actor(obs_dim: int, action_spec, hidden) -> TensorDictSequential:

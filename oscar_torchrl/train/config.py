@@ -14,7 +14,7 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
-from oscar_torchrl.data.buffers import OOD_PAIRINGS
+from oscar_torchrl.data.buffers import OOD_PAIRINGS, SAMPLERS
 from oscar_torchrl.data.sources import D4RL_BASE_URL, bundled_tasks
 from oscar_torchrl.manifold import default_latent_dim
 from oscar_torchrl.tasks import DATASET_TYPES, ENVIRONMENTS
@@ -85,6 +85,12 @@ class LossConfig:
     target_entropy: Optional[float] = None  # None: -|A|
     deterministic_backup: bool = False
     loss_function: str = "l2"
+    # CQL's backup, min_k max_j Q'_k(s', a'_j) over num_random policy actions (not the paper's)
+    max_q_backup: bool = False
+    # the conservative weight beta * alpha' with alpha' tuned by dual gradient descent until Eq. 8
+    # (the conservative_term column) settles at lagrange_thresh, as CQL(H) with a Lagrange multiplier
+    with_lagrange: bool = False
+    lagrange_thresh: float = 0.0
 
 
 @dataclass
@@ -125,6 +131,14 @@ class TrainConfig:
     critic_hidden: List[int] = field(default_factory=lambda: [256, 256, 256])
     log_every: int = 1000
     precision: str = "fp32"  # fp32 (the paper's) | bf16 (autocast; faster on AMX CPUs and recent GPUs)
+    alpha_prime_lr: float = 3e-4  # the Lagrange multiplier's (loss.with_lagrange)
+    # the first bc_steps steps train the actor by behaviour cloning (CQLLoss's loss_actor_bc), not Eq. 9
+    bc_steps: int = 0
+    # how D's transitions are drawn: uniform (the paper's) | prioritized (TorchRL's
+    # TensorDictPrioritizedReplayBuffer, priorities from each step's TD error)
+    sampler: str = "uniform"
+    priority_alpha: float = 0.6
+    priority_beta: float = 0.4
 
 
 @dataclass
@@ -224,6 +238,19 @@ def check_config(cfg) -> None:
         (cfg.train.steps >= 0, f"train.steps must be >= 0, got {cfg.train.steps}"),
         (cfg.train.batch_size >= 1, f"train.batch_size must be >= 1, got {cfg.train.batch_size}"),
         (cfg.train.log_every >= 1, f"train.log_every must be >= 1, got {cfg.train.log_every}"),
+        (cfg.train.bc_steps >= 0, f"train.bc_steps must be >= 0, got {cfg.train.bc_steps}"),
+        (
+            cfg.train.sampler in SAMPLERS,
+            f"train.sampler must be one of {', '.join(SAMPLERS)}, got {cfg.train.sampler!r}",
+        ),
+        (
+            cfg.train.priority_alpha >= 0,
+            f"train.priority_alpha must be >= 0, got {cfg.train.priority_alpha}",
+        ),
+        (
+            0 <= cfg.train.priority_beta <= 1,
+            f"train.priority_beta must be in [0, 1], got {cfg.train.priority_beta}",
+        ),
         (cfg.eval.every >= 1, f"eval.every must be >= 1, got {cfg.eval.every}"),
         (cfg.eval.episodes >= 1, f"eval.episodes must be >= 1, got {cfg.eval.episodes}"),
         (cfg.checkpoint.every >= 1, f"checkpoint.every must be >= 1, got {cfg.checkpoint.every}"),

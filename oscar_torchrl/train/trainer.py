@@ -264,7 +264,9 @@ def train(
         evaluate(cfg, agent, env, recorder, state)
     while state.step < cfg.train.steps:
         step = state.step + 1
-        out = update(batches.sample(), step)
+        batch = batches.sample()
+        out = update(batch, step)
+        batches.update_priority(batch)  # the loss wrote the batch's TD errors (prioritized sampler)
         for key in algorithm.train_metrics:
             if key in out.keys():
                 state.sums[key] = state.sums.get(key, 0.0) + out[key]
@@ -479,7 +481,14 @@ def run_checked(cfg: DictConfig, run_dir: Path, stop: StopSignals | None = None)
             compile=cfg.compile,
         )
     batches = JointBatchSource(
-        make_dataset_buffer(dataset.data, cfg.train.batch_size, device=device),
+        make_dataset_buffer(
+            dataset.data,
+            cfg.train.batch_size,
+            device=device,
+            sampler=cfg.train.sampler,
+            priority_alpha=cfg.train.priority_alpha,
+            priority_beta=cfg.train.priority_beta,
+        ),
         d_ood,
         pairing=cfg.ood.pairing,
     )
@@ -518,6 +527,7 @@ def write_summary(
         ),
         "dataset": dataset.description,
         "normalize_states": bool(cfg.dataset.normalize_states),
+        "sampler": cfg.train.sampler,
         **algorithm.summary_hyperparameters(cfg),
         "seed": cfg.seed,
         "wall_time_s": state.wall_time(),
