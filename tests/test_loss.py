@@ -264,6 +264,9 @@ def test_beta_zero_runs_on_plain_sac_data_and_still_reports_q_ood():
         ({"beta": -1}, "beta"),
         ({"num_random": 0}, "num_random"),
         ({"loss_function": "huber"}, "loss_function"),
+        ({"beta": 0, "with_lagrange": True}, "with_lagrange .* needs beta > 0"),
+        ({"reduction": "avg"}, "reduction"),
+        ({"reduction": "none", "scalar_output_mode": "drop"}, "scalar_output_mode"),
     ],
 )
 def test_bad_arguments(kw, match):
@@ -494,3 +497,159 @@ def test_priorities_reach_a_multi_dimensional_caller():
     data = make_batch(b=12).reshape(3, 4)
     loss(data)
     assert data["td_error"].shape == (3, 4) and (data["td_error"] > 0).all()
+
+
+def test_beta_zero_has_sacloss_gradients_at_a_temperature_other_than_one():
+    """Every term's gradient, not only its value, matches SACLoss's at alpha = 0.5: a flipped sign fails."""
+    oscar = make_loss(beta=0.0, alpha_init=0.5)
+    torch.manual_seed(0)
+    sac = SACLoss(
+        make_actor(OBS, SPEC, (16, 16)),
+        make_critic(OBS, ACT, (16, 16)),
+        num_qvalue_nets=3,
+        loss_function="l2",
+        alpha_init=0.5,
+    )
+    sac.make_value_estimator(gamma=0.9)
+    for name in ("actor_network_params", "qvalue_network_params", "target_qvalue_network_params"):
+        getattr(sac, name).data.copy_(getattr(oscar, name).data)
+    batch = make_batch()
+    torch.manual_seed(7)
+    out = oscar(batch.clone())
+    torch.manual_seed(7)
+    ref = sac(batch.clone())
+    for term in ("loss_qvalue", "loss_actor", "loss_alpha"):
+        torch.testing.assert_close(out[term], ref[term], msg=term)
+        grads = []
+        for loss, result in ((oscar, out), (sac, ref)):
+            loss.zero_grad(set_to_none=True)
+            result[term].backward(retain_graph=True)
+            grads.append(
+                {
+                    name: p.grad.clone()
+                    for name, p in loss.named_parameters()
+                    if p.grad is not None and not name.startswith("target")
+                }
+            )
+        assert grads[0].keys() == grads[1].keys() and grads[0], term
+        for name in grads[0]:
+            torch.testing.assert_close(grads[0][name], grads[1][name], msg=f"{term}: {name}")
+
+
+@pytest.mark.parametrize("target_entropy, rises", [(10.0, True), (-100.0, False)])
+def test_the_temperature_rises_when_the_entropy_is_below_its_target(target_entropy, rises):
+    """SAC's temperature loss, -log alpha (log pi + H_target): descent raises alpha while H < H_target."""
+    loss = make_loss(alpha_init=0.5, target_entropy=target_entropy)
+    optimizer = torch.optim.SGD([loss.log_alpha], lr=0.1)
+    before = loss.log_alpha.item()
+    loss(make_batch())["loss_alpha"].backward()
+    optimizer.step()
+    assert (loss.log_alpha.item() > before) == rises
+
+
+def frozen_critics_lagrange(thresh):
+    loss = make_loss(beta=1.0, with_lagrange=True, lagrange_thresh=thresh)
+    optimizer = torch.optim.Adam([loss.log_alpha_prime], lr=0.05)
+    data = make_batch()
+    for _ in range(20):
+        out = loss(data.clone())
+        optimizer.zero_grad()
+        out["loss_alpha_prime"].backward()
+        optimizer.step()
+    return out
+
+
+def test_the_lagrange_multiplier_grows_above_the_threshold_and_shrinks_below_it():
+    term = float(make_loss(beta=1.0)(make_batch())["conservative_term"])
+    above, below = frozen_critics_lagrange(term - 5.0), frozen_critics_lagrange(term + 5.0)
+    assert above["alpha_prime"] > 2.0 and below["alpha_prime"] < 0.5
+
+
+def test_the_lagrange_multiplier_tracks_the_conservative_term_against_its_threshold():
+    """Dual gradient descent on a fixed batch: each step moves log alpha' up while that step's Eq. 8
+    (``conservative_term``) is above lagrange_thresh and down once it is below, so the weight that
+    pushed Eq. 8 under the threshold is then released."""
+    torch.manual_seed(0)
+    loss = make_loss(beta=1.0, with_lagrange=True)
+    data = make_batch()
+    loss.lagrange_thresh = float(loss(data.clone())["conservative_term"]) - 1.0
+    critic_opt = torch.optim.Adam(list(loss.qvalue_network_params.values(True, True)), lr=3e-3)
+    dual_opt = torch.optim.SGD([loss.log_alpha_prime], lr=0.01)
+    signs, alphas = [], []
+    for _ in range(150):
+        out = loss(data.clone())
+        before = loss.log_alpha_prime.item()
+        critic_opt.zero_grad()
+        dual_opt.zero_grad()
+        (out["loss_qvalue"] + out["loss_conservative"] + out["loss_alpha_prime"]).backward()
+        critic_opt.step()
+        dual_opt.step()
+        gap = float(out["conservative_term"]) - loss.lagrange_thresh
+        assert (loss.log_alpha_prime.item() - before > 0) == (gap > 0), gap
+        signs.append(gap > 0)
+        alphas.append(loss._alpha_prime.item())
+    assert signs[0] and not signs[-1]  # Eq. 8 started above the threshold and was pushed below it
+    assert alphas[-1] < max(alphas)  # and the multiplier came down from its peak
+
+
+def test_with_lagrange_the_conservative_term_is_weighted_by_the_detached_multiplier():
+    loss = make_loss(beta=2.0, with_lagrange=True, lagrange_thresh=0.5)
+    with torch.no_grad():
+        loss.log_alpha_prime.fill_(math.log(3.0))
+    data = make_batch()
+    torch.manual_seed(1)
+    out = loss(data.clone())
+    plain = make_loss(beta=1.0)
+    plain.load_state_dict(loss.state_dict(), strict=False)
+    torch.manual_seed(1)
+    eq8_sum = plain(data.clone())["loss_conservative"]  # sum over the 3 critics of Eq. 8
+    torch.testing.assert_close(out["loss_conservative"], 2.0 * 3.0 * (eq8_sum - 3 * 0.5))
+    torch.testing.assert_close(out["loss_alpha_prime"], -3.0 * (eq8_sum / 3 - 0.5), rtol=1e-5, atol=1e-5)
+    loss.zero_grad()
+    out["loss_conservative"].backward(retain_graph=True)
+    assert loss.log_alpha_prime.grad is None or loss.log_alpha_prime.grad == 0
+
+
+def test_max_q_backup_is_the_min_over_critics_of_the_max_over_policy_actions():
+    loss = make_loss(max_q_backup=True)
+    data = make_batch()
+    torch.manual_seed(3)
+    target = loss.td_target(data)
+    torch.manual_seed(3)
+    next_inputs = loss._inputs(data["next"])
+    actions, _ = loss._policy(next_inputs, (N,))
+    rows = []
+    for i in range(B):
+        per_critic = []
+        for k in range(3):
+            q = [
+                loss._qvalues(
+                    next_inputs[i : i + 1], actions[j, i : i + 1], loss.target_qvalue_network_params
+                )[k]
+                for j in range(N)
+            ]
+            per_critic.append(torch.stack(q).max())
+        rows.append(torch.stack(per_critic).min())
+    not_terminal = (~data["next", "terminated"]).float().squeeze(-1)
+    expected = data["next", "reward"].squeeze(-1) + 0.9 * not_terminal * torch.stack(rows)
+    torch.testing.assert_close(target, expected.detach())
+
+
+def test_actor_bc_loss_is_the_entropy_term_minus_the_datas_log_likelihood():
+    loss = make_loss(alpha_init=0.5)
+    data = make_batch()
+    data["action"][0] = 1.0  # on the box's edge: clipped inside, so the log-density is finite
+    torch.manual_seed(2)
+    bc, metadata = loss.actor_bc_loss(data)
+    torch.manual_seed(2)
+    inputs = loss._inputs(data)
+    _, log_prob = loss._policy(inputs)
+    with loss.actor_network_params.to_module(loss.actor_network):
+        dist = loss.actor_network.get_dist(inputs.copy())
+    data_log_prob = dist.log_prob(data["action"].clamp(-1 + 2e-6, 1 - 2e-6))
+    torch.testing.assert_close(bc, (0.5 * log_prob - data_log_prob).mean(), rtol=1e-4, atol=1e-4)
+    assert torch.isfinite(bc)
+    bc.backward()
+    assert all(
+        p.grad is None for name, p in loss.named_parameters() if not name.startswith("actor_network_params")
+    )

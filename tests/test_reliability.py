@@ -140,6 +140,20 @@ CATALOGUE = {
     ),
     "iql expectile 1": (["algo=iql", "iql.expectile=1"], "iql.expectile must be in (0, 1), got 1"),
     "wrong type": (["loss.beta=abc"], "loss.beta"),
+    "unknown sampler": (
+        ["train.sampler=rank"],
+        "train.sampler must be one of uniform, prioritized, got 'rank'",
+    ),
+    "lagrange for td3bc": (
+        ["algo=td3bc", "loss.with_lagrange=true"],
+        "algo=td3bc does not support loss.with_lagrange=True",
+    ),
+    "lagrange at beta 0": (
+        ["loss.beta=0", "loss.with_lagrange=true"],
+        "loss.with_lagrange tunes the conservative weight beta * alpha_prime, so it needs beta > 0, got 0",
+    ),
+    "bc steps < 0": (["train.bc_steps=-1"], "train.bc_steps must be >= 0, got -1"),
+    "prioritized iql": (["algo=iql", "train.sampler=prioritized"], "algo=iql does not support train.sampler"),
 }
 
 

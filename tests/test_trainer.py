@@ -132,6 +132,52 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     assert (run_dir / "ood_embedding.png").read_bytes()[:4] == b"\x89PNG" and "alpha=1" in plotted.stdout
 
 
+@pytest.mark.slow
+def test_self_tuning_weight_bc_warm_up_and_prioritized_replay_train_through_train_py(tmp_path, hopper_file):
+    run_dir = tmp_path / "run"
+    result = train(
+        *TINY,
+        f"dataset.path={hopper_file}",
+        "loss.with_lagrange=true",
+        "loss.lagrange_thresh=-1",
+        "train.bc_steps=50",
+        "train.sampler=prioritized",
+        "loss.max_q_backup=true",
+        f"hydra.run.dir={run_dir}",
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    rows = [r for r in read_csv(run_dir / "metrics.csv") if r["kind"] == "train"]
+    for row in rows:
+        assert row["alpha_prime"] != "" and row["loss_alpha_prime"] != "" and row["conservative_term"] != ""
+    # alpha' starts at 1 and rises while Eq. 8 stays above the threshold
+    first = rows[0]
+    assert (float(first["alpha_prime"]) > 1.0) == (float(first["conservative_term"]) > -1.0)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["with_lagrange"] is True and summary["lagrange_thresh"] == -1.0
+    assert summary["sampler"] == "prioritized"
+
+
+def test_the_trainers_prioritized_sampler_takes_each_steps_td_errors():
+    from oscar_torchrl import JointBatchSource, make_dataset_buffer
+
+    data = make_ted(n=200, obs_dim=11, act_dim=3, episode_len=50)
+    buffer = make_dataset_buffer(data, 32, sampler="prioritized", priority_alpha=1.0, priority_beta=0.5)
+    source = JointBatchSource(buffer)
+    batch = source.sample()
+    assert "priority_weight" in batch.keys()
+    batch["td_error"] = torch.full((32,), 5.0)
+    source.update_priority(batch)
+    tree = buffer.sampler._sum_tree
+    for i in batch["index"].tolist():
+        assert tree[i] == pytest.approx(5.0 + buffer.sampler._eps)
+    # the rows at priority 5 are now drawn in proportion, far more often than uniformly
+    hot_rows = batch["index"].unique()
+    expected = 5 * len(hot_rows) / (5 * len(hot_rows) + (200 - len(hot_rows)))  # the others keep priority 1
+    drawn = torch.cat([source.sample()["index"] for _ in range(50)])
+    share = torch.isin(drawn, hot_rows).float().mean().item()
+    assert share == pytest.approx(expected, abs=0.06) and share > 2 * len(hot_rows) / 200
+
+
 def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins():
     from oscar_torchrl.train.config import register_configs
 

@@ -21,7 +21,7 @@ from tensordict.nn import (
 )
 from tensordict.utils import NestedKey
 from torch import Tensor
-from torchrl.data.tensor_specs import Binary, Categorical, Composite, OneHot, TensorSpec
+from torchrl.data.tensor_specs import Binary, Bounded, Categorical, Composite, OneHot, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import TanhNormal
 from torchrl.modules.distributions.utils import rsample_and_log_prob
@@ -471,9 +471,12 @@ class OSCARLoss(LossModule):
                 f"of dtype {action_spec.dtype}; Eq. 8 draws uniform actions from a bounded box of real actions"
             )
         shape = None if action_spec is None else action_spec.shape
-        space = getattr(action_spec, "space", None)
-        bounds = (space.low, space.high) if space is not None and hasattr(space, "low") else None
-        if bounds is None or not all(torch.isfinite(torch.as_tensor(b)).all() for b in bounds):
+        bounds = None
+        if isinstance(action_spec, Bounded):
+            low, high = (torch.as_tensor(b, dtype=torch.float64) for b in (action_spec.low, action_spec.high))
+            if torch.isfinite((high - low).log().sum()):  # a box whose volume U(a) is finite
+                bounds = (action_spec.low, action_spec.high)
+        if bounds is None:  # an Unbounded spec (its "bounds" are +-float max), or none
             bounds = self._tanh_normal_bounds(actor_network)
         if bounds is None:
             raise ValueError(
