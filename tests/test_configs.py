@@ -1,0 +1,62 @@
+"""OSCARLossConfig and CQLHLossConfig in TorchRL's Hydra config store, instantiated by Hydra."""
+
+import inspect
+
+import pytest
+import torch
+from hydra import compose, initialize
+from hydra.core.config_store import ConfigStore
+from hydra.utils import instantiate
+from torchrl.data import Bounded
+
+from oscar_torchrl import CQLHLoss, OSCARLoss, make_actor, make_critic
+from oscar_torchrl.configs import CQLHLossConfig, OSCARLossConfig
+
+SPEC = Bounded(-1.0, 1.0, (2,))
+
+
+def networks():
+    return {"actor_network": make_actor(3, SPEC, (8,)), "qvalue_network": make_critic(3, 2, (8,))}
+
+
+@pytest.mark.parametrize("loss_class, config", [(OSCARLoss, OSCARLossConfig), (CQLHLoss, CQLHLossConfig)])
+def test_every_constructor_argument_is_a_field_with_the_same_default(loss_class, config):
+    params = {
+        name: p.default
+        for cls in loss_class.__mro__
+        if cls in (OSCARLoss, CQLHLoss)
+        for name, p in inspect.signature(cls.__init__).parameters.items()
+        if name not in ("self", "kwargs")
+    }
+    fields = {
+        name: field.default for name, field in config.__dataclass_fields__.items() if not name.startswith("_")
+    }
+    assert fields.keys() == params.keys()
+    for name, default in params.items():
+        if default is not inspect.Parameter.empty:
+            assert fields[name] == default, name
+
+
+@pytest.mark.parametrize("name, loss_class", [("oscar", OSCARLoss), ("cqlh", CQLHLoss)])
+def test_a_torchrl_style_config_selects_the_loss_from_torchrls_store(name, loss_class):
+    store = ConfigStore.instance()
+    assert "cql.yaml" in store.list("loss") and f"{name}.yaml" in store.list("loss")  # beside TorchRL's own
+    store.store(name="recipe", node={"defaults": [{"loss": name}, "_self_"]})
+    with initialize(version_base="1.3", config_path=None):
+        cfg = compose("recipe", overrides=["loss.beta=2.0", "loss.with_lagrange=true", "loss.gamma=0.9"])
+    loss = instantiate(cfg.loss, **networks())
+    assert type(loss) is loss_class and loss.beta == 2.0 and loss.with_lagrange
+    assert loss.value_estimator.gamma == pytest.approx(0.9)
+    batch = {
+        "observation": torch.randn(4, 3),
+        "action": torch.rand(4, 2) * 2 - 1,
+        "ood_observation": torch.randn(4, 3),
+        "next_observation": torch.randn(4, 3),
+        "next_reward": torch.randn(4, 1),
+        "next_done": torch.zeros(4, 1, dtype=torch.bool),
+        "next_terminated": torch.zeros(4, 1, dtype=torch.bool),
+    }
+    values = loss(
+        **{key: batch[key] for key in ["_".join(k) if isinstance(k, tuple) else k for k in loss.in_keys]}
+    )
+    assert all(torch.isfinite(v).all() for v in values)
