@@ -456,7 +456,7 @@ def test_prioritized_weights_weight_the_td_loss(name):
 
 
 @pytest.mark.parametrize("name", OURS)
-@pytest.mark.parametrize("value_type", [ValueEstimators.TD1, ValueEstimators.TDLambda])
+@pytest.mark.parametrize("value_type", [ValueEstimators.TD1, ValueEstimators.TDLambda, ValueEstimators.GAE])
 def test_trajectory_estimators_are_refused_with_one_line(name, value_type):
     loss = make_loss(name)
     with pytest.raises(NotImplementedError) as error:
