@@ -124,16 +124,27 @@ def make_loss(cfg: DictConfig, actor, critic, device):
 
 
 def make_optimizer(cfg: DictConfig, loss):
-    """One Adam per part, grouped (TorchRL's group_optimizers): actor, critics, temperature, multiplier."""
-    parts = [loss.actor_network_params, loss.qvalue_network_params]
-    optimizers = [torch.optim.Adam(list(p.values(True, True)), lr=cfg.optim.lr) for p in parts]
-    scalars = [loss.log_alpha] + ([loss.log_alpha_prime] if loss.with_lagrange else [])
-    optimizers += [torch.optim.Adam([p], lr=cfg.optim.lr) for p in scalars if p.requires_grad]
-    return group_optimizers(*optimizers)
+    """One Adam per part, grouped (TorchRL's group_optimizers): actor, critics, temperature, multiplier.
+    A CUDA graph needs the optimisers' state on the GPU (capturable)."""
+    parts = [
+        list(loss.actor_network_params.values(True, True)),
+        list(loss.qvalue_network_params.values(True, True)),
+    ]
+    parts += [
+        [p]
+        for p in [loss.log_alpha] + ([loss.log_alpha_prime] if loss.with_lagrange else [])
+        if p.requires_grad
+    ]
+    return group_optimizers(
+        *(torch.optim.Adam(params, lr=cfg.optim.lr, capturable=cfg.optim.cudagraphs) for params in parts)
+    )
 
 
 @hydra.main(config_path=None, config_name="oscar_offline", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    if cfg.optim.cudagraphs and (cfg.optim.bc_steps or cfg.replay_buffer.prioritized):
+        # the graph replays one captured step, on its own copy of the batch
+        raise SystemExit("optim.cudagraphs captures one step: it cannot switch to BC or hand back priorities")
     device = torch.device(cfg.optim.device or ("cuda:0" if torch.cuda.is_available() else "cpu"))
     torch.manual_seed(cfg.env.seed)
     logger = get_logger(
@@ -164,7 +175,8 @@ def main(cfg: DictConfig) -> None:
     if cfg.optim.compile:
         update = torch.compile(update)
     if cfg.optim.cudagraphs:
-        update = CudaGraphModule(update, in_keys=[], out_keys=[], warmup=5)
+        graphed = CudaGraphModule(lambda batch: update(batch, False), in_keys=[], out_keys=[], warmup=5)
+        update = lambda batch, bc: graphed(batch)  # noqa: E731
 
     start = time.time()
     for i in range(1, cfg.optim.gradient_steps + 1):

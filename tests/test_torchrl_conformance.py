@@ -531,3 +531,45 @@ def test_compile_fullgraph_forward_and_backward(name):
     assert len(grads) == len(eager_grads)
     for a, b in zip(grads, eager_grads):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_an_empty_or_overflowing_action_box(name):
+    with pytest.raises(ValueError, match="box is empty in some dim"):
+        make_loss(
+            name, actor=mock_actor(spec=Bounded(torch.tensor([0.0, -1.0]), torch.tensor([0.0, 1.0]), (ACT,)))
+        )
+    # a box too wide for float32's U(a) is treated as unbounded: the TanhNormal's bounds
+    loss = make_loss(name, actor=mock_actor(spec=Bounded(-3e38, 3e38, (ACT,))))
+    assert torch.isfinite(loss.uniform_log_prob) and (loss.action_high == 1).all()
+
+
+def test_a_goal_conditioned_actor_never_has_its_goal_taken_for_the_observation():
+    actor_net = nn.Sequential(nn.Linear(2 * OBS, 2 * ACT), NormalParamExtractor())
+    actor = ProbabilisticActor(
+        TensorDictModule(
+            lambda feat, goal: actor_net(torch.cat([feat, goal], -1)),
+            in_keys=["feat", "goal"],
+            out_keys=["loc", "scale"],
+        ),
+        in_keys=["loc", "scale"],
+        spec=SPEC,
+        distribution_class=TanhNormal,
+        return_log_prob=True,
+    )
+    critic = ValueOperator(
+        nn.Linear(2 * OBS + ACT, 1).requires_grad_(),
+        in_keys=["observation", "goal", "action"],
+        out_keys=["state_action_value"],
+    )
+    loss = OSCARLoss(actor, critic, num_qvalue_nets=2, num_random=2)
+    assert loss.tensor_keys.observation == "observation"
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_keyword_calls_at_beta_zero(name):
+    loss = make_loss(name, beta=0.0)
+    data = make_data()
+    kwargs = {"_".join(k) if isinstance(k, tuple) else k: data.get(k) for k in loss.in_keys}
+    values = loss(**kwargs)
+    assert len(values) == len(loss.out_keys) and "q_ood" not in loss.out_keys

@@ -157,6 +157,52 @@ def test_self_tuning_weight_bc_warm_up_and_prioritized_replay_train_through_trai
     assert summary["sampler"] == "prioritized"
 
 
+def test_the_prioritized_samplers_state_round_trips_as_plain_data(tmp_path):
+    from oscar_torchrl import JointBatchSource, make_dataset_buffer
+
+    def source():
+        return JointBatchSource(
+            make_dataset_buffer(make_ted(n=100, obs_dim=11, act_dim=3), 16, sampler="prioritized")
+        )
+
+    trained = source()
+    batch = trained.sample()
+    batch["td_error"] = torch.rand(16) * 10
+    trained.update_priority(batch)
+    torch.save(trained.sampler_state(), tmp_path / "state.pt")
+    fresh = source()
+    fresh.load_sampler_state(torch.load(tmp_path / "state.pt", weights_only=True))
+    a, b = trained.sample(), fresh.sample()  # the sampler's own generator is restored too
+    assert torch.equal(a["index"], b["index"]) and torch.equal(a["priority_weight"], b["priority_weight"])
+    assert JointBatchSource(make_dataset_buffer(make_ted(), 16)).sampler_state() is None
+
+
+def test_the_bc_warm_up_replaces_the_actors_loss_only_in_its_steps():
+    """train.bc_steps=N: steps 1..N train the actor by BC; a captured CUDA-graph step (step 0) never does."""
+    from torchrl.data import Bounded
+
+    from oscar_torchrl.train.algorithms import get_algorithm
+    from oscar_torchrl.train.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
+        cfg = compose(
+            "config", overrides=["train.actor_hidden=[8]", "train.critic_hidden=[8]", "loss.num_random=2"]
+        )
+
+    algorithm = get_algorithm("oscar")
+    data = make_ted(n=32, obs_dim=11, act_dim=3)
+    data["ood", "observation"] = torch.randn(32, 11)
+    for bc_steps, step, bc in ((0, 0, False), (0, 1, False), (3, 3, True), (3, 4, False)):
+        cfg.train.bc_steps = bc_steps
+        agent = algorithm.make_agent(cfg, 11, Bounded(-1.0, 1.0, (3,)), "cpu")
+        calls = []
+        bc_loss = agent.loss.actor_bc_loss
+        agent.loss.actor_bc_loss = lambda td, bc_loss=bc_loss, calls=calls: calls.append(1) or bc_loss(td)
+        algorithm.make_update_step(agent, cfg)(data.clone(), step)
+        assert bool(calls) == bc, (bc_steps, step)
+
+
 def test_the_trainers_prioritized_sampler_takes_each_steps_td_errors():
     from oscar_torchrl import JointBatchSource, make_dataset_buffer
 
@@ -205,12 +251,21 @@ def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins(
 
 
 @pytest.mark.slow
-def test_killed_paired_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file):
-    # ood.pairing=paired here; the independent draw's resumes are tested in test_preemption and test_reliability
+@pytest.mark.parametrize(
+    "options",
+    [
+        ["ood.pairing=paired"],
+        ["train.sampler=prioritized", "loss.with_lagrange=true", "loss.lagrange_thresh=1"],
+    ],
+    ids=["paired", "prioritized-lagrange"],
+)
+def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file, options):
+    # paired draws, and the prioritized sampler's priorities and the Lagrange multiplier, survive a kill;
+    # the independent draw's resumes are tested in test_preemption and test_reliability
     overrides = [
         *TINY,
         f"dataset.path={hopper_file}",
-        "ood.pairing=paired",
+        *options,
         "train.steps=400",
         "eval.every=100",
         "checkpoint.every=100",
@@ -242,14 +297,15 @@ def test_killed_paired_run_resumes_to_the_same_final_metrics(tmp_path, hopper_fi
     b = json.loads((killed / "summary.json").read_text())
     for key in ("final_return", "final_normalized_score", "best_normalized_score", "steps", "ood_distance"):
         assert a[key] == b[key], key
-    assert a["ood_pairing"] == b["ood_pairing"] == "paired"
+    for key in ("ood_pairing", "sampler", "with_lagrange"):
+        assert a[key] == b[key], key
 
     def evals(d):
         return [(r["step"], r["return"]) for r in read_csv(d / "metrics.csv") if r["kind"] == "eval"]
 
     def losses(d):
         return [
-            (r["step"], r["loss_qvalue"], r["q_ood"])
+            (r["step"], r["loss_qvalue"], r["q_ood"], r["alpha_prime"])
             for r in read_csv(d / "metrics.csv")
             if r["kind"] == "train"
         ]

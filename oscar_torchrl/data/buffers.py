@@ -116,12 +116,16 @@ def make_dataset_buffer(
         raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, got {sampler!r}")
     storage = LazyTensorStorage(data.shape[0], device=device or data.device or "cpu")
     if sampler == "prioritized":
+        # TorchRL's prioritized sampler draws with numpy's global RNG unless given a generator: its
+        # own, seeded from torch's, keeps a seeded run reproducible and its state checkpointable
+        generator = torch.Generator().manual_seed(int(torch.randint(2**62, ())))
         buffer = TensorDictPrioritizedReplayBuffer(
             alpha=priority_alpha,
             beta=priority_beta,
             priority_key=priority_key,
             storage=storage,
             batch_size=batch_size,
+            generator=generator,
         )
     else:
         buffer = TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size)
@@ -229,10 +233,43 @@ class JointBatchSource:
         batch.set(self.ood_key, ood.get(OOD_KEY))
         return batch
 
+    @property
+    def prioritized(self) -> bool:
+        return isinstance(self.dataset_buffer, TensorDictPrioritizedReplayBuffer)
+
     def update_priority(self, batch: TensorDictBase) -> None:
         """Hands a trained batch's TD errors to D's sampler, if it is prioritized (a no-op otherwise)."""
-        if isinstance(self.dataset_buffer, TensorDictPrioritizedReplayBuffer):
+        if self.prioritized:
             self.dataset_buffer.update_tensordict_priority(batch)
+
+    def sampler_state(self) -> dict | None:
+        """A prioritized sampler's state as plain data (its trees' values as tensors, for a checkpoint
+        that loads with ``weights_only=True``); None for a uniform sampler, which has none."""
+        if not self.prioritized:
+            return None
+        state = self.dataset_buffer.sampler.state_dict()
+        index = torch.arange(len(self.dataset_buffer))
+        max_priority, max_index = state["_max_priority"]
+        return {
+            "rng": self.dataset_buffer._rng.get_state(),
+            "sum_tree": torch.as_tensor(state["_sum_tree"][index]),
+            "min_tree": torch.as_tensor(state["_min_tree"][index]),
+            "max_priority": None if max_priority is None else float(max_priority),
+            "max_priority_index": None if max_index is None else int(max_index),
+        }
+
+    def load_sampler_state(self, saved: dict | None) -> None:
+        """Restores what :meth:`sampler_state` gave, through the sampler's own ``load_state_dict``."""
+        if saved is None or not self.prioritized:
+            return
+        sampler = self.dataset_buffer.sampler
+        state = sampler.state_dict()  # copies of the trees, written and handed back
+        index = torch.arange(saved["sum_tree"].shape[0])
+        state["_sum_tree"][index] = saved["sum_tree"]
+        state["_min_tree"][index] = saved["min_tree"]
+        state["_max_priority"] = (saved["max_priority"], saved["max_priority_index"])
+        sampler.load_state_dict(state)
+        self.dataset_buffer._rng.set_state(saved["rng"])
 
     def __iter__(self) -> Iterator[TensorDictBase]:
         while True:

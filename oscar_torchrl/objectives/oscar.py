@@ -428,8 +428,8 @@ class OSCARLoss(LossModule):
         )
 
     def _set_keys_from_actor(self, actor_network) -> None:
-        """The action and log-prob keys from the actor's, and the observation key from its one input
-        the critic reads too, as TorchRL's SACLoss takes them."""
+        """The action and log-prob keys from the actor's, as TorchRL's SACLoss takes them, and the
+        observation key from an actor with one input, which the critic reads too."""
         keys = {}
         samples = list(getattr(actor_network, "dist_sample_keys", None) or [])
         log_probs = list(getattr(actor_network, "log_prob_keys", None) or [])
@@ -437,9 +437,13 @@ class OSCARLoss(LossModule):
             keys["action"] = samples[0]
         if len(log_probs) == 1:
             keys["log_prob"] = log_probs[0]
-        shared = [k for k in actor_network.in_keys if k in self.qvalue_network.in_keys]
-        if len(shared) == 1 and self.tensor_keys.observation not in actor_network.in_keys:
-            keys["observation"] = shared[0]
+        inputs = list(actor_network.in_keys)
+        if (
+            len(inputs) == 1
+            and inputs[0] in self.qvalue_network.in_keys
+            and self.tensor_keys.observation not in inputs
+        ):
+            keys["observation"] = inputs[0]  # an actor of the observation alone: that is its one input
         if keys:
             self.set_keys(**keys)
 
@@ -473,9 +477,14 @@ class OSCARLoss(LossModule):
         shape = None if action_spec is None else action_spec.shape
         bounds = None
         if isinstance(action_spec, Bounded):
-            low, high = (torch.as_tensor(b, dtype=torch.float64) for b in (action_spec.low, action_spec.high))
-            if torch.isfinite((high - low).log().sum()):  # a box whose volume U(a) is finite
-                bounds = (action_spec.low, action_spec.high)
+            low, high = (torch.as_tensor(b, dtype=torch.float32) for b in (action_spec.low, action_spec.high))
+            if (high <= low).any():
+                raise ValueError(
+                    f"{name}: the action spec's box is empty in some dim (low {low.tolist()}, high "
+                    f"{high.tolist()}); Eq. 8's uniform actions need high > low in every dim"
+                )
+            if torch.isfinite((high - low).log().sum()):  # a box whose volume U(a) is finite in float32
+                bounds = (low, high)
         if bounds is None:  # an Unbounded spec (its "bounds" are +-float max), or none
             bounds = self._tanh_normal_bounds(actor_network)
         if bounds is None:
@@ -576,6 +585,10 @@ class OSCARLoss(LossModule):
         if self._out_keys is None:
             losses = [k for k in self.loss_keys if k != "loss_alpha_prime" or self.with_lagrange]
             diagnostics = [k for k in self.diagnostic_keys if k != "alpha_prime" or self.with_lagrange]
+            if self.beta == 0:  # no conservative term: the OOD diagnostics only with OOD states in the batch
+                diagnostics = [
+                    k for k in diagnostics if k not in ("q_ood", "conservative_gap", "conservative_term")
+                ]
             if self.reduction == "none" and self.scalar_output_mode == "exclude":
                 diagnostics = []
             self._out_keys = losses + diagnostics
@@ -744,7 +757,7 @@ class OSCARLoss(LossModule):
             next_inputs = self._inputs(next_td)
             if self.skip_done_states:
                 live = ~next_td.get(self.tensor_keys.terminated).reshape(next_td.shape)
-                next_value = torch.zeros(next_td.shape, device=live.device)
+                next_value = torch.zeros(next_td.shape, device=live.device, dtype=self.action_low.dtype)
                 if live.any():
                     next_value[live] = self._next_state_value(next_inputs[live]).to(next_value.dtype)
             else:

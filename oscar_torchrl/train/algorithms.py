@@ -149,7 +149,7 @@ class Algorithm:
         def update(batch: TensorDict, step: int) -> TensorDict:
             with torch.autocast(device_type, dtype=torch.bfloat16, enabled=autocast):
                 out = loss_module(batch)
-                if step <= bc_steps:  # the warm-up: behaviour cloning in place of Eq. 9
+                if 0 < step <= bc_steps:  # the warm-up: behaviour cloning in place of Eq. 9
                     out.set("loss_actor", agent.loss.actor_bc_loss(batch)[0])
             total = sum(out[key] for key in loss_keys if key in out.keys())
             agent.optimizer.zero_grad(set_to_none=True)

@@ -2,7 +2,7 @@
 
 A checkpoint holds everything a resume needs: the loss module (actor, critics,
 targets, temperature), the optimiser, the VAE and D_ood's generator seed (D_ood is
-rebuilt bit for bit from them), the RNG states, the step, the evaluation scalars
+rebuilt bit for bit from them), a prioritized sampler's priorities, the RNG states, the step, the evaluation scalars
 and the logging accumulators of the interval in progress. On CPU a resumed run
 ends with the same metrics as an uninterrupted one.
 """
@@ -52,8 +52,8 @@ class RunState:
         self.last_return, self.last_score = mean_return, score
         self.best_score = max(self.best_score, score)
 
-    def checkpoint(self, agent) -> dict:
-        """The checkpoint payload of ``agent`` at this state."""
+    def checkpoint(self, agent, batches) -> dict:
+        """The checkpoint payload of ``agent`` and the batch source ``batches`` at this state."""
         vae = self.vae
         return {
             "step": self.step,
@@ -66,6 +66,7 @@ class RunState:
                 else None
             ),
             "ood_seed": self.ood_seed,
+            "sampler": batches.sampler_state(),  # a prioritized sampler's priorities
             "rng_torch": torch.get_rng_state(),
             "rng_cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
             "scalars": {
@@ -87,10 +88,12 @@ class RunState:
         vae.load_state_dict(payload["vae"])
         return vae.eval()
 
-    def restore(self, agent, payload: dict) -> None:
-        """Loads ``agent``, the RNG states and this state's fields from a checkpoint payload."""
+    def restore(self, agent, batches, payload: dict) -> None:
+        """Loads ``agent``, the sampler's priorities, the RNG states and this state's fields from a
+        checkpoint payload."""
         agent.loss.load_state_dict(payload["loss"])
         agent.optimizer.load_state_dict(payload["optimizer"])
+        batches.load_sampler_state(payload.get("sampler"))
         # map_location moved the RNG states to the device; the setters take CPU byte tensors
         torch.set_rng_state(payload["rng_torch"].cpu())
         if payload["rng_cuda"] is not None and torch.cuda.is_available():

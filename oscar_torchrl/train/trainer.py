@@ -297,7 +297,7 @@ def train(
             bar.set_postfix(score=f"{state.last_score:.1f}")
         signum = stop.signum  # read once: a signal from here on waits for the next step
         if step % cfg.checkpoint.every == 0 or step == cfg.train.steps or signum is not None:
-            save_checkpoint(checkpoints, agent, state)
+            save_checkpoint(checkpoints, agent, state, batches)
         if signum is not None and step < cfg.train.steps:  # at the last step the run just finishes
             raise RunInterrupted(signum, step)
     bar.close()
@@ -326,14 +326,16 @@ def evaluate(cfg: DictConfig, agent: Agent, env, recorder: MetricsRecorder, stat
     )
 
 
-def save_checkpoint(checkpoints: CheckpointDir, agent: Agent, state: RunState) -> None:
+def save_checkpoint(
+    checkpoints: CheckpointDir, agent: Agent, state: RunState, batches: JointBatchSource
+) -> None:
     """Writes a checkpoint, unless a parameter is NaN or inf: a non-finite one never replaces a good one."""
     for name, tensor in agent.loss.state_dict().items():
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
             raise TrainingDiverged(
                 f"{name} is NaN or inf at step {state.step}; stopped, the last good checkpoint is kept"
             )
-    checkpoints.save(state.checkpoint(agent), state.step)
+    checkpoints.save(state.checkpoint(agent, batches), state.step)
 
 
 # ---- the run -------------------------------------------------------------------------------------
@@ -496,9 +498,9 @@ def run_checked(cfg: DictConfig, run_dir: Path, stop: StopSignals | None = None)
     # 4. the agent
     agent = make_agent(cfg, states.shape[-1], env.action_spec.to(device), device)
     if resumed is not None:
-        state.restore(agent, resumed)
+        state.restore(agent, batches, resumed)
     else:
-        save_checkpoint(checkpoints, agent, state)
+        save_checkpoint(checkpoints, agent, state, batches)
     stop.check(state.step)  # a signal while D_ood was built: the step-0 checkpoint holds the VAE
 
     # 5. training, with evaluation and checkpoints
