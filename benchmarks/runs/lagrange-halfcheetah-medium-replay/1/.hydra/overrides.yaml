@@ -1,0 +1,12 @@
+- +experiment=quick
+- train.steps=10000
+- eval.every=2000
+- num_threads=1
+- progress=False
+- checkpoint.every=10000
+- +task=halfcheetah-medium-replay
+- algo=oscar
+- loss.beta=5
+- loss.with_lagrange=True
+- loss.lagrange_thresh=-2
+- seed=1
