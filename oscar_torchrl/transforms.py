@@ -51,8 +51,9 @@ class OODStateTransform(Transform):
         >>> from tensordict import TensorDict
         >>> from oscar_torchrl import StateVAE, OODStateTransform
         >>> t = OODStateTransform(StateVAE(6), alpha=0.01, generator=torch.Generator().manual_seed(0))
-        >>> td = t(TensorDict({"observation": torch.randn(4, 5, 6)}, [4, 5]))
-        >>> (td["ood", "observation"] - td["observation"]).norm(dim=-1).allclose(torch.full((4, 5), 0.01))
+        >>> td = t(TensorDict({"observation": torch.randn(4, 5, 6, generator=torch.Generator().manual_seed(1))}, [4, 5]))
+        >>> # exactly alpha, to the float32 rounding of s + alpha v - s (about 1e-7 at |s| ~ 3)
+        >>> (td["ood", "observation"] - td["observation"]).norm(dim=-1).allclose(torch.full((4, 5), 0.01), rtol=1e-4)
         True
     """
 
