@@ -233,6 +233,20 @@ def test_reduction_none_gives_every_loss_per_transition_and_averages_to_the_mean
     torch.testing.assert_close(outs["none"]["q_data"], outs["mean"]["q_data"])  # a non-tensor entry
 
 
+def test_reduction_none_row_i_is_eq8_at_the_ith_ood_state_and_the_ith_pair():
+    """Against the slow reference of Eq. 8 on the one-row batch (s_i, a_i) with OOD state i."""
+    loss = make_loss(reduction="none", scalar_output_mode="exclude")
+    data = make_batch()
+    torch.manual_seed(5)
+    rows, _ = loss.conservative_loss(data)
+    torch.manual_seed(5)
+    uniform, policy, policy_log_prob = loss.sample_ood_actions(loss.conservative_inputs(data))
+    for i in (0, 5, B - 1):
+        column = slice(i, i + 1)
+        eq8 = slow_eq8(loss, data[column], uniform[:, column], policy[:, column], policy_log_prob[:, column])
+        torch.testing.assert_close(rows[i].double(), 0.5 * eq8.sum(), rtol=1e-4, atol=1e-4)
+
+
 def test_reduction_none_with_more_ood_states_than_transitions_is_one_line():
     data = make_batch()
     data["ood", "observation"] = torch.randn(B, 2, OBS)  # two OOD states per transition

@@ -4,6 +4,8 @@ as controls in the same parametrization: whatever a TorchRL user may do with SAC
 CQLLoss, they may do with OSCAR's losses, or it is refused with one line.
 """
 
+import copy
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -11,7 +13,7 @@ from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictPrioritizedReplayBuffer, Unbounded
 from torchrl.data.postprocs import MultiStep
-from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import CQLLoss, SACLoss, SoftUpdate, ValueEstimators, group_optimizers
 
 from oscar_torchrl import CQLHLoss, OSCARLoss, make_critic
@@ -275,6 +277,7 @@ RENAMED = {
     "terminated": "ended",
     "value": "v",
     "priority": "prio",
+    "priority_weight": "w",
 }
 
 
@@ -289,9 +292,14 @@ def test_set_keys_for_every_key(name):
         keys.update(observation="obs", ood_observation="ood_states", log_prob="logp")
     loss.set_keys(**keys)
     data = make_data(obs_key="obs", action_key="act", ood_observation="ood_states", **RENAMED)
-    out = loss(data)
+    torch.manual_seed(0)
+    out = loss(data.clone())
     assert all(torch.isfinite(out[key]) for key in loss_terms(out))
-    assert "prio" in data.keys()
+    weighted = data.clone()
+    weighted["w"] = torch.rand(B)  # the renamed priority_weight is read
+    torch.manual_seed(0)
+    assert not torch.allclose(loss(weighted)["loss_qvalue"], out["loss_qvalue"])
+    assert "prio" in weighted.keys()
     if name in OURS:
         assert set(loss.in_keys) >= {"obs", "act", ("next", "rew"), ("next", "ended"), "ood_states"} - (
             {"ood_states"} if name == "cqlh" else set()
@@ -347,19 +355,30 @@ def test_delay_actor_keeps_a_target_actor_for_the_backup(name):
     assert torch.isfinite(loss(make_data())["loss_qvalue"])
 
 
-@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
-def test_separate_losses_with_a_shared_trunk(name):
+def trunk_gradients(name, separate_losses):
+    """The gradients that loss_qvalue and loss_actor send to a trunk the actor and the critic share."""
     trunk = nn.Linear(OBS, OBS)
     loss = make_loss(
-        name, actor=mock_actor(trunk=trunk), critic=mock_critic(trunk=trunk), separate_losses=True
+        name, actor=mock_actor(trunk=trunk), critic=mock_critic(trunk=trunk), separate_losses=separate_losses
     )
     out = loss(make_data())
-    loss.zero_grad(set_to_none=True)
-    out["loss_qvalue"].backward()
-    trunk_grad = loss.actor_network_params["module", "0", "module", "0", "weight"].grad
-    assert (
-        trunk_grad is None or trunk_grad.abs().sum() == 0
-    )  # the critic's loss leaves the shared trunk alone
+    grads = {}
+    for term in ("loss_qvalue", "loss_actor"):
+        loss.zero_grad(set_to_none=True)
+        out[term].backward(retain_graph=True)
+        critic_copy = loss.qvalue_network_params["module", "trunk", "weight"]
+        actor_copy = loss.actor_network_params["module", "0", "module", "0", "weight"]
+        grads[term] = [g is not None and g.abs().sum() > 0 for g in (critic_copy.grad, actor_copy.grad)]
+    return grads
+
+
+@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+def test_separate_losses_with_a_shared_trunk(name):
+    """separate_losses: the critic's loss leaves the trunk it shares with the actor alone; the actor's trains it."""
+    together, separate = trunk_gradients(name, False), trunk_gradients(name, True)
+    assert together["loss_qvalue"] == [True, False]  # the critic trains its own copy of the trunk
+    assert separate["loss_qvalue"] == [False, False]  # its copy is the actor's, detached
+    assert separate["loss_actor"] == [False, True]
 
 
 @pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
@@ -377,17 +396,53 @@ def test_skip_done_states_never_runs_the_actor_at_a_terminated_state(name):
     torch.testing.assert_close(target[terminated], data["next", "reward"].squeeze(-1)[terminated])
 
 
-@pytest.mark.parametrize("name", ALL)
-def test_deactivate_vmap_and_set_vmap_randomness(name):
-    for critic in (mock_critic(), None):
-        kwargs = {"deactivate_vmap": True}
-        loss = make_loss(name, critic=critic, **kwargs)
-        torch.manual_seed(0)
-        a = loss(make_data())
-        loss.set_vmap_randomness("different")
-        torch.manual_seed(0)
-        b = loss(make_data())
-        torch.testing.assert_close(a["loss_qvalue"], b["loss_qvalue"])
+class _UnvmappableValue(_Value):
+    """A critic with data-dependent Python control flow, which vmap cannot trace."""
+
+    def forward(self, obs, act):
+        value = super().forward(obs, act)
+        return value if float(value.sum()) > -1e30 else -value
+
+
+@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+def test_deactivate_vmap_evaluates_a_critic_vmap_cannot_trace(name):
+    critic = ValueOperator(
+        _UnvmappableValue(), in_keys=["observation", "action"], out_keys=["state_action_value"]
+    )
+    with pytest.raises(RuntimeError):
+        make_loss(name, critic=critic)(make_data())
+    critic = ValueOperator(
+        _UnvmappableValue(), in_keys=["observation", "action"], out_keys=["state_action_value"]
+    )
+    out = make_loss(name, critic=critic, deactivate_vmap=True)(make_data())
+    assert torch.isfinite(out["loss_qvalue"])
+
+
+def critic_values(name, loss, data):
+    """Q_k for every critic k at the batch's (s, a): (K, B)."""
+    inputs = data.select("observation", "action")
+    if name in OURS:
+        return loss.critic_ensemble(inputs, loss.qvalue_network_params)
+    return loss._vmap_qnetworkN0(inputs, loss.qvalue_network_params)["state_action_value"].squeeze(-1)
+
+
+@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+def test_set_vmap_randomness_reaches_the_critics_evaluation(name):
+    """Identical critics with dropout: one mask for all under "same", one each under "different"."""
+    torch.manual_seed(0)
+    net = MLP(in_features=OBS + ACT, out_features=1, num_cells=[16], dropout=0.5)  # concatenates (s, a)
+    critics = [
+        ValueOperator(copy.deepcopy(net), in_keys=["observation", "action"], out_keys=["state_action_value"])
+        for _ in range(3)
+    ]
+    loss = make_loss(name, critic=critics, num_qvalue_nets=3)
+    data = make_data()
+    loss.set_vmap_randomness("same")
+    same = critic_values(name, loss, data)
+    torch.testing.assert_close(same[0], same[1])
+    loss.set_vmap_randomness("different")
+    different = critic_values(name, loss, data)
+    assert not torch.allclose(different[0], different[1])
 
 
 @pytest.mark.parametrize("name", OURS)
@@ -432,8 +487,8 @@ def test_prioritized_replay_round_trip(name):
 
 
 @pytest.mark.parametrize("name", ALL)
-def test_prioritized_weights_weight_the_td_loss(name):
-    loss = make_loss(name, reduction="mean")
+def test_prioritized_weights_weight_the_td_actor_and_temperature_losses(name):
+    loss = make_loss(name, reduction="mean", alpha_init=0.5)  # at alpha = 1 every row of loss_alpha is 0
     data = make_data()
     weights = torch.rand(B)
     weighted = data.clone()
@@ -444,12 +499,21 @@ def test_prioritized_weights_weight_the_td_loss(name):
     torch.manual_seed(0)
     b = loss(weighted)["loss_qvalue"]
     assert not torch.allclose(a, b)
-    if name in OURS:
+    if name in OURS:  # the TD, actor and temperature losses are each the weighted mean of their rows
+        loss.use_prioritized_weights = "auto"
         per_sample = make_loss(name, reduction="none", scalar_output_mode="exclude")
         per_sample.load_state_dict(loss.state_dict())
         torch.manual_seed(0)
-        rows = per_sample(data.clone())["loss_qvalue"]
-        torch.testing.assert_close(a, (rows * weights).sum() / weights.sum())  # TorchRL's weighted mean
+        mean = loss(weighted.clone())
+        torch.manual_seed(0)
+        rows = per_sample(data.clone())
+        for key in ("loss_qvalue", "loss_actor", "loss_alpha"):
+            torch.testing.assert_close(mean[key], (rows[key] * weights).sum() / weights.sum(), msg=key)
+        unweighted = make_loss(name)
+        unweighted.load_state_dict(loss.state_dict())
+        torch.manual_seed(0)
+        # Eq. 8 compares the batch with OOD states the sampler did not draw: it is not weighted
+        torch.testing.assert_close(mean["loss_conservative"], unweighted(data.clone())["loss_conservative"])
 
 
 # ---- refusals with one line ---------------------------------------------------------------------------

@@ -28,6 +28,7 @@ from torchrl.envs.transforms import Transform
 __all__ = [
     "OOD_KEY",
     "OOD_PAIRINGS",
+    "PRIORITY_KEY",
     "SAMPLERS",
     "TED_KEYS",
     "make_dataset_buffer",
@@ -45,6 +46,8 @@ TED_KEYS = (
     ("next", "truncated"),
 )
 OOD_KEY = ("ood", "observation")
+#: where a batch carries its per-transition priorities: OSCARLoss writes them, D's sampler reads them
+PRIORITY_KEY = "td_error"
 # how each step's OOD states relate to its transitions: "independent" (Algorithm 1, lines 8-9)
 # or "paired" (the perturbations of the transitions' own states)
 OOD_PAIRINGS = ("independent", "paired")
@@ -66,7 +69,7 @@ def make_dataset_buffer(
     sampler: str = "uniform",
     priority_alpha: float = 0.6,
     priority_beta: float = 0.4,
-    priority_key: NestedKey = "td_error",
+    priority_key: NestedKey = PRIORITY_KEY,
 ) -> TensorDictReplayBuffer:
     """D: a TensorDictReplayBuffer over the dataset's transitions in TED layout.
 

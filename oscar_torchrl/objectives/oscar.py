@@ -33,7 +33,7 @@ from torchrl.objectives.utils import (
     distance_loss,
 )
 
-from oscar_torchrl.data.buffers import OOD_KEY
+from oscar_torchrl.data.buffers import OOD_KEY, PRIORITY_KEY
 from oscar_torchrl.modules.ensemble import CriticEnsemble
 
 __all__ = ["LOSS_FUNCTIONS", "OSCARLoss", "check_hyperparameters"]
@@ -183,7 +183,8 @@ class OSCARLoss(LossModule):
             by the actor's loss only.
         skip_done_states: run the actor and critics only at next states that are
             not terminated (the target masks the others; truncations still bootstrap).
-        deactivate_vmap: evaluate a critic off the fused path with a loop instead of vmap.
+        deactivate_vmap: a critic that is not on the fused path (any but a ReLU MLP) is
+            evaluated by a loop over the critics instead of vmap.
         use_prioritized_weights: ``"auto"`` or ``True`` weights the TD, actor and
             temperature losses by the batch's ``priority_weight`` where present;
             Eq. 8 compares the batch with OOD states the sampler did not draw, and
@@ -272,7 +273,7 @@ class OSCARLoss(LossModule):
         value: NestedKey = "state_value"
         state_action_value: NestedKey = "state_action_value"
         log_prob: NestedKey | None = None
-        priority: NestedKey = "td_error"
+        priority: NestedKey = PRIORITY_KEY
         priority_weight: NestedKey = "priority_weight"
 
         def __post_init__(self):

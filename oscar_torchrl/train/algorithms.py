@@ -22,7 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
@@ -35,6 +35,15 @@ from oscar_torchrl.objectives import CQLHLoss, OSCARLoss, check_hyperparameters
 __all__ = ["ALGORITHMS", "Agent", "Algorithm", "get_algorithm", "train_metric_names"]
 
 UpdateStep = Callable[[TensorDict, int], TensorDict]
+
+#: the settings beyond the paper that only some algorithms honour (``Algorithm.options``), and when
+#: each is in use
+OPTIONAL_SETTINGS: dict[str, Callable[[DictConfig], bool]] = {
+    "loss.with_lagrange": lambda cfg: bool(cfg.loss.with_lagrange),
+    "loss.max_q_backup": lambda cfg: bool(cfg.loss.max_q_backup),
+    "train.bc_steps": lambda cfg: cfg.train.bc_steps > 0,
+    "train.sampler": lambda cfg: cfg.train.sampler != "uniform",
+}
 
 
 @dataclass
@@ -84,8 +93,7 @@ class Algorithm:
     speedups: tuple[str, ...] = ("compile", "precision")
     #: the ``loss`` node's keys the algorithm's loss takes, beyond num_qvalue_nets and loss_function
     loss_hyperparameters: tuple[str, ...] = ()
-    #: the optional settings it honours, of loss.with_lagrange, loss.max_q_backup, train.bc_steps
-    #: and train.sampler (prioritized); any other algorithm refuses them
+    #: the OPTIONAL_SETTINGS it honours; it refuses the others
     options: tuple[str, ...] = ()
 
     @property
@@ -103,13 +111,8 @@ class Algorithm:
         ):
             if used and key.split(".")[-1] not in self.speedups:
                 return f"algo={self.name} does not support {key}={value}"
-        optional = (
-            ("loss.with_lagrange", cfg.loss.with_lagrange, cfg.loss.with_lagrange),
-            ("loss.max_q_backup", cfg.loss.max_q_backup, cfg.loss.max_q_backup),
-            ("train.bc_steps", cfg.train.bc_steps, cfg.train.bc_steps > 0),
-            ("train.sampler", cfg.train.sampler, cfg.train.sampler != "uniform"),
-        )
-        for key, value, used in optional:
+        for key, in_use in OPTIONAL_SETTINGS.items():
+            value, used = OmegaConf.select(cfg, key), in_use(cfg)
             if used and key not in self.options:
                 return f"algo={self.name} does not support {key}={value}"
             if used and cfg.cudagraphs and key in ("train.bc_steps", "train.sampler"):
@@ -169,7 +172,7 @@ class OSCAR(Algorithm):
     speedups = ("compile", "precision", "cudagraphs")
     loss_class = OSCARLoss
     loss_hyperparameters = ("beta", "num_random", "with_lagrange")
-    options = ("loss.with_lagrange", "loss.max_q_backup", "train.bc_steps", "train.sampler")
+    options = tuple(OPTIONAL_SETTINGS)
     loss_keys = OSCARLoss.loss_keys
     diagnostics = OSCARLoss.diagnostic_keys
 
