@@ -88,14 +88,17 @@ def test_each_loss_term_reaches_only_its_own_parameters():
     assert touched("loss_alpha") == {"log_alpha"}
 
 
-def test_beta_zero_is_exactly_sac_with_three_critics():
-    oscar = make_loss(beta=0.0)
+def beta_zero_beside_sacloss(alpha_init=1.0):
+    """OSCARLoss at beta = 0 and TorchRL's SACLoss (l2, 3 critics) with the same parameters, each run
+    on one batch from the same RNG state: (oscar, its output, sac, its output)."""
+    oscar = make_loss(beta=0.0, alpha_init=alpha_init)
     torch.manual_seed(0)
     sac = SACLoss(
         make_actor(OBS, SPEC, (16, 16)),
         make_critic(OBS, ACT, (16, 16)),
         num_qvalue_nets=3,
         loss_function="l2",
+        alpha_init=alpha_init,
     )
     sac.make_value_estimator(gamma=0.9)
     for name in ("actor_network_params", "qvalue_network_params", "target_qvalue_network_params"):
@@ -104,7 +107,11 @@ def test_beta_zero_is_exactly_sac_with_three_critics():
     torch.manual_seed(7)
     out = oscar(batch.clone())
     torch.manual_seed(7)
-    ref = sac(batch.clone())
+    return oscar, out, sac, sac(batch.clone())
+
+
+def test_beta_zero_is_exactly_sac_with_three_critics():
+    _, out, _, ref = beta_zero_beside_sacloss()
     assert out["loss_conservative"] == 0
     for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy", "alpha"):
         torch.testing.assert_close(out[key], ref[key], msg=key)
@@ -515,23 +522,7 @@ def test_priorities_reach_a_multi_dimensional_caller():
 
 def test_beta_zero_has_sacloss_gradients_at_a_temperature_other_than_one():
     """Every term's gradient, not only its value, matches SACLoss's at alpha = 0.5: a flipped sign fails."""
-    oscar = make_loss(beta=0.0, alpha_init=0.5)
-    torch.manual_seed(0)
-    sac = SACLoss(
-        make_actor(OBS, SPEC, (16, 16)),
-        make_critic(OBS, ACT, (16, 16)),
-        num_qvalue_nets=3,
-        loss_function="l2",
-        alpha_init=0.5,
-    )
-    sac.make_value_estimator(gamma=0.9)
-    for name in ("actor_network_params", "qvalue_network_params", "target_qvalue_network_params"):
-        getattr(sac, name).data.copy_(getattr(oscar, name).data)
-    batch = make_batch()
-    torch.manual_seed(7)
-    out = oscar(batch.clone())
-    torch.manual_seed(7)
-    ref = sac(batch.clone())
+    oscar, out, sac, ref = beta_zero_beside_sacloss(alpha_init=0.5)
     for term in ("loss_qvalue", "loss_actor", "loss_alpha"):
         torch.testing.assert_close(out[term], ref[term], msg=term)
         grads = []
