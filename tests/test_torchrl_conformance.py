@@ -108,6 +108,16 @@ def loss_terms(out):
     return [key for key in out.keys() if key.startswith("loss_")]
 
 
+def assert_same_loss_terms(loss, other, data):
+    """``loss`` and ``other`` give the same loss terms on ``data`` from the same RNG state."""
+    torch.manual_seed(0)
+    a = loss(data.clone())
+    torch.manual_seed(0)
+    b = other(data.clone())
+    for key in loss_terms(a):
+        torch.testing.assert_close(a[key], b[key], msg=key)
+
+
 def total(out):
     return sum(out[key].sum() for key in loss_terms(out))
 
@@ -233,13 +243,7 @@ def test_state_dict_round_trip(name):
     loss = make_loss(name)
     other = make_loss(name)
     other.load_state_dict(loss.state_dict())
-    data = make_data()
-    torch.manual_seed(0)
-    a = loss(data.clone())
-    torch.manual_seed(0)
-    b = other(data.clone())
-    for key in loss_terms(a):
-        torch.testing.assert_close(a[key], b[key], msg=key)
+    assert_same_loss_terms(loss, other, make_data())
 
 
 @pytest.mark.parametrize("name", ALL)
@@ -453,13 +457,7 @@ def test_the_fused_critic_path_and_the_vmap_path_agree(name):
     looped = make_loss(name, critic=fused_critic(), deactivate_vmap=True)
     looped.load_state_dict(fused.state_dict())
     looped.critic_ensemble.layers = None  # the generic path, as for any other critic
-    data = make_data()
-    torch.manual_seed(0)
-    a = fused(data.clone())
-    torch.manual_seed(0)
-    b = looped(data.clone())
-    for key in loss_terms(a):
-        torch.testing.assert_close(a[key], b[key], msg=key)
+    assert_same_loss_terms(fused, looped, make_data())
 
 
 # ---- prioritized replay -----------------------------------------------------------------------------

@@ -710,16 +710,19 @@ class OSCARLoss(LossModule):
         inputs.set(keys.observation, observation)
         return inputs
 
-    def _policy(self, inputs: TensorDictBase, sample_shape=(), params=None) -> tuple[Tensor, Tensor]:
-        """Reparameterised a ~ pi(.|s) and log pi(a|s) at the actor's ``inputs``, with ``params``
-        (default: the current parameters)."""
+    def _policy_dist(self, inputs: TensorDictBase, params=None):
+        """pi(.|s) at the actor's ``inputs``, with ``params`` (default: the current parameters)."""
         params = self.actor_network_params if params is None else params
         with (
             set_exploration_type(ExplorationType.RANDOM),
             params.to_module(self.actor_network, preserve_module_state=False),
         ):
-            dist = self.actor_network.get_dist(inputs.copy())  # get_dist writes its parameters in place
-        return _rsample_and_log_prob(dist, sample_shape)
+            return self.actor_network.get_dist(inputs.copy())  # get_dist writes its parameters in place
+
+    def _policy(self, inputs: TensorDictBase, sample_shape=(), params=None) -> tuple[Tensor, Tensor]:
+        """Reparameterised a ~ pi(.|s) and log pi(a|s) at the actor's ``inputs``, with ``params``
+        (default: the current parameters)."""
+        return _rsample_and_log_prob(self._policy_dist(inputs, params), sample_shape)
 
     def _qvalues(self, inputs: TensorDictBase, action: Tensor, params: TensorDictBase) -> Tensor:
         """Q_k(s, a) for every critic k: (K, *batch), at the critic's other ``inputs``."""
@@ -876,12 +879,12 @@ class OSCARLoss(LossModule):
         With reduction ``"sum"`` or ``"none"`` each transition is paired with one conservative
         state, and row i is Eq. 8's logsumexp at the i-th state minus Q at the i-th pair.
         """
-        lse = self.weighted_logsumexp(q_samples, log_weight)  # (K, B_s)
-        per_critic = lse.mean(-1) - q_data.mean(-1)  # Eq. 8, (K,)
+        per_critic = self.weighted_logsumexp_penalty(q_data, q_samples, log_weight)  # Eq. 8, (K,)
         out = {"conservative_term": per_critic.detach().mean()}
         if self.reduction == "mean":
             penalty = per_critic
         else:
+            lse = self.weighted_logsumexp(q_samples, log_weight)  # (K, B_s)
             if lse.shape[-1] != q_data.shape[-1]:
                 raise ValueError(
                     f"{type(self).__name__}: reduction={self.reduction!r} pairs each transition with one "
@@ -984,12 +987,7 @@ class OSCARLoss(LossModule):
         Metadata: ``bc_log_prob`` (mean log pi(a|s))."""
         self.check_batch(tensordict, self._actor_keys())
         batch = self._flat(tensordict)
-        inputs = self._inputs(batch)
-        with (
-            set_exploration_type(ExplorationType.RANDOM),
-            self.actor_network_params.to_module(self.actor_network, preserve_module_state=False),
-        ):
-            dist = self.actor_network.get_dist(inputs.copy())
+        dist = self._policy_dist(self._inputs(batch))
         _, log_prob = _rsample_and_log_prob(dist)
         margin = 1e-6 * (self.action_high - self.action_low)
         data_action = batch.get(self.tensor_keys.action)
@@ -1038,10 +1036,8 @@ class OSCARLoss(LossModule):
             "loss_actor": loss_actor,
             "loss_alpha": loss_alpha,
         }
-        if self.with_lagrange:
-            losses["loss_alpha_prime"] = out.get(
-                "loss_alpha_prime", out["loss_conservative"].new_zeros(out["loss_conservative"].shape)
-            )
+        if self.with_lagrange:  # beta > 0 then, so the conservative terms above wrote it
+            losses["loss_alpha_prime"] = out["loss_alpha_prime"]
         diagnostics = {
             "alpha": self._alpha,
             "entropy": actor_metadata["entropy"],
