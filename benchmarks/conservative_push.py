@@ -35,11 +35,12 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from oscar_torchrl.data.buffers import OOD_KEY, TED_KEYS
-from oscar_torchrl.envs import make_eval_env
+from oscar_torchrl.envs import make_env
 from oscar_torchrl.manifold import perturb_states
+from oscar_torchrl.train import run_files
+from oscar_torchrl.train.algorithms import get_algorithm
 from oscar_torchrl.train.checkpoint import CheckpointDir, load_checkpoint
-from oscar_torchrl.train.run_state import RunState
-from oscar_torchrl.train.trainer import load_dataset, make_agent
+from oscar_torchrl.train.trainer import load_dataset
 
 FIELDS = (
     "task",
@@ -64,7 +65,7 @@ def _directional_change(value_fn, params: list[torch.Tensor], direction: list[to
 
 
 def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int = 0) -> list[dict]:
-    cfg = OmegaConf.load(run_dir / "config.yaml")
+    cfg = OmegaConf.load(run_dir / run_files.CONFIG)
     if cfg.algo.name != "oscar":
         print(
             f"{run_dir}: skipped, it ran algo={cfg.algo.name} (the push is measured on OSCAR runs)",
@@ -73,8 +74,10 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
         return []
     data = load_dataset(cfg.dataset, cfg.env.name, cfg.progress).data.select(*TED_KEYS)
     states = data.get("observation")
-    env = make_eval_env(cfg.env.gym_id)
-    agent = make_agent(cfg, states.shape[-1], env.action_spec, torch.device("cpu"))
+    env = make_env(cfg.env.gym_id)
+    agent = get_algorithm(cfg.algo.name).make_agent(
+        cfg, states.shape[-1], env.action_spec, torch.device("cpu")
+    )
     env.close()
     loss = agent.loss
     params = list(loss.qvalue_network_params.values(True, True))
@@ -83,12 +86,12 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
         {"observation": states[torch.randperm(states.shape[0], generator=g)[:probes]]}, [probes]
     )
     rows = []
-    for path in CheckpointDir(run_dir / "checkpoints").paths():
-        payload = load_checkpoint(path, map_location="cpu")
-        if payload["step"] == 0:
+    for path in CheckpointDir(run_dir / run_files.CHECKPOINTS).paths():
+        checkpoint = run_files.Checkpoint.from_payload(load_checkpoint(path, map_location="cpu"))
+        if checkpoint.step == 0:
             continue
-        loss.load_state_dict(payload["loss"])
-        vae = RunState.vae_from_checkpoint(payload, "cpu")
+        loss.load_state_dict(checkpoint.loss)
+        vae = checkpoint.rebuild_vae("cpu")
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             probe_action = loss.actor_network(probe.clone()).get("action")
 
@@ -119,7 +122,7 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
                     "beta": float(cfg.loss.beta),
                     "train_pairing": cfg.ood.get("pairing", "independent"),
                     "seed": cfg.seed,
-                    "step": payload["step"],
+                    "step": checkpoint.step,
                     "pairing": pairing,
                     "push_mean": stacked.mean().item(),
                     "push_noise": stacked.std(0).mean().item(),
@@ -176,8 +179,7 @@ def plot(rows: list[dict], curves: dict[tuple, list[list[dict]]], curve_task: st
 
 
 def train_rows(run_dir: Path) -> list[dict]:
-    with (run_dir / "metrics.csv").open(newline="") as handle:
-        return [r for r in csv.DictReader(handle) if r["kind"] == "train"]
+    return run_files.read_metrics(run_dir / run_files.METRICS, kinds=(run_files.TRAIN,))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -228,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.plot:
         curves: dict[tuple[str, float], list[list[dict]]] = {}
         for run_dir in args.metrics_from:
-            cfg = OmegaConf.load(run_dir / "config.yaml")
+            cfg = OmegaConf.load(run_dir / run_files.CONFIG)
             if cfg.algo.name == "oscar" and f"{cfg.env.name}-{cfg.dataset.name}" == args.curve_task:
                 key = (cfg.ood.get("pairing", "independent"), float(cfg.loss.beta))
                 curves.setdefault(key, []).append(train_rows(run_dir))

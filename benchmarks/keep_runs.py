@@ -16,14 +16,22 @@ import shutil
 import sys
 from pathlib import Path
 
-KEPT = ("summary.json", "metrics.csv", "config.yaml", ".hydra/config.yaml", ".hydra/overrides.yaml")
+from oscar_torchrl.train import run_files
+
+KEPT = (
+    run_files.SUMMARY,
+    run_files.METRICS,
+    run_files.CONFIG,
+    run_files.HYDRA_CONFIG,
+    run_files.HYDRA_OVERRIDES,
+)
 
 
 def keep(sweep_dir: Path, into: Path) -> tuple[int, list[str]]:
     kept, unfinished = 0, []
-    for config in sorted(sweep_dir.glob("*/.hydra/config.yaml")):
+    for config in sorted(sweep_dir.glob(f"*/{run_files.HYDRA_CONFIG}")):
         job = config.parent.parent
-        if not (job / "summary.json").exists():
+        if not (job / run_files.SUMMARY).exists():
             unfinished.append(job.name)
             continue
         target = into / sweep_dir.name / job.name

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["WRITE_ERRORS", "atomic_path", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["WRITE_ERRORS", "atomic_path", "atomic_write_text", "partial_writes", "remove_partial_writes"]
 
 #: the OS errors a run reports as one line (the file, the error, what was kept), by errno
 WRITE_ERRORS = {
@@ -22,6 +22,7 @@ WRITE_ERRORS = {
     errno.EROFS: "read-only filesystem",
     errno.EACCES: "permission denied",
 }
+_TMP_PREFIX = ".{name}."  # a temporary file is .<target's name>.<random><suffix>, beside the target
 
 
 @contextmanager
@@ -29,12 +30,12 @@ def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]
     """Yields a temporary path to write; on success it is fsynced and renamed to ``path``.
 
     If the block raises (or the process dies) the target is untouched: the old file,
-    if any, stays whole, and the temporary file is removed (or, after a kill, left as
-    ``.<name>.*<suffix>`` for the caller to clean up).
+    if any, stays whole, and the temporary file is removed (or, after a kill, left for
+    :func:`remove_partial_writes` to clean up).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=_TMP_PREFIX.format(name=path.name), suffix=suffix)
     os.close(fd)
     try:
         yield Path(tmp)
@@ -63,7 +64,16 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
         tmp.write_text(text)
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes | memoryview) -> None:
-    """``path.write_bytes(data)``, atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+def partial_writes(directory: str | os.PathLike, name: str = "*", suffix: str = ".tmp") -> list[Path]:
+    """The temporary files in ``directory`` that a kill during :func:`atomic_path` left behind, for
+    the targets whose names match the glob ``name``."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    return sorted(directory.glob(f"{_TMP_PREFIX.format(name=name)}*{suffix}"))
+
+
+def remove_partial_writes(directory: str | os.PathLike, name: str = "*", suffix: str = ".tmp") -> None:
+    """Deletes :func:`partial_writes`."""
+    for tmp in partial_writes(directory, name, suffix):
+        tmp.unlink(missing_ok=True)

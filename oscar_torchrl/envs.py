@@ -1,4 +1,4 @@
-"""Policy evaluation in TorchRL's GymEnv (Gymnasium MuJoCo), with D4RL normalized scores."""
+"""TorchRL's GymEnv (Gymnasium MuJoCo) for evaluation and data collection, and policy evaluation."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from oscar_torchrl.tasks import ENVIRONMENTS
 
-__all__ = ["gym_id", "make_eval_env", "evaluate_policy"]
+__all__ = ["gym_id", "make_env", "evaluate_policy"]
 
 
 def gym_id(env_name: str) -> str:
@@ -21,17 +21,19 @@ def gym_id(env_name: str) -> str:
     return ENVIRONMENTS[env_name].gym_id
 
 
-def make_eval_env(
+def make_env(
     gym_id: str,
     *,
     state_mean: torch.Tensor | None = None,
     state_std: torch.Tensor | None = None,
+    seed: int | None = None,
     device: torch.device | str = "cpu",
 ) -> EnvBase:
-    """GymEnv(gym_id) with float32 observations, standardized like the dataset when asked.
+    """GymEnv(gym_id) with float32 observations, standardized like the dataset when asked: the
+    trainer's evaluation env and the collector's (tools/collect.py).
 
     With ``state_mean``/``state_std`` the observation becomes (s - mean) / std,
-    the same transform the trainer applied to the dataset.
+    the same transform the trainer applied to the dataset. With ``seed`` the env is seeded.
     """
     transforms = [DoubleToFloat()]
     if state_mean is not None:
@@ -40,7 +42,10 @@ def make_eval_env(
                 loc=state_mean.float(), scale=state_std.float(), in_keys=["observation"], standard_normal=True
             )
         )
-    return TransformedEnv(GymEnv(gym_id, device=device), Compose(*transforms))
+    env = TransformedEnv(GymEnv(gym_id, device=device), Compose(*transforms))
+    if seed is not None:
+        env.set_seed(seed)
+    return env
 
 
 @torch.no_grad()

@@ -24,6 +24,7 @@ __all__ = [
     "relu_mlp_jacobian",
     "null_space_directions",
     "perturb_states",
+    "reconstruction_error",
     "check_states",
 ]
 
@@ -190,8 +191,8 @@ def relu_mlp_jacobian(mlp: nn.Sequential, inputs: Tensor) -> Tensor:
 
     Forward mode without dual numbers: J = W_L D_{L-1} W_{L-1} ... D_1 W_1 with D_l
     the diagonal 0/1 ReLU masks, carried as J^T rows (B, in_dim, width) so that each
-    layer is one (B * in_dim, width) x (width, width') matmul. About 2-3x faster
-    than ``vmap(jacfwd)`` on CPU. The derivative of ReLU at 0 is 0, as in autograd.
+    layer is one (B * in_dim, width) x (width, width') matmul, faster than ``vmap(jacfwd)``
+    (benchmarks/README.md, "D_ood generation"). The derivative of ReLU at 0 is 0, as in autograd.
 
     Args:
         mlp: an nn.Sequential of Linear, ReLU, ..., Linear.
@@ -219,10 +220,10 @@ def relu_mlp_jacobian(mlp: nn.Sequential, inputs: Tensor) -> Tensor:
 
 
 def _jacfwd_function(vae: StateVAE, compile: bool):
-    """vmap(jacfwd) of any decoder, compiled if asked (2-3x on CPU).
+    """vmap(jacfwd) of any decoder, compiled if asked.
 
     The closed form of a ReLU-MLP decoder is never compiled: it gains nothing
-    (179k against 184k states/s, benchmarks/README.md).
+    (benchmarks/README.md, "D_ood generation").
     """
     jac = vmap(jacfwd(vae.decode))
     if not compile:
@@ -258,7 +259,7 @@ def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096, comp
     A ReLU-MLP decoder (StateVAE's) goes through :func:`relu_mlp_jacobian`; any
     other decoder through ``vmap(jacfwd(decoder))`` (forward mode: ``latent_dim``
     JVPs per state, fewer than ``state_dim`` VJPs), which ``compile=True`` runs
-    through torch.compile (a few seconds once; the last chunk is padded so that no
+    through torch.compile (compiled once; the last chunk is padded so that no
     shape recompiles). States are processed ``chunk_size`` at a time so that
     memory is bounded by the chunk, not the dataset.
 
@@ -386,3 +387,19 @@ def perturb_states(
         directions = null_space_directions(jacobian, generator).to(device=flat.device, dtype=torch.float64)
         out[start : start + chunk_size] = chunk.to(torch.float64) + alpha * directions
     return out.reshape(states.shape)
+
+
+@torch.no_grad()
+def reconstruction_error(vae: StateVAE, states: Tensor, chunk_size: int = 4096) -> Tensor:
+    """Each state's squared distance from the VAE's manifold, ||s - D(mu(E(s)))||^2 (the paper's
+    Table 2 compares its mean over D and over D_ood).
+
+    Args:
+        vae: a :class:`StateVAE`.
+        states: (B, state_dim), on the VAE's device, in its dtype.
+        chunk_size: states per chunk; bounds the memory used.
+
+    Returns:
+        (B,) errors.
+    """
+    return torch.cat([(chunk - vae(chunk)).pow(2).sum(-1) for chunk in states.split(chunk_size)])

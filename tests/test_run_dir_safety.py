@@ -192,6 +192,7 @@ def test_a_failed_job_writes_its_error_line_while_it_still_holds_the_run_dir(tmp
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
+    from oscar_torchrl.atomic import partial_writes
     from oscar_torchrl.train import run_files, run_lock, trainer
     from oscar_torchrl.train.config import ConfigError, register_configs
 
@@ -204,32 +205,38 @@ def test_a_failed_job_writes_its_error_line_while_it_still_holds_the_run_dir(tmp
     monkeypatch.setattr(HydraConfig.instance(), "cfg", HydraConfig.instance().cfg)  # restored afterwards
     HydraConfig.instance().set_config(cfg)
 
-    def failing_run(cfg, run_dir, stop):
-        raise ConfigError("loss.beta must be >= 0, got -1")
+    def lock_is_held(run_dir) -> bool:
+        took = run_lock.acquire(run_dir)  # False: this process holds it already
+        if took:
+            run_lock.release(run_dir)
+        return not took
 
+    # a run that fails once it holds the lock: a dir with checkpoints, and resume=false
+    (job_dir / run_files.CHECKPOINTS).mkdir(parents=True)
+    (job_dir / run_files.CHECKPOINTS / run_files.checkpoint_name(0)).write_bytes(b"")
     held_while_writing = []
     write_text = type(job_dir).write_text
 
     def spying_write_text(self, *args, **kwargs):
-        if self.name == run_files.ERROR:
-            held_while_writing.append(run_lock.held(self.parent))
+        if self in partial_writes(self.parent, run_files.ERROR):  # error.txt's temporary file
+            held_while_writing.append(lock_is_held(self.parent))
         return write_text(self, *args, **kwargs)
 
-    monkeypatch.setattr(trainer, "run_checked", failing_run)
     monkeypatch.setattr(type(job_dir), "write_text", spying_write_text)
-    job_dir.mkdir()
+    refusal = f"{job_dir} already holds checkpoints: pass resume=auto (or true) to continue it"
     if mode == "MULTIRUN":
         # a sweep job: the error line is written before the lock goes, so no other process sees the dir
         # between the failure and its record
         with pytest.raises(ConfigError):
             trainer.hydra_entry(cfg)
         assert held_while_writing == [True]
-        assert (job_dir / run_files.ERROR).read_text() == "loss.beta must be >= 0, got -1\n"
+        assert (job_dir / run_files.ERROR).read_text().startswith(refusal)
     else:
         with pytest.raises(SystemExit) as exited:
             trainer.hydra_entry(cfg)
         assert exited.value.code == 2 and held_while_writing == []
-    assert not run_lock.held(job_dir)
+        assert not (job_dir / run_files.ERROR).exists()
+    assert not lock_is_held(job_dir)
 
 
 @pytest.mark.slow

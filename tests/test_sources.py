@@ -141,13 +141,13 @@ def test_nothing_found_is_a_clear_error(server):
 )
 def test_bundled_files_load_and_match_the_env(env, dataset_type):
     from oscar_torchrl.data.hdf5 import load_d4rl_metadata
-    from oscar_torchrl.envs import gym_id, make_eval_env
+    from oscar_torchrl.envs import gym_id, make_env
 
     path = bundled_path(env, dataset_type)
     assert path is not None, f"{env}-{dataset_type} is not bundled"
     resolved = resolve_dataset(env, dataset_type, source="bundled")
     data = resolved.data
-    gym_env = make_eval_env(gym_id(env))
+    gym_env = make_env(gym_id(env))
     assert data["observation"].shape[-1] == gym_env.observation_spec["observation"].shape[-1]
     assert data["action"].shape[-1] == gym_env.action_spec.shape[-1]
     for key in ("observation", "action", ("next", "observation"), ("next", "reward")):

@@ -94,9 +94,9 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
 
     # the score comes from real GymEnv episodes: replaying the final policy gives the same return
     from oscar_torchrl import OSCARLoss, make_actor, make_critic
-    from oscar_torchrl.envs import evaluate_policy, make_eval_env
+    from oscar_torchrl.envs import evaluate_policy, make_env
 
-    env = make_eval_env("Hopper-v5")
+    env = make_env("Hopper-v5")
     loss = OSCARLoss(make_actor(11, env.action_spec, (32, 32)), make_critic(11, 3, (32, 32)), num_random=4)
     loss.make_value_estimator(gamma=0.99)
     loss.load_state_dict(torch.load(run_dir / "checkpoints" / "step_000000200.pt", weights_only=True)["loss"])
@@ -568,13 +568,13 @@ def test_standardized_states_reach_the_eval_env_too(tmp_path, hopper_file):
 
 
 def test_eval_env_standardizes_like_the_dataset():
-    from oscar_torchrl.envs import make_eval_env
+    from oscar_torchrl.envs import make_env
 
-    raw = make_eval_env("Hopper-v5")
+    raw = make_env("Hopper-v5")
     raw.set_seed(0)
     first = raw.reset()["observation"]
     mean, std = torch.linspace(-1, 1, 11), torch.linspace(0.5, 2, 11)
-    env = make_eval_env("Hopper-v5", state_mean=mean, state_std=std)
+    env = make_env("Hopper-v5", state_mean=mean, state_std=std)
     env.set_seed(0)
     torch.testing.assert_close(env.reset()["observation"], (first - mean) / std)
 
@@ -593,7 +593,7 @@ def test_a_logger_without_its_package_is_a_clear_error(tmp_path, hopper_file):
 
 @pytest.mark.slow
 def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper_file):
-    from oscar_torchrl.envs import evaluate_policy, make_eval_env
+    from oscar_torchrl.envs import evaluate_policy, make_env
     from oscar_torchrl.train.algorithms import get_algorithm
 
     run_dir = tmp_path / "run"
@@ -607,7 +607,7 @@ def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper
     summary = json.loads((run_dir / "summary.json").read_text())
     # replaying the final policy in the env gives the reported return: evaluation is unscaled
     cfg = compose_trainer_config("algo=iql", *TINY, f"dataset.path={hopper_file}")
-    env = make_eval_env("Hopper-v5")
+    env = make_env("Hopper-v5")
     agent = get_algorithm("iql").make_agent(cfg, 11, env.action_spec, "cpu")
     checkpoint = torch.load(run_dir / "checkpoints" / "step_000000200.pt", weights_only=True)
     agent.loss.load_state_dict(checkpoint["loss"])

@@ -41,7 +41,6 @@ from hydra.core.config_store import ConfigStore
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import SACLoss, SoftUpdate
 
@@ -49,11 +48,11 @@ from oscar_torchrl.data.buffers import TED_KEYS
 from oscar_torchrl.data.hdf5 import save_d4rl_hdf5
 from oscar_torchrl.data.scores import env_family, normalized_score
 from oscar_torchrl.data.sources import generated_file_name
-from oscar_torchrl.envs import evaluate_policy, gym_id
+from oscar_torchrl.envs import evaluate_policy, gym_id, make_env
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.tasks import DATASET_TYPES
 
-log = logging.getLogger("oscar_torchrl.tools.collect")
+log = logging.getLogger("oscar_torchrl.tools.collect")  # its __name__, also when run as __main__
 
 
 @dataclass
@@ -82,16 +81,10 @@ class CollectConfig:
 ConfigStore.instance().store(name="collect_config", node=CollectConfig)
 
 
-def make_env(gym_id: str, seed: int):
-    env = TransformedEnv(GymEnv(gym_id), DoubleToFloat())
-    env.set_seed(seed)
-    return env
-
-
 def rollout(policy, gym_id: str, steps: int, seed: int) -> TensorDict:
     """``steps`` transitions of the stochastic policy, episodes reset at their ends."""
     collector = Collector(
-        make_env(gym_id, seed),
+        make_env(gym_id, seed=seed),
         policy,
         frames_per_batch=min(steps, 10_000),
         total_frames=steps,
@@ -130,7 +123,7 @@ def mean_episode_return(data: TensorDict, max_episode_steps: int = 1000) -> floa
 def run_sac(cfg: CollectConfig, gym_id: str, stop_at_medium: bool):
     """Online SAC; returns (medium policy, medium replay, expert policy, full replay, info)."""
     torch.manual_seed(cfg.seed)
-    env = make_env(gym_id, cfg.seed)
+    env = make_env(gym_id, seed=cfg.seed)
     obs_dim, spec = env.observation_spec["observation"].shape[-1], env.action_spec
     actor = make_actor(obs_dim, spec, tuple(cfg.hidden))
     loss = SACLoss(
@@ -142,7 +135,7 @@ def run_sac(cfg: CollectConfig, gym_id: str, stop_at_medium: bool):
     # the collector rounds total_frames up to whole batches: size the buffer so that it never wraps
     capacity = max(1, math.ceil(cfg.sac_steps / cfg.frames_per_batch) * cfg.frames_per_batch)
     replay = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=cfg.batch_size)
-    eval_env = make_env(gym_id, cfg.seed + 1)
+    eval_env = make_env(gym_id, seed=cfg.seed + 1)
     collector = Collector(
         env,
         actor,
@@ -210,7 +203,7 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
     info: dict = {"sac_steps": 0}
     if "random" in wanted:
         torch.manual_seed(cfg.seed)
-        env = make_env(env_id, cfg.seed)
+        env = make_env(env_id, seed=cfg.seed)
         policy = make_actor(env.observation_spec["observation"].shape[-1], env.action_spec, tuple(cfg.hidden))
         datasets["random"] = rollout(policy, env_id, cfg.rollout_steps, cfg.seed + 2)
     if set(wanted) - {"random"}:

@@ -32,39 +32,45 @@ def pca_2d(reference: torch.Tensor, *others: torch.Tensor) -> list[torch.Tensor]
 
 
 def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None, seed: int = 0) -> dict:
-    """D's sample, its D_ood counterparts, their PCA coordinates and reconstruction errors."""
-    from oscar_torchrl.manifold import StateVAE, perturb_states
+    """D's sample, its D_ood counterparts, their PCA coordinates and reconstruction errors.
+
+    Raises ConfigError for fewer than 2 samples, an alpha <= 0, or a dir that holds no training
+    run, no readable checkpoint or no VAE.
+    """
+    from oscar_torchrl.manifold import reconstruction_error
+    from oscar_torchrl.train import run_files
     from oscar_torchrl.train.checkpoint import CheckpointDir
     from oscar_torchrl.train.config import ConfigError
-    from oscar_torchrl.train.trainer import load_dataset, resolve_device
+    from oscar_torchrl.train.phases import draw_ood_states, load_dataset
+    from oscar_torchrl.train.preflight import resolve_device
 
-    config_path = run_dir / "config.yaml"
+    if samples < 2 or (alpha is not None and alpha <= 0):
+        raise ConfigError(f"--samples must be >= 2 and --alpha > 0, got {samples} and {alpha}")
+    config_path = run_dir / run_files.CONFIG
     if not config_path.exists():
-        raise ConfigError(f"{run_dir} holds no config.yaml: not a training run dir")
+        raise ConfigError(f"{run_dir} holds no {run_files.CONFIG}: not a training run dir")
     cfg = OmegaConf.load(config_path)
-    algo = OmegaConf.select(cfg, "algo.name", default="oscar")
-    checkpoint = CheckpointDir(run_dir / "checkpoints").load_latest(map_location="cpu")
-    if checkpoint is None:
+    payload = CheckpointDir(run_dir / run_files.CHECKPOINTS).load_latest(map_location="cpu")
+    if payload is None:
         raise ConfigError(f"{run_dir} holds no readable checkpoint")
-    if checkpoint.get("vae") is None:
-        raise ConfigError(f"{run_dir} was trained with algo={algo}, which builds no VAE or D_ood")
+    checkpoint = run_files.Checkpoint.from_payload(payload)
+    if checkpoint.vae is None:
+        raise ConfigError(f"{run_dir} was trained with algo={cfg.algo.name}, which builds no VAE or D_ood")
     # the run's device: D_ood's directions were drawn from a generator there
     device = resolve_device(cfg.device)
-    vae = StateVAE(**checkpoint["vae_config"]).to(device)
-    vae.load_state_dict(checkpoint["vae"])
-    vae.eval()
+    vae = checkpoint.rebuild_vae(device)
     states = load_dataset(cfg.dataset, cfg.env.name, cfg.progress).data.get("observation").to(device)
     alpha = cfg.ood.alpha if alpha is None else alpha
     # the whole of D_ood from its seed, so that each drawn pair is the run's own (v scaled to alpha)
-    generator = torch.Generator(device=device).manual_seed(checkpoint["ood_seed"])
-    ood = perturb_states(vae, states, alpha, generator=generator, chunk_size=cfg.ood.chunk_size).cpu()
+    ood = draw_ood_states(
+        vae, states, alpha, checkpoint.ood_seed, device, chunk_size=cfg.ood.chunk_size
+    ).cpu()
     states, vae = states.cpu(), vae.cpu()
     pick = torch.randperm(states.shape[0], generator=torch.Generator().manual_seed(seed))[
         : min(samples, states.shape[0])
     ]
     data, ood = states[pick], ood[pick]
-    with torch.no_grad():
-        errors = [(x - vae(x)).pow(2).sum(-1) for x in (data, ood)]
+    errors = [reconstruction_error(vae, x, cfg.ood.chunk_size) for x in (data, ood)]
     data_2d, ood_2d = pca_2d(data, ood)
     return {
         "task": f"{cfg.env.name}-{cfg.dataset.name}",
@@ -108,7 +114,8 @@ def plot(embedding: dict, out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from oscar_torchrl.train.trainer import USER_ERRORS
+    from oscar_torchrl.train import run_files
+    from oscar_torchrl.train.entry import EXIT_USER_ERROR, USER_ERRORS, error_line
 
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -122,18 +129,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seed", type=int, default=0, help="which states are drawn (default %(default)s)")
     parser.add_argument(
-        "--out", type=Path, default=None, help="the PNG (default: <run dir>/ood_embedding.png)"
+        "--out", type=Path, default=None, help=f"the PNG (default: <run dir>/{run_files.OOD_EMBEDDING})"
     )
     args = parser.parse_args(argv)
-    if args.samples < 2 or (args.alpha is not None and args.alpha <= 0):
-        print("error: --samples must be >= 2 and --alpha > 0", file=sys.stderr)
-        return 2
     try:
         embedding = ood_embedding(args.run_dir, args.samples, args.alpha, args.seed)
     except USER_ERRORS as err:
-        print(f"error: {str(err).splitlines()[0]}", file=sys.stderr)
-        return 2
-    out = plot(embedding, args.out or args.run_dir / "ood_embedding.png")
+        print(f"error: {error_line(err)}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    out = plot(embedding, args.out or args.run_dir / run_files.OOD_EMBEDDING)
     print(
         f"{embedding['task']}: {len(embedding['data'])} states, D_ood at alpha={embedding['ood_alpha']:g}; "
         f"mean reconstruction error D {embedding['error_data'].mean():.4g} vs D_ood {embedding['error_ood'].mean():.4g}"

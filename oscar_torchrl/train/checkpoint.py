@@ -13,17 +13,16 @@ from __future__ import annotations
 import io
 import logging
 import os
-import re
 from pathlib import Path
 
 import torch
 
-from oscar_torchrl.atomic import atomic_path
+from oscar_torchrl.atomic import atomic_path, remove_partial_writes
+from oscar_torchrl.train import hooks, run_files
 
 __all__ = ["CheckpointDir", "UnsafeCheckpoint", "check_safe_payload", "load_checkpoint"]
 
 log = logging.getLogger(__name__)
-_NAME = re.compile(r"^step_(\d+)\.pt$")
 _SCALARS = (bool, int, float, str, type(None), torch.Tensor)
 
 
@@ -63,7 +62,7 @@ def load_checkpoint(path: str | os.PathLike, map_location=None) -> dict:
 
 
 class CheckpointDir:
-    """The checkpoints of one run, ``step_<step>.pt`` in ``directory``.
+    """The checkpoints of one run in ``directory``, named by :func:`~oscar_torchrl.train.run_files.checkpoint_name`.
 
     A checkpoint is complete before the older ones are pruned, so a kill at any
     moment leaves the last good checkpoint in place.
@@ -77,12 +76,16 @@ class CheckpointDir:
         """Checkpoints, oldest first."""
         if not self.directory.is_dir():
             return []
-        found = [(int(m.group(1)), p) for p in self.directory.iterdir() if (m := _NAME.match(p.name))]
+        found = [
+            (step, p)
+            for p in self.directory.iterdir()
+            if (step := run_files.checkpoint_step(p.name)) is not None
+        ]
         return [p for _, p in sorted(found)]
 
     def path(self, step: int) -> Path:
         """Where the checkpoint of ``step`` is written."""
-        return self.directory / f"step_{step:09d}.pt"
+        return self.directory / run_files.checkpoint_name(step)
 
     def save(self, state: dict, step: int) -> Path:
         check_safe_payload(state)
@@ -91,17 +94,17 @@ class CheckpointDir:
         # not an error from inside torch's zip writer
         buffer = io.BytesIO()
         torch.save(state, buffer)
+        data = buffer.getbuffer()
         with atomic_path(path) as tmp:
-            tmp.write_bytes(buffer.getbuffer())
+            hooks.current().checkpoint_writing(tmp, data)
+            tmp.write_bytes(data)
         for old in self.paths()[: -self.keep]:
             old.unlink(missing_ok=True)
         return path
 
     def remove_partial_writes(self) -> None:
         """Deletes the temporary files that a kill during :meth:`save` leaves behind."""
-        if self.directory.is_dir():
-            for tmp in self.directory.glob(".step_*.tmp"):
-                tmp.unlink(missing_ok=True)
+        remove_partial_writes(self.directory, run_files.CHECKPOINT_NAMES)
 
     def load_latest(self, map_location=None) -> dict | None:
         """The newest checkpoint that loads safely; a corrupt or unsafe one is reported and skipped.

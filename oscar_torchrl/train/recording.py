@@ -10,26 +10,15 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from oscar_torchrl.atomic import atomic_path
+from oscar_torchrl.train import run_files
 from oscar_torchrl.train.algorithms import train_metric_names
 from oscar_torchrl.train.config import ConfigError
 
 __all__ = ["METRIC_FIELDS", "MetricsRecorder", "make_torchrl_logger"]
 
-# every algorithm's training metrics (the algorithms declare them), so all runs share one header
-METRIC_FIELDS = [
-    "step",
-    "kind",
-    *train_metric_names(),
-    "ood_alpha",
-    "beta",
-    "return",
-    "return_std",
-    "normalized_score",
-    "steps_per_s",
-    "vae_loss",
-    "vae_reconstruction",
-    "vae_kl",
-]
+# metrics.csv's header (run_files.metric_columns), with every algorithm's training metrics (the
+# algorithms declare them), so that all runs share it
+METRIC_FIELDS = run_files.metric_columns(train_metric_names())
 
 
 def make_torchrl_logger(kind: str, run_dir: Path, exp_name: str):
@@ -39,7 +28,7 @@ def make_torchrl_logger(kind: str, run_dir: Path, exp_name: str):
     """
     from torchrl.record import loggers
 
-    log_dir = str(run_dir / "torchrl_logs")
+    log_dir = str(run_dir / run_files.TORCHRL_LOGS)
     try:
         if kind == "tensorboard":
             return loggers.TensorboardLogger(exp_name=exp_name, log_dir=log_dir)
@@ -87,13 +76,12 @@ class MetricsRecorder:
                     self.logger.log_scalar(f"{kind}/{name}", float(value), step=step)
 
     def rows(self) -> list[dict[str, str]]:
-        with self.path.open(newline="") as handle:
-            return list(csv.DictReader(handle))
+        return run_files.read_metrics(self.path)
 
     def clear(self) -> None:
         self._rewrite([])
 
-    def truncate_after(self, step: int, kinds: tuple[str, ...] = ("train", "eval")) -> None:
+    def truncate_after(self, step: int, kinds: tuple[str, ...] = (run_files.TRAIN, run_files.EVAL)) -> None:
         self._rewrite([row for row in self.rows() if row["kind"] not in kinds or int(row["step"]) <= step])
 
     def _rewrite(self, kept: list[dict[str, str]]) -> None:

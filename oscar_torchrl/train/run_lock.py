@@ -29,7 +29,7 @@ from pathlib import Path
 
 from oscar_torchrl.train import run_files
 
-__all__ = ["RunDirLocked", "acquire", "release", "held", "holding"]
+__all__ = ["RunDirLocked", "acquire", "release", "holding"]
 
 log = logging.getLogger(__name__)
 _UNSUPPORTED = (errno.ENOSYS, errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL)
@@ -38,10 +38,6 @@ _held: dict[Path, int] = {}  # the run dirs this process holds: resolved path ->
 
 class RunDirLocked(Exception):
     """Another live process holds the run dir."""
-
-
-def held(run_dir: str | os.PathLike) -> bool:
-    return Path(run_dir).resolve() in _held
 
 
 def acquire(run_dir: str | os.PathLike, wait_s: float = 0.0, poll_s: float = 0.1) -> bool:

@@ -28,8 +28,8 @@ import threading  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
 
-# the libraries train.py imports; oscar_torchrl.train.trainer is left to the child, where the fault
-# seam wraps it on import
+# the libraries train.py imports; oscar_torchrl.train (its hooks module above all) is left to the
+# child, where the fault seam installs its hooks as the hooks module is imported
 import gymnasium  # noqa: E402, F401
 import h5py  # noqa: E402, F401
 import hydra  # noqa: E402, F401
