@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from oscar_torchrl.report.runs import Job, group_jobs
-from oscar_torchrl.report.statistics import Aggregate, bootstrap_ci, compared_tasks, mean
+from oscar_torchrl.report.statistics import DEFAULT_RESAMPLES, Aggregate, bootstrap_ci, compared_tasks, mean
 
 __all__ = ["aggregate_bar_labels", "plot_report"]
 
@@ -26,7 +26,12 @@ def aggregate_bar_labels(results: Sequence[Aggregate]) -> list[str]:
 
 
 def plot_report(
-    jobs: Sequence[Job], results: Sequence[Aggregate], out_dir: Path, *, resamples=2_000, seed=0
+    jobs: Sequence[Job],
+    results: Sequence[Aggregate],
+    out_dir: Path,
+    *,
+    resamples=DEFAULT_RESAMPLES,
+    seed=0,
 ) -> list[Path]:
     """learning_curves.png, aggregate_iqm.png (of ``results``, :func:`aggregate`'s) and, when beta
     varies, score_vs_beta.png in ``out_dir``; ``resamples`` for the curves' and beta's intervals."""

@@ -9,7 +9,6 @@ and any swept key (an override whose value differs between jobs).
 
 from __future__ import annotations
 
-import csv
 import json
 from collections import defaultdict
 from collections.abc import Sequence
@@ -76,14 +75,8 @@ class Job:
 
 
 def _read_curve(path: Path) -> list[tuple[int, float]]:
-    if not path.exists():
-        return []
-    with path.open(newline="") as handle:
-        return [
-            (int(r["step"]), float(r["normalized_score"]))
-            for r in csv.DictReader(handle)
-            if r["kind"] == "eval"
-        ]
+    rows = run_files.read_metrics(path, kinds=(run_files.EVAL,))
+    return [(int(r["step"]), float(r["normalized_score"])) for r in rows]
 
 
 def _read_overrides(path: Path) -> dict[str, str]:
@@ -97,8 +90,8 @@ def collect_jobs(*directories: Path) -> list[Job]:
     """Every job directory (one holding .hydra/config.yaml) under ``directories``."""
     jobs = []
     for directory in directories:
-        for config_path in sorted(Path(directory).glob("**/.hydra/config.yaml")):
-            job_dir = config_path.parent.parent
+        for config_path in sorted(Path(directory).glob(f"**/{run_files.HYDRA_CONFIG}")):
+            job_dir = config_path.parent.parent  # HYDRA_CONFIG is .hydra/config.yaml
             summary_path, error_path = job_dir / run_files.SUMMARY, job_dir / run_files.ERROR
             interrupted_path = job_dir / run_files.INTERRUPTED
             resolved = job_dir / run_files.CONFIG
@@ -110,14 +103,14 @@ def collect_jobs(*directories: Path) -> list[Job]:
                 elif error_path.exists():
                     error = error_path.read_text().strip().splitlines()[0]
                 else:
-                    error = "no summary.json (the job did not finish)"
+                    error = f"no {run_files.SUMMARY} (the job did not finish)"
             jobs.append(
                 Job(
                     directory=job_dir,
                     config=OmegaConf.to_container(
                         OmegaConf.load(resolved if resolved.exists() else config_path)
                     ),
-                    overrides=_read_overrides(config_path.parent / "overrides.yaml"),
+                    overrides=_read_overrides(job_dir / run_files.HYDRA_OVERRIDES),
                     summary=summary,
                     error=error,
                     interrupted=interrupted,
