@@ -38,7 +38,7 @@ from oscar_torchrl.data.buffers import OOD_KEY, TED_KEYS
 from oscar_torchrl.envs import make_env
 from oscar_torchrl.manifold import perturb_states
 from oscar_torchrl.train import run_files
-from oscar_torchrl.train.algorithms import get_algorithm
+from oscar_torchrl.train.algorithms import make_algorithm
 from oscar_torchrl.train.checkpoint import CheckpointDir, load_checkpoint
 from oscar_torchrl.train.trainer import load_dataset
 
@@ -75,9 +75,7 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
     data = load_dataset(cfg.dataset, cfg.env.name, cfg.progress).data.select(*TED_KEYS)
     states = data.get("observation")
     env = make_env(cfg.env.gym_id)
-    agent = get_algorithm(cfg.algo.name).make_agent(
-        cfg, states.shape[-1], env.action_spec, torch.device("cpu")
-    )
+    agent = make_algorithm(cfg).make_agent(states.shape[-1], env.action_spec, torch.device("cpu"))
     env.close()
     loss = agent.loss
     params = list(loss.qvalue_network_params.values(True, True))
@@ -96,7 +94,7 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
             probe_action = loss.actor_network(probe.clone()).get("action")
 
         def value(action=probe_action):
-            return loss._qvalues(probe, action, loss.qvalue_network_params).mean(0)
+            return loss.critic_values(probe, action).mean(0)
 
         draws = torch.Generator().manual_seed(seed + 1)
         pushes = {"paired": [], "independent": []}

@@ -3,9 +3,9 @@
     python benchmarks/step_time.py [--device cpu|cuda] [--steps 30] [--threads 2] [--compile]
 
 Each step is the loss forward and backward, the Adam step and the target update.
-OSCAR's is the trainer's own (make_agent + make_update_step, its default config);
+OSCAR's is the trainer's own (the algorithm's make_agent + make_update_step, its default config);
 CQL's and SAC's are TorchRL's losses with a plain Adam, as in TorchRL's recipes.
-The trainer's SAC-N (OSCARLoss at beta = 0, no D_ood) runs beside SACLoss with 3
+The trainer's SAC-N (SACNLoss, no D_ood) runs beside SACLoss with 3
 critics: the SAC half of OSCARLoss against TorchRL's own, the same maths (tested).
 After warm-up the four alternate step by step in one process, so machine noise
 hits them alike; the medians, the OSCAR/CQL and SAC-N/SACLoss ratios are printed, with OSCAR's
@@ -24,8 +24,8 @@ from torchrl.data import Bounded
 from torchrl.objectives import CQLLoss, SACLoss, SoftUpdate
 
 from oscar_torchrl import make_actor, make_critic
+from oscar_torchrl.train.algorithms import make_algorithm
 from oscar_torchrl.train.config import register_configs
-from oscar_torchrl.train.trainer import make_agent, make_update_step
 
 OBS, ACT, BATCH, N, HIDDEN = 17, 6, 256, 10, (256, 256, 256)
 
@@ -67,10 +67,12 @@ def trainer_config(*overrides):
 def make_step(kind, device, compile=False, precision="fp32", cudagraphs=False):
     spec = Bounded(-1.0, 1.0, (ACT,), device=device)
     if kind in ("oscar", "sac-n"):
-        # exactly the trainer's step: make_agent (OSCARLoss, fused Adam, SoftUpdate) + make_update_step
+        # exactly the trainer's step: the algorithm's make_agent (its loss, fused Adam, SoftUpdate) and
+        # make_update_step
         cfg = trainer_config(f"algo={kind}")
         cfg.cudagraphs, cfg.compile, cfg.train.precision = cudagraphs, compile, precision
-        update = make_update_step(make_agent(cfg, OBS, spec, device), cfg)
+        algorithm = make_algorithm(cfg)
+        update = algorithm.make_update_step(algorithm.make_agent(OBS, spec, device))
         return lambda data: update(data, 1)
     actor, critic = make_actor(OBS, spec, HIDDEN), make_critic(OBS, ACT, HIDDEN)
     if kind == "cql":

@@ -70,7 +70,7 @@ def test_the_wheel_trains_sweeps_reports_and_takes_a_users_config_dir(installed,
     # a user's own algo YAML, from a config dir of their own, takes effect
     (elsewhere / "my_conf" / "algo").mkdir(parents=True)
     (elsewhere / "my_conf" / "algo" / "gentle_cql.yaml").write_text(
-        "# @package _global_\nalgo:\n  name: cql\nloss:\n  beta: 2.0\n"
+        "# @package _global_\ndefaults:\n  - cql\nloss:\n  beta: 2.0\n"
     )
     mine = run_installed(
         installed,

@@ -99,11 +99,16 @@ def plot_report(
         fig.savefig(written[-1], dpi=80)
         plt.close(fig)
 
-    # OSCAR's beta ablation (Table 3): sac-n is OSCAR at beta = 0
-    family = [job for job in jobs if job.algo in ("oscar", "sac-n") and job.done]
+    # OSCAR's beta ablation (Table 3): sac-n is OSCAR at beta = 0, with no D_ood, so on every alpha's line
+    done = [job for job in jobs if job.done]
     lines = defaultdict(lambda: defaultdict(list))
-    for job in family:
-        lines[(job.task, job.ood_alpha)][job.beta].append(job.last_score)
+    for job in done:
+        if job.algo == "oscar":
+            lines[(job.task, job.ood_alpha)][job.beta].append(job.last_score)
+    for job in done:
+        if job.algo == "sac-n":
+            for task, alpha in [key for key in lines if key[0] == job.task]:
+                lines[(task, alpha)][job.beta].append(job.last_score)
     lines = {key: by_beta for key, by_beta in lines.items() if len(by_beta) > 1}
     if lines:
         fig, ax = plt.subplots(figsize=(6, 4))

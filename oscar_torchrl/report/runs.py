@@ -47,7 +47,7 @@ class Job:
 
     @property
     def algo(self) -> str:
-        return self.config.get("algo", {}).get("name", "oscar")
+        return self.config["algo"]["name"]
 
     @property
     def task(self) -> str:
@@ -58,12 +58,18 @@ class Job:
         return int(self.config["seed"])
 
     @property
-    def ood_alpha(self) -> float:
-        return float(self.config["ood"]["alpha"])
+    def ood_alpha(self) -> float | None:
+        """The OOD distance (None for an algorithm without D_ood, whose config has no ood node)."""
+        alpha = self.config.get("ood", {}).get("alpha")
+        return None if alpha is None else float(alpha)
 
     @property
-    def beta(self) -> float:
-        return float(self.config["loss"]["beta"])
+    def beta(self) -> float | None:
+        """The conservative weight: the config's, or for SAC-N (which has none to set) summary.json's 0."""
+        beta = self.config.get("loss", {}).get("beta")
+        if beta is None and self.summary is not None:
+            beta = self.summary.get("beta")
+        return None if beta is None else float(beta)
 
     @property
     def last_score(self) -> float:

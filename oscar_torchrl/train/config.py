@@ -1,11 +1,14 @@
 """The trainer's configuration: structured configs registered in Hydra's ConfigStore.
 
-The YAML files in conf/ fill these schemas: a typo or a wrong type in an override
-fails in Hydra before anything runs. Values that are well-typed but out of range
-are caught by :func:`check_config` with a one-line :class:`ConfigError`.
-Defaults are the paper's (Table A1, and Appendix B's :data:`APPENDIX_B` presets).
-The ``env``, ``dataset`` and ``task`` groups are stored from the registry
-(:mod:`oscar_torchrl.tasks`) and the bundled files, not written out as YAML.
+:class:`RunConfig` holds the nodes every run has (algo, env, dataset, loss, train, eval,
+checkpoint and the top-level keys); each algorithm extends it with its own ``loss`` node and
+nodes of its own (``Algorithm.run_config``, oscar_torchrl/train/algorithms/), stored as the
+``algo`` group's option, so a run's config.yaml holds only its own algorithm's settings. The
+YAML files in conf/ fill these schemas: a typo, a wrong type or another algorithm's key in an
+override fails in Hydra before anything runs. Values that are well-typed but out of range are
+caught by :func:`check_config` with a one-line :class:`ConfigError`. The ``env``, ``dataset``
+and ``task`` groups are stored from the registry (:mod:`oscar_torchrl.tasks`) and the bundled
+files, not written out as YAML.
 """
 
 from dataclasses import dataclass, field
@@ -14,27 +17,16 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
-from oscar_torchrl.data.buffers import OOD_PAIRINGS, SAMPLERS
+from oscar_torchrl.data.buffers import SAMPLERS
 from oscar_torchrl.data.sources import D4RL_BASE_URL, bundled_tasks
-from oscar_torchrl.manifold import default_latent_dim
 from oscar_torchrl.tasks import DATASET_TYPES, ENVIRONMENTS
 from oscar_torchrl.train import run_files
 
-__all__ = ["APPENDIX_B", "Config", "ConfigError", "appendix_b", "check_config", "register_configs"]
-
-#: Appendix B's presets, (ood.alpha, loss.beta) per dataset type: alpha 0.005 and beta 5 for
-#: medium-expert and expert, alpha 0.01 and beta 0.5 for every other dataset (None)
-APPENDIX_B = {"medium-expert": (0.005, 5.0), "expert": (0.005, 5.0), None: (0.01, 0.5)}
-
-
-def appendix_b(key: str, dataset: str) -> float:
-    """Appendix B's ``alpha`` or ``beta`` for ``dataset``: the defaults of ood.alpha and loss.beta."""
-    alpha, beta = APPENDIX_B.get(dataset, APPENDIX_B[None])
-    return {"alpha": alpha, "beta": beta}[key]
+__all__ = ["ConfigError", "LossConfig", "RunConfig", "check_config", "register_configs"]
 
 
 class ConfigError(ValueError):
-    """A user error in the configuration or the inputs; reported as one line, no traceback."""
+    """A user error in the configuration; reported as one line, no traceback."""
 
 
 @dataclass
@@ -52,72 +44,22 @@ class DatasetConfig:
     path: Optional[str] = None  # any D4RL-format HDF5 file
     minari_id: Optional[str] = None  # e.g. mujoco/halfcheetah/medium-v0, for source=minari
     d4rl_url: str = D4RL_BASE_URL
-    normalize_states: bool = False  # standardize with the dataset's mean and std (eps 1e-3)
-
-
-@dataclass
-class VAEConfig:
-    steps: int = 10_000  # Table A1's 10,000 "epochs", read as gradient steps
-    batch_size: int = 128
-    lr: float = 1e-3
-    latent_dim: Optional[int] = None  # None: the paper's, manifold.default_latent_dim(state_dim)
-    hidden: List[int] = field(default_factory=lambda: [128, 128])
-
-
-@dataclass
-class OODConfig:
-    alpha: float = "${oscar_appendix_b:alpha,${dataset.name}}"  # the dataset's APPENDIX_B preset
-    # independent: each step's OOD states are drawn apart from its transitions (Algorithm 1);
-    # paired: each transition's OOD state is its own state's perturbation (data.buffers.JointBatchSource)
-    pairing: str = "independent"
-    chunk_size: int = 4096
-
-
-@dataclass
-class LossConfig:
-    beta: float = "${oscar_appendix_b:beta,${dataset.name}}"  # the dataset's APPENDIX_B preset
-    num_random: int = 10
-    num_qvalue_nets: int = 3
-    gamma: float = 0.99
-    tau: float = 0.005
-    alpha_init: float = 1.0
-    fixed_alpha: bool = False
-    target_entropy: Optional[float] = None  # None: -|A|
-    deterministic_backup: bool = False
-    loss_function: str = "l2"
-    # CQL's backup, min_k max_j Q'_k(s', a'_j) over num_random policy actions (not the paper's)
-    max_q_backup: bool = False
-    # the conservative weight beta * alpha' with alpha' tuned by dual gradient descent until Eq. 8
-    # (the conservative_term column) settles at lagrange_thresh, as CQL(H) with a Lagrange multiplier
-    with_lagrange: bool = False
-    lagrange_thresh: float = 0.0
+    normalize_states: bool = False  # standardize with the dataset's mean and std (trainer.load_dataset)
 
 
 @dataclass
 class AlgoConfig:
-    name: str = "oscar"  # oscar | cql | sac-n | td3bc | iql (set by the algo group, conf/algo/)
+    name: str = MISSING  # fixed by each algorithm's run config (oscar_torchrl/train/algorithms/)
 
 
 @dataclass
-class CQLConfig:
-    # also draw N current-policy actions at the next states (reference CQL, d3rlpy, CORL)
-    next_state_actions: bool = False
+class LossConfig:
+    """The ``loss`` node every algorithm has; each algorithm's own node extends it."""
 
-
-@dataclass
-class TD3BCConfig:
-    alpha: float = 2.5  # lambda = alpha / mean |Q|
-    policy_noise: float = 0.2
-    noise_clip: float = 0.5
-    policy_delay: int = 2
-
-
-@dataclass
-class IQLConfig:
-    expectile: float = 0.7
-    temperature: float = 3.0  # the inverse temperature of advantage-weighted regression
-    value_lr: float = 3e-4
-    scale_rewards: bool = True  # rewards x 1000 / (max - min episode return), training data only
+    num_qvalue_nets: int = 3
+    gamma: float = 0.99
+    tau: float = 0.005
+    loss_function: str = "l2"
 
 
 @dataclass
@@ -154,19 +96,17 @@ class CheckpointConfig:
 
 
 @dataclass
-class Config:
+class RunConfig:
+    """The nodes every run has. An algorithm's run config (``Algorithm.run_config``) extends it with
+    its own ``loss`` node and any nodes of its own, so a run's config.yaml holds no other algorithm's."""
+
     algo: AlgoConfig = field(default_factory=AlgoConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
     dataset: DatasetConfig = field(default_factory=DatasetConfig)
-    vae: VAEConfig = field(default_factory=VAEConfig)
-    ood: OODConfig = field(default_factory=OODConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
-    cql: CQLConfig = field(default_factory=CQLConfig)
-    td3bc: TD3BCConfig = field(default_factory=TD3BCConfig)
-    iql: IQLConfig = field(default_factory=IQLConfig)
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
     num_threads: Optional[int] = (
@@ -189,20 +129,23 @@ def _register_resolvers() -> None:
     (a launcher's worker too) has them."""
     from oscar_torchrl.envs import gym_id
 
-    for name, resolver in (("oscar_gym_id", gym_id), ("oscar_appendix_b", appendix_b)):
-        if not OmegaConf.has_resolver(name):
-            OmegaConf.register_new_resolver(name, resolver)
+    if not OmegaConf.has_resolver("oscar_gym_id"):
+        OmegaConf.register_new_resolver("oscar_gym_id", gym_id)
 
 
 _register_resolvers()
 
 
 def register_configs() -> None:
-    """Registers the schema as ``base_config`` for conf/config.yaml's defaults list, and the groups
-    ``env`` (each registry env), ``dataset`` (each D4RL dataset type) and ``task`` (each bundled
-    env and dataset pair, for sweeping pairs: ``+task=halfcheetah-medium,hopper-medium-replay``)."""
+    """Stores the groups conf/config.yaml's defaults list names: ``algo`` (each algorithm's run
+    config, the whole run's schema), ``env`` (each registry env), ``dataset`` (each D4RL dataset
+    type) and ``task`` (each bundled env and dataset pair, for sweeping pairs:
+    ``+task=halfcheetah-medium,hopper-medium-replay``)."""
+    from oscar_torchrl.train.algorithms import ALGORITHMS
+
     store = ConfigStore.instance()
-    store.store(name="base_config", node=Config)
+    for name, algorithm in ALGORITHMS.items():
+        store.store(group="algo", name=name, node=algorithm.run_config, package="_global_")
     for env in ENVIRONMENTS:
         store.store(group="env", name=env, node={"name": env})
     for dataset in DATASET_TYPES:
@@ -213,28 +156,11 @@ def register_configs() -> None:
 
 
 def check_config(cfg) -> None:
-    """Out-of-range values, caught before any work starts (one line each): the shared nodes here,
-    then the algorithm's own (``Algorithm.check``)."""
-    from oscar_torchrl.train.algorithms import ALGORITHMS
-
+    """Out-of-range values in the nodes every run has, caught before any work starts (one line each).
+    The algorithm's own nodes are checked by ``Algorithm.check``."""
     checks = [
-        (
-            cfg.algo.name in ALGORITHMS,
-            f"algo.name must be one of {', '.join(ALGORITHMS)}, got {cfg.algo.name!r}",
-        ),
-        (cfg.ood.alpha > 0, f"ood.alpha must be > 0, got {cfg.ood.alpha}"),
-        (
-            cfg.ood.pairing in OOD_PAIRINGS,
-            f"ood.pairing must be one of {', '.join(OOD_PAIRINGS)}, got {cfg.ood.pairing!r}",
-        ),
         (0 < cfg.loss.gamma <= 1, f"loss.gamma must be in (0, 1], got {cfg.loss.gamma}"),
         (0 < cfg.loss.tau <= 1, f"loss.tau must be in (0, 1], got {cfg.loss.tau}"),
-        (
-            cfg.vae.latent_dim is None or cfg.vae.latent_dim >= 1,
-            f"vae.latent_dim must be >= 1, got {cfg.vae.latent_dim}",
-        ),
-        (cfg.vae.steps >= 0, f"vae.steps must be >= 0, got {cfg.vae.steps}"),
-        (cfg.vae.batch_size >= 1, f"vae.batch_size must be >= 1, got {cfg.vae.batch_size}"),
         (cfg.train.steps >= 0, f"train.steps must be >= 0, got {cfg.train.steps}"),
         (cfg.train.batch_size >= 1, f"train.batch_size must be >= 1, got {cfg.train.batch_size}"),
         (cfg.train.log_every >= 1, f"train.log_every must be >= 1, got {cfg.train.log_every}"),
@@ -271,9 +197,6 @@ def check_config(cfg) -> None:
     for ok, message in checks:
         if not ok:
             raise ConfigError(message)
-    problem = ALGORITHMS[cfg.algo.name].check(cfg)
-    if problem is not None:
-        raise ConfigError(problem)
 
 
 RESUME_MODES = ("false", "true", "auto")
@@ -321,13 +244,9 @@ def check_resumable(saved, current, run_dir) -> None:
             )
 
 
-def check_against_data(cfg, state_dim: int, num_transitions: int) -> None:
-    """The checks that need the dataset: the latent size and the batch sizes."""
-    latent = cfg.vae.latent_dim if cfg.vae.latent_dim is not None else default_latent_dim(state_dim)
-    if not 1 <= latent < state_dim:
+def check_against_data(cfg, num_transitions: int) -> None:
+    """The check of the nodes every run has that needs the dataset: the batch size."""
+    if cfg.train.batch_size > num_transitions:
         raise ConfigError(
-            f"vae.latent_dim must be between 1 and the state dim - 1 ({state_dim - 1}), got {latent}"
+            f"train.batch_size={cfg.train.batch_size} is larger than the dataset ({num_transitions} transitions)"
         )
-    for name, size in (("train.batch_size", cfg.train.batch_size), ("vae.batch_size", cfg.vae.batch_size)):
-        if size > num_transitions:
-            raise ConfigError(f"{name}={size} is larger than the dataset ({num_transitions} transitions)")

@@ -78,7 +78,7 @@ def write_error_message(err: OSError, run_dir: Path) -> str:
 
 
 def run_from_hydra(cfg: DictConfig, run_checked: Callable[..., dict]) -> float:
-    """``run_checked(cfg, run_dir, stop)`` in Hydra's output dir, once the inputs are checked and
+    """``run_checked(algorithm, run_dir, stop)`` in Hydra's output dir, once the inputs are checked and
     under the run dir's lock; returns the final normalized score.
 
     A user error or a write error is one line on stderr and an exit code (a multirun job writes
@@ -96,9 +96,9 @@ def run_from_hydra(cfg: DictConfig, run_checked: Callable[..., dict]) -> float:
     # the lock is held until this attempt's outcome (interrupted.txt, error.txt) is written
     with StopSignals() as stop, contextlib.ExitStack() as lock:
         try:
-            check_inputs(cfg, run_dir)
+            algorithm = check_inputs(cfg, run_dir)
             lock.enter_context(run_lock.holding(run_dir, lock_wait_seconds(cfg)))
-            return run_checked(cfg, run_dir, stop)["final_normalized_score"]
+            return run_checked(algorithm, run_dir, stop)["final_normalized_score"]
         except RunInterrupted as err:
             message = f"{err}, resume with {resume_command(run_dir, list(hydra_cfg.overrides.task))}"
             atomic_write_text(run_dir / run_files.INTERRUPTED, message + "\n")  # the sweep report reads it

@@ -7,7 +7,6 @@ import math
 import time
 
 import torch
-from omegaconf import DictConfig
 from tqdm.auto import tqdm
 
 from oscar_torchrl.atomic import atomic_write_text
@@ -28,7 +27,6 @@ class TrainingDiverged(RuntimeError):
 
 
 def train(
-    cfg: DictConfig,
     algorithm: Algorithm,
     agent: Agent,
     batches: JointBatchSource,
@@ -45,8 +43,9 @@ def train(
     A stop signal ends the step (and the evaluation) in progress, then writes a checkpoint
     at that step and raises RunInterrupted.
     """
-    update = algorithm.make_update_step(agent, cfg)
-    knobs = algorithm.summary_hyperparameters(cfg)
+    cfg = algorithm.cfg
+    update = algorithm.make_update_step(agent)
+    knobs = algorithm.summary_fields()
     knob_columns = {name: knobs[name] for name in run_files.TRAIN_KNOB_COLUMNS if knobs[name] is not None}
     run_hooks = hooks.current()
     bar = tqdm(
@@ -65,7 +64,7 @@ def train(
         out = update(batch, step)
         run_hooks.train_step(step)
         batches.update_priority(batch)  # the loss wrote the batch's TD errors (prioritized sampler)
-        for key in algorithm.train_metrics:
+        for key in algorithm.train_metrics():
             if key in out.keys():
                 state.sums[key] = state.sums.get(key, 0.0) + out[key]
                 state.counts[key] = state.counts.get(key, 0) + 1

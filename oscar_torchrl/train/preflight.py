@@ -13,7 +13,7 @@ from oscar_torchrl.atomic import atomic_write_text
 from oscar_torchrl.data.sources import OfflineDataset
 from oscar_torchrl.envs import make_env
 from oscar_torchrl.train import run_files
-from oscar_torchrl.train.algorithms import Algorithm
+from oscar_torchrl.train.algorithms import Algorithm, make_algorithm
 from oscar_torchrl.train.checkpoint import CheckpointDir, UnsafeCheckpoint
 from oscar_torchrl.train.config import ConfigError, check_config, check_resumable, resume_mode
 from oscar_torchrl.train.recording import MetricsRecorder, make_torchrl_logger
@@ -39,10 +39,13 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def check_inputs(cfg: DictConfig, run_dir: Path) -> None:
+def check_inputs(cfg: DictConfig, run_dir: Path) -> Algorithm:
     """The checks that need neither the dataset nor the run dir's lock: the config, the dir, the env
-    (before the lock, so that a bad override is reported at once, not after a lock wait)."""
+    (before the lock, so that a bad override is reported at once, not after a lock wait). Returns
+    the run's algorithm, holding ``cfg``."""
     check_config(cfg)
+    algorithm = make_algorithm(cfg)
+    algorithm.check()
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -51,6 +54,7 @@ def check_inputs(cfg: DictConfig, run_dir: Path) -> None:
         OmegaConf.to_container(cfg.env, resolve=True)  # gym_id: the registry's unless overridden
     except Exception as err:  # noqa: BLE001 - omegaconf wraps the resolver's KeyError
         raise ConfigError(f"env.name={cfg.env.name!r}: {str(err).splitlines()[0]}") from None
+    return algorithm
 
 
 def set_up_device(cfg: DictConfig) -> torch.device:

@@ -187,6 +187,14 @@ class Checkpoint:
         )
 
 
+# ---- summary.json --------------------------------------------------------------------------------
+
+#: summary.json's fields that say which OOD distance, conservative weight and pairing gave the
+#: scores (None where the algorithm has no such knob: Algorithm.summary_fields), which the report
+#: splits and labels jobs by; written by trainer.write_summary
+SUMMARY_KNOBS = ("ood_alpha", "beta", "ood_pairing", "with_lagrange", "lagrange_thresh")
+
+
 # ---- metrics.csv ---------------------------------------------------------------------------------
 
 #: a row's ``kind``, and who writes it: ``train`` the training loop (train/loop.py), once per

@@ -35,8 +35,8 @@ from omegaconf import DictConfig
 from oscar_torchrl.atomic import atomic_write_text
 from oscar_torchrl.data import JointBatchSource, make_dataset_buffer
 from oscar_torchrl.train import entry, run_files, run_lock
-from oscar_torchrl.train.algorithms import Algorithm, get_algorithm
-from oscar_torchrl.train.config import check_against_data, lock_wait_seconds
+from oscar_torchrl.train.algorithms import Algorithm
+from oscar_torchrl.train.config import lock_wait_seconds
 from oscar_torchrl.train.loop import save_checkpoint, train
 from oscar_torchrl.train.phases import build_ood, fit_vae, load_dataset
 from oscar_torchrl.train.preemption import StopSignals
@@ -61,17 +61,17 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = 
     checkpoint at the next safe point and :class:`~oscar_torchrl.train.preemption.RunInterrupted`.
     """
     run_dir = Path(run_dir)
-    check_inputs(cfg, run_dir)
+    algorithm = check_inputs(cfg, run_dir)
     with run_lock.holding(run_dir, lock_wait_seconds(cfg)):  # before the run writes anything
-        return run_checked(cfg, run_dir, stop)
+        return run_checked(algorithm, run_dir, stop)
 
 
-def run_checked(cfg: DictConfig, run_dir: Path, stop: StopSignals | None = None) -> dict:
-    """:func:`run` once :func:`~oscar_torchrl.train.preflight.check_inputs` has passed and the run
-    dir's lock is held."""
+def run_checked(algorithm: Algorithm, run_dir: Path, stop: StopSignals | None = None) -> dict:
+    """:func:`run` for the algorithm :func:`~oscar_torchrl.train.preflight.check_inputs` returned
+    (holding the run's config), once the run dir's lock is held."""
     start_time = time.time()
     stop = stop if stop is not None else StopSignals()  # not entered: never requested
-    algorithm = get_algorithm(cfg.algo.name)
+    cfg = algorithm.cfg
     device = set_up_device(cfg)
     checkpoints, resumed = open_checkpoints(cfg, run_dir, algorithm, device)
 
@@ -79,9 +79,9 @@ def run_checked(cfg: DictConfig, run_dir: Path, stop: StopSignals | None = None)
     dataset = load_dataset(cfg.dataset, cfg.env.name, cfg.progress)
     states = dataset.data.get("observation")
     env = make_checked_eval_env(cfg, dataset)
-    check_against_data(cfg, states.shape[-1], states.shape[0])
+    algorithm.check_against_data(states.shape[-1], states.shape[0])
     recorder = open_outputs(cfg, run_dir, resumed)
-    note = algorithm.prepare_dataset(cfg, dataset.data)  # on the training copy only: evaluation stays raw
+    note = algorithm.prepare_dataset(dataset.data)  # on the training copy only: evaluation stays raw
     if note:
         log.info(note)
     torch.manual_seed(cfg.seed)
@@ -116,11 +116,11 @@ def run_checked(cfg: DictConfig, run_dir: Path, stop: StopSignals | None = None)
             priority_beta=cfg.train.priority_beta,
         ),
         d_ood,
-        pairing=cfg.ood.pairing,
+        **({"pairing": cfg.ood.pairing} if algorithm.uses_ood_states else {}),
     )
 
     # 4. the agent
-    agent = algorithm.make_agent(cfg, states.shape[-1], env.action_spec.to(device), device)
+    agent = algorithm.make_agent(states.shape[-1], env.action_spec.to(device), device)
     if resumed is not None:
         state.restore(agent, batches, resumed)
     else:
@@ -128,7 +128,7 @@ def run_checked(cfg: DictConfig, run_dir: Path, stop: StopSignals | None = None)
     stop.check(state.step)  # a signal while D_ood was built: the step-0 checkpoint holds the VAE
 
     # 5. training, with evaluation and checkpoints
-    state = train(cfg, algorithm, agent, batches, env, recorder, checkpoints, state, stop)
+    state = train(algorithm, agent, batches, env, recorder, checkpoints, state, stop)
     env.close()
     return write_summary(cfg, run_dir, algorithm, dataset, state, ood_stats, device)
 
@@ -154,7 +154,7 @@ def write_summary(
         "dataset": dataset.description,
         "normalize_states": bool(cfg.dataset.normalize_states),
         "sampler": cfg.train.sampler,
-        **algorithm.summary_hyperparameters(cfg),
+        **algorithm.summary_fields(),
         "seed": cfg.seed,
         "wall_time_s": state.wall_time(),
     }

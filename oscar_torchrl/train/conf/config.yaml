@@ -1,10 +1,13 @@
-# OSCAR's trainer. The schema is oscar_torchrl.train.config.Config (base_config in the ConfigStore).
+# OSCAR's trainer. Each algorithm's run config (oscar_torchrl/train/algorithms/) is the schema of
+# the whole run: the algo group comes first, and a run's config holds only its algorithm's nodes.
 defaults:
-  - base_config
+  - algo: oscar
   - env: halfcheetah
   - dataset: medium-replay
-  - algo: oscar
   - _self_
+  # +experiment=<name> sets the nodes every run has (experiment/<name>.yaml) and, where an
+  # algorithm has nodes of its own to set, experiment_algo/<name>/<algo>.yaml
+  - optional experiment_algo: ${oc.select:experiment,none}/${algo}
 
 hydra:
   run:

@@ -1,0 +1,40 @@
+"""The episodes of a dataset of transitions, and their returns."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+
+__all__ = ["episode_ends", "episode_returns"]
+
+
+def episode_ends(data: TensorDict) -> torch.Tensor:
+    """Whether each transition ends an episode: ``("next", "done")`` is set or, as in IQL's own
+    code, the next transition does not start from this one's next state (the loader drops a file's
+    timeout rows when it stores no next observations, so those episodes end without a done flag)."""
+    done = data.get(("next", "done")).reshape(-1).clone()
+    observation, next_observation = data.get("observation"), data.get(("next", "observation"))
+    done[:-1] |= (next_observation[:-1] != observation[1:]).any(-1)
+    return done
+
+
+def episode_returns(
+    data: TensorDict, *, complete_only: bool = False, max_episode_steps: int = 1000
+) -> torch.Tensor:
+    """The undiscounted return of each episode in ``data`` (float64), in order.
+
+    A trailing segment counts as an episode. With ``complete_only``, only the episodes that
+    terminate or reach ``max_episode_steps`` are kept: those a recording cut short are left out.
+    """
+    reward = data.get(("next", "reward")).reshape(-1).double()
+    ends = episode_ends(data)
+    episode = torch.cumsum(ends.long(), 0) - ends.long()  # the index of each transition's episode
+    count = int(episode[-1]) + 1
+    returns = torch.zeros(count, dtype=torch.float64).index_add_(0, episode, reward)
+    if not complete_only:
+        return returns
+    lengths = torch.zeros(count, dtype=torch.long).index_add_(0, episode, torch.ones_like(episode))
+    terminated = torch.zeros(count, dtype=torch.bool)
+    last = ends.nonzero().squeeze(-1)
+    terminated[episode[last]] = data.get(("next", "terminated")).reshape(-1)[last]
+    return returns[terminated | (lengths >= max_episode_steps)]

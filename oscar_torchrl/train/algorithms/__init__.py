@@ -1,0 +1,56 @@
+"""The trainer's algorithms: OSCAR and the baselines it is measured against, behind one seam
+(:class:`~oscar_torchrl.train.algorithms.base.Algorithm`), one module each.
+
+========  =====================================================================
+oscar     OSCARLoss on D and D_ood (Eq. 3, 8, 9)
+cql       CQLHLoss: Eq. 8 at the dataset's states, the same critics and sizes
+sac-n     SACNLoss: SAC with N critics (the paper's beta = 0 ablation)
+td3bc     torchrl.objectives.TD3BCLoss (Fujimoto & Gu, 2021)
+iql       torchrl.objectives.IQLLoss (Kostrikov et al., 2021)
+========  =====================================================================
+
+OSCAR and CQL are conservative SAC-N (algorithms.conservative), as their losses are.
+"""
+
+from __future__ import annotations
+
+from omegaconf import DictConfig, OmegaConf
+
+from oscar_torchrl.train.algorithms.base import OPTIONAL_SETTINGS, Agent, Algorithm
+from oscar_torchrl.train.algorithms.cql import CQL
+from oscar_torchrl.train.algorithms.iql import IQL
+from oscar_torchrl.train.algorithms.oscar import OSCAR
+from oscar_torchrl.train.algorithms.sac_n import SACN
+from oscar_torchrl.train.algorithms.td3bc import TD3BC
+from oscar_torchrl.train.config import ConfigError
+
+__all__ = [
+    "ALGORITHMS",
+    "OPTIONAL_SETTINGS",
+    "Agent",
+    "Algorithm",
+    "make_algorithm",
+    "train_metric_names",
+]
+
+#: the algorithms by ``algo=`` name: the one list of them (the ``algo`` config group is stored from it)
+ALGORITHMS: dict[str, type[Algorithm]] = {algo.name: algo for algo in (OSCAR, CQL, SACN, TD3BC, IQL)}
+
+
+def make_algorithm(cfg: DictConfig) -> Algorithm:
+    """The run's algorithm, holding its config (``cfg.algo.name``, which its run config fixes)."""
+    algorithm = ALGORITHMS.get(cfg.algo.name)
+    if algorithm is None:
+        raise ConfigError(f"algo.name must be one of {', '.join(ALGORITHMS)}, got {cfg.algo.name!r}")
+    schema = OmegaConf.get_type(cfg)
+    if schema in {algo.run_config for algo in ALGORITHMS.values()} and schema is not algorithm.run_config:
+        raise ConfigError(
+            f"algo.name={cfg.algo.name} in a run of another algorithm's config: choose the algorithm "
+            f"with algo={cfg.algo.name}"
+        )
+    return algorithm(cfg)
+
+
+def train_metric_names() -> list[str]:
+    """Every algorithm's training metrics, in a stable order: the columns all runs' metrics.csv share."""
+    return list(dict.fromkeys(name for algo in ALGORITHMS.values() for name in algo.train_metrics()))

@@ -1,0 +1,171 @@
+"""What every algorithm the trainer runs has: the :class:`Algorithm` seam, its agent and optimiser.
+
+An algorithm is built from a run's config (:meth:`Algorithm.__init__`) and holds it. It
+declares its run config (:attr:`~Algorithm.run_config`, the typed schema of the whole run),
+checks its own nodes (:meth:`~Algorithm.check`), builds the loss, its optimiser and target
+update (:meth:`~Algorithm.make_agent`) and one gradient step
+(:meth:`~Algorithm.make_update_step`), and says whether it needs the VAE and D_ood
+(:attr:`~Algorithm.uses_ood_states`). Everything else (dataset resolution, evaluation,
+checkpoints, metrics, the NaN guard) is the trainer's, shared by all of them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.objectives import LossModule, SoftUpdate
+
+from oscar_torchrl.objectives import check_hyperparameters
+from oscar_torchrl.train import run_files
+from oscar_torchrl.train.config import ConfigError, RunConfig, check_against_data
+
+__all__ = ["OPTIONAL_SETTINGS", "Agent", "Algorithm", "UpdateStep"]
+
+UpdateStep = Callable[[TensorDict, int], TensorDict]
+
+#: the ``train`` settings beyond the paper that only some algorithms honour (``Algorithm.options``),
+#: and when each is in use
+OPTIONAL_SETTINGS: dict[str, Callable[[DictConfig], bool]] = {
+    "train.bc_steps": lambda cfg: cfg.train.bc_steps > 0,
+    "train.sampler": lambda cfg: cfg.train.sampler != "uniform",
+}
+
+
+@dataclass
+class Agent:
+    loss: LossModule
+    optimizer: torch.optim.Optimizer
+    target_update: SoftUpdate
+
+    @property
+    def policy(self) -> TensorDictModule:
+        """The actor that evaluation runs (deterministically)."""
+        return self.loss.actor_network
+
+
+def parameters(params) -> list[torch.Tensor]:
+    """The leaves of a loss's TensorDictParams, for an optimiser group."""
+    return list(params.values(True, True))
+
+
+class Algorithm:
+    """One algorithm the trainer can run, ``algo=<name>``, built from the run's config."""
+
+    name: ClassVar[str]
+    #: the schema of a run of this algorithm: RunConfig with the algorithm's own nodes
+    run_config: ClassVar[type[RunConfig]]
+    uses_ood_states: ClassVar[bool] = False
+    #: the entries of the loss's output that are summed and back-propagated (and NaN-checked)
+    loss_keys: ClassVar[tuple[str, ...]]
+    #: the detached diagnostics recorded beside them in metrics.csv
+    diagnostics: ClassVar[tuple[str, ...]] = ()
+    #: the update-step options it honours, of compile, precision (bf16) and cudagraphs
+    speedups: ClassVar[tuple[str, ...]] = ("compile", "precision")
+    #: the OPTIONAL_SETTINGS it honours; it refuses the others
+    options: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, cfg: DictConfig) -> None:
+        self.cfg = cfg
+
+    @classmethod
+    def train_metrics(cls) -> tuple[str, ...]:
+        return cls.loss_keys + cls.diagnostics
+
+    def check(self) -> None:
+        """Raises ConfigError naming the first setting out of range for this algorithm."""
+        cfg = self.cfg
+        for key, value, used in (
+            ("compile", cfg.compile, cfg.compile),
+            ("train.precision", cfg.train.precision, cfg.train.precision != "fp32"),
+            ("cudagraphs", cfg.cudagraphs, cfg.cudagraphs),
+        ):
+            if used and key.split(".")[-1] not in self.speedups:
+                raise ConfigError(f"algo={self.name} does not support {key}={value}")
+        for key, in_use in OPTIONAL_SETTINGS.items():
+            if in_use(cfg) and key not in self.options:
+                raise ConfigError(f"algo={self.name} does not support {key}={OmegaConf.select(cfg, key)}")
+            if in_use(cfg) and cfg.cudagraphs:
+                # the graph replays one captured step: neither a changing actor loss nor priorities fit
+                raise ConfigError(f"cudagraphs does not support {key}={OmegaConf.select(cfg, key)}")
+        self.check_loss()
+
+    def loss_hyperparameters(self) -> dict:
+        """The ``loss`` node's values that the library's check_hyperparameters reads."""
+        return {
+            "num_qvalue_nets": self.cfg.loss.num_qvalue_nets,
+            "loss_function": self.cfg.loss.loss_function,
+        }
+
+    def check_loss(self) -> None:
+        """The ``loss`` node through the library's check (objectives.check_hyperparameters)."""
+        try:
+            check_hyperparameters(**self.loss_hyperparameters())
+        except ValueError as error:
+            raise ConfigError(f"loss.{error}") from None
+
+    def check_against_data(self, state_dim: int, num_transitions: int) -> None:
+        """The checks that need the dataset."""
+        check_against_data(self.cfg, num_transitions)
+
+    def prepare_dataset(self, data: TensorDict) -> str | None:
+        """Changes D's training copy in place (e.g. reward scaling); returns a line for the log."""
+        return None
+
+    def summary_fields(self) -> dict:
+        """summary.json's ``run_files.SUMMARY_KNOBS`` (None where the algorithm has no such knob)."""
+        return dict.fromkeys(run_files.SUMMARY_KNOBS)
+
+    def make_agent(self, obs_dim: int, action_spec, device) -> Agent:
+        raise NotImplementedError
+
+    def optimizer(self, groups: list[dict]) -> torch.optim.Optimizer:
+        # the fused Adam kernel is several times faster than the per-tensor loop on CPU too;
+        # a CUDA graph needs its state on the GPU (capturable)
+        return torch.optim.Adam(groups, fused=True, capturable=bool(self.cfg.cudagraphs))
+
+    def agent(self, loss: LossModule, *extra_groups: dict) -> Agent:
+        """The loss's TD0 estimator, one fused Adam (actor at train.actor_lr, critics at train.critic_lr,
+        then ``extra_groups``) and SoftUpdate at loss.tau."""
+        cfg = self.cfg
+        loss.make_value_estimator(gamma=cfg.loss.gamma)
+        groups = [
+            {"params": parameters(loss.actor_network_params), "lr": cfg.train.actor_lr},
+            {"params": parameters(loss.qvalue_network_params), "lr": cfg.train.critic_lr},
+            *extra_groups,
+        ]
+        return Agent(loss, self.optimizer(groups), SoftUpdate(loss, tau=cfg.loss.tau))
+
+    def make_update_step(self, agent: Agent) -> UpdateStep:
+        """``update(batch, step)``: one gradient step (``step`` counts from 1); returns the detached outputs.
+
+        ``compile`` wraps the loss in torch.compile; ``train.precision=bf16`` runs the loss
+        forward under bfloat16 autocast (matmuls in bf16 with fp32 accumulation): an opt-in that
+        departs from the paper's fp32 numerics. The first ``train.bc_steps`` steps train the
+        actor by behaviour cloning (the loss's ``actor_bc_loss``) in place of its own actor loss.
+        """
+        cfg = self.cfg
+        loss_module = torch.compile(agent.loss) if cfg.compile else agent.loss
+        device_type = next(agent.loss.parameters()).device.type
+        autocast = cfg.train.precision == "bf16"
+        loss_keys = self.loss_keys
+        bc_steps = cfg.train.bc_steps
+
+        def update(batch: TensorDict, step: int) -> TensorDict:
+            with torch.autocast(device_type, dtype=torch.bfloat16, enabled=autocast):
+                out = loss_module(batch)
+                if 0 < step <= bc_steps:  # the warm-up: behaviour cloning in place of Eq. 9
+                    out.set("loss_actor", agent.loss.actor_bc_loss(batch)[0])
+            total = sum(out[key] for key in loss_keys if key in out.keys())
+            agent.optimizer.zero_grad(set_to_none=True)
+            total.backward()
+            agent.optimizer.step()
+            agent.target_update.step()
+            return out.detach()
+
+        return update

@@ -1,0 +1,92 @@
+"""sac-n: SAC with N critics (SACNLoss), the paper's beta = 0 ablation (Table 3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+from oscar_torchrl.modules.actor_critic import make_actor, make_critic
+from oscar_torchrl.objectives import SACNLoss
+from oscar_torchrl.train.algorithms.base import OPTIONAL_SETTINGS, Agent, Algorithm, UpdateStep
+from oscar_torchrl.train.config import AlgoConfig, LossConfig, RunConfig
+
+__all__ = ["SACN", "SACNLossNode", "SACNRunConfig"]
+
+
+@dataclass
+class SACNLossNode(LossConfig):
+    """SAC's ``loss`` node: the temperature and the TD target (Table A1)."""
+
+    num_random: int = 10  # N, the policy actions of max_q_backup (and of Eq. 8 in the conservative losses)
+    alpha_init: float = 1.0
+    fixed_alpha: bool = False
+    target_entropy: Optional[float] = None  # None: -|A|
+    deterministic_backup: bool = False
+    # CQL's backup, min_k max_j Q'_k(s', a'_j) over num_random policy actions (not the paper's)
+    max_q_backup: bool = False
+
+
+@dataclass
+class SACNRunConfig(RunConfig):
+    algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="sac-n"))
+    loss: SACNLossNode = field(default_factory=SACNLossNode)
+
+
+class SACN(Algorithm):
+    """SAC with N critics and SAC's three optimiser groups (actor, critics, temperature)."""
+
+    name = "sac-n"
+    run_config = SACNRunConfig
+    loss_class = SACNLoss
+    loss_keys = SACNLoss.loss_keys
+    diagnostics = SACNLoss.diagnostic_keys
+    speedups = ("compile", "precision", "cudagraphs")
+    options = tuple(OPTIONAL_SETTINGS)
+
+    def loss_hyperparameters(self) -> dict:
+        return {**super().loss_hyperparameters(), "num_random": self.cfg.loss.num_random}
+
+    def loss_kwargs(self) -> dict:
+        """The loss's keyword arguments from the ``loss`` node."""
+        node = self.cfg.loss
+        return {
+            "num_qvalue_nets": node.num_qvalue_nets,
+            "num_random": node.num_random,
+            "alpha_init": node.alpha_init,
+            "fixed_alpha": node.fixed_alpha,
+            "target_entropy": "auto" if node.target_entropy is None else node.target_entropy,
+            "deterministic_backup": node.deterministic_backup,
+            "max_q_backup": node.max_q_backup,
+            "loss_function": node.loss_function,
+        }
+
+    def optimizer_groups(self, loss) -> list[dict]:
+        """The groups beyond the actor's and the critics': the temperature's, unless it is fixed."""
+        return (
+            [] if self.cfg.loss.fixed_alpha else [{"params": [loss.log_alpha], "lr": self.cfg.train.alpha_lr}]
+        )
+
+    def summary_fields(self) -> dict:
+        # the conservative weight of the paper's beta = 0 ablation, which SAC-N is
+        return {**super().summary_fields(), "beta": 0.0, "with_lagrange": False}
+
+    def make_agent(self, obs_dim: int, action_spec, device) -> Agent:
+        train = self.cfg.train
+        loss = self.loss_class(
+            make_actor(obs_dim, action_spec, tuple(train.actor_hidden)),
+            make_critic(obs_dim, action_spec.shape[-1], tuple(train.critic_hidden)),
+            **self.loss_kwargs(),
+        ).to(device)
+        return self.agent(loss, *self.optimizer_groups(loss))
+
+    def make_update_step(self, agent: Agent) -> UpdateStep:
+        """The base step; with ``cudagraphs``, captured in a CUDA graph (tensordict's CudaGraphModule),
+        which removes the per-kernel launch cost that dominates a step of this size on a GPU."""
+        update = super().make_update_step(agent)
+        if not self.cfg.cudagraphs:
+            return update
+        from tensordict.nn import CudaGraphModule
+
+        # the step number does not enter SAC's step; the graph captures batch -> outputs
+        graphed = CudaGraphModule(lambda batch: update(batch, 0), in_keys=[], out_keys=[], warmup=5)
+        return lambda batch, step: graphed(batch)
