@@ -11,14 +11,7 @@ result), the number of seeds, the failed jobs, and the jobs a signal
 interrupted that have not been resumed yet (listed apart: they are not failures). Then, per algorithm across
 all tasks, the interquartile mean (IQM) of the last scores with a 95%
 stratified-bootstrap CI, and the probability that OSCAR improves on each
-baseline, computed as rliable computes them (Agarwal et al., 2021):
-
-- IQM: the 25% trimmed mean of all runs of all tasks (``scipy.stats.trim_mean``);
-- stratified bootstrap: the runs of each task (and of each algorithm) are
-  resampled with replacement within that task (``scipy.stats.bootstrap`` with one
-  independent sample per task), percentile intervals;
-- P(X > Y): per task, the share of run pairs (x, y) with x > y (ties count
-  half), averaged over the tasks both algorithms ran.
+baseline, computed as rliable computes them (below).
 
 Where OSCAR's D_ood was built, its Table 2 statistics (l2 distance to D, the
 VAE's reconstruction error on D and D_ood) are printed too. The plots, as PNGs
@@ -33,17 +26,19 @@ import argparse
 import sys
 from pathlib import Path
 
+from oscar_torchrl.report import statistics
 from oscar_torchrl.report.plots import plot_report
 from oscar_torchrl.report.runs import collect_jobs
 from oscar_torchrl.report.statistics import DEFAULT_RESAMPLES, aggregate
 from oscar_torchrl.report.tables import format_table
+from oscar_torchrl.train import run_files
 
 __all__ = ["main"]
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        description=__doc__, epilog=statistics.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("multirun_dirs", type=Path, nargs="+")
     parser.add_argument(
@@ -64,7 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     jobs = collect_jobs(*args.multirun_dirs)
     if not jobs:
         print(
-            f"error: no Hydra job directories (with .hydra/config.yaml) under {', '.join(map(str, args.multirun_dirs))}",
+            f"error: no Hydra job directories (with {run_files.HYDRA_CONFIG}) under "
+            f"{', '.join(map(str, args.multirun_dirs))}",
             file=sys.stderr,
         )
         return 2
