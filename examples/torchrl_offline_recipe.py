@@ -118,7 +118,7 @@ def make_model(cfg: DictConfig, obs_dim: int, action_spec):
 
 def make_loss(cfg: DictConfig, actor, critic, device):
     loss = instantiate(cfg.loss, actor_network=actor, qvalue_network=critic).to(device)
-    if loss._value_estimator is None:
+    if cfg.loss.gamma is None:  # the config's loss.gamma, if set, made the estimator already
         loss.make_value_estimator(gamma=0.99)
     return loss, SoftUpdate(loss, tau=cfg.optim.tau)
 

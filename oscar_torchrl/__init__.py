@@ -18,17 +18,19 @@ from oscar_torchrl.manifold import (
     perturb_states,
 )
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
-from oscar_torchrl.objectives import CQLHLoss, OSCARLoss
+from oscar_torchrl.objectives import ConservativeLoss, CQLHLoss, OSCARLoss, SACNLoss
 from oscar_torchrl.transforms import OODStateTransform
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CQLHLoss",
+    "ConservativeLoss",
     "D4RLFormatError",
     "OODStateTransform",
     "JointBatchSource",
     "OSCARLoss",
+    "SACNLoss",
     "StateVAE",
     "decoder_jacobian",
     "fit_state_vae",

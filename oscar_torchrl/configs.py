@@ -1,9 +1,10 @@
-"""OSCARLoss and CQLHLoss in TorchRL's Hydra config store (group ``loss``: ``oscar``, ``cqlh``).
+"""The loss family in TorchRL's Hydra config store (group ``loss``: ``sacn``, ``oscar``, ``cqlh``).
 
 TorchRL's trainers (``torchrl.trainers.algorithms.configs``) describe every loss by a
 dataclass with one field per constructor argument and a ``_target_`` factory, stored
 in Hydra's ConfigStore under the group ``loss``. Importing this module registers
-OSCAR's two losses there beside TorchRL's own, so a config in the style of TorchRL's
+SACNLoss, OSCARLoss and CQLHLoss there beside TorchRL's own (each config inherits its
+parent loss's fields), so a config in the style of TorchRL's
 ``sota-implementations`` selects ``loss: oscar`` in its defaults list, and
 ``hydra.utils.instantiate(cfg.loss, actor_network=..., qvalue_network=...)`` builds
 the loss (``gamma``, if set, goes to ``make_value_estimator``, as in TorchRL's
@@ -29,19 +30,18 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from torchrl.trainers.algorithms.configs.objectives import LossConfig
 
-from oscar_torchrl.objectives import CQLHLoss, OSCARLoss
+from oscar_torchrl.objectives import CQLHLoss, OSCARLoss, SACNLoss
 
-__all__ = ["CQLHLossConfig", "OSCARLossConfig", "register_configs"]
+__all__ = ["CQLHLossConfig", "OSCARLossConfig", "SACNLossConfig", "register_configs"]
 
 
 @dataclass
-class OSCARLossConfig(LossConfig):
-    """Hydra configuration for :class:`~oscar_torchrl.OSCARLoss`: every constructor argument a field."""
+class SACNLossConfig(LossConfig):
+    """Hydra configuration for :class:`~oscar_torchrl.SACNLoss`: every constructor argument a field."""
 
     actor_network: Any = None
     qvalue_network: Any = None
     num_qvalue_nets: int = 3
-    beta: float = 0.5
     num_random: int = 10
     action_spec: Any = None
     alpha_init: float = 1.0
@@ -51,8 +51,6 @@ class OSCARLossConfig(LossConfig):
     target_entropy: Any = "auto"
     deterministic_backup: bool = False
     max_q_backup: bool = False
-    with_lagrange: bool = False
-    lagrange_thresh: float = 0.0
     loss_function: str = "l2"
     delay_actor: bool = False
     delay_qvalue: bool = True
@@ -63,12 +61,23 @@ class OSCARLossConfig(LossConfig):
     reduction: Any = None
     scalar_output_mode: Any = None
     gamma: Any = None
+    _target_: str = "oscar_torchrl.configs.make_sacn_loss"
+
+
+@dataclass
+class OSCARLossConfig(SACNLossConfig):
+    """Hydra configuration for :class:`~oscar_torchrl.OSCARLoss`: SACNLossConfig's fields and
+    ConservativeLoss's (``beta``, ``with_lagrange``, ``lagrange_thresh``)."""
+
+    beta: float = 0.5
+    with_lagrange: bool = False
+    lagrange_thresh: float = 0.0
     _target_: str = "oscar_torchrl.configs.make_oscar_loss"
 
 
 @dataclass
 class CQLHLossConfig(OSCARLossConfig):
-    """Hydra configuration for :class:`~oscar_torchrl.CQLHLoss` (OSCARLoss's fields and ``next_state_actions``)."""
+    """Hydra configuration for :class:`~oscar_torchrl.CQLHLoss` (OSCARLossConfig's fields and ``next_state_actions``)."""
 
     next_state_actions: bool = False
     _target_: str = "oscar_torchrl.configs.make_cqlh_loss"
@@ -86,6 +95,11 @@ def _make(loss_class, kwargs: dict):
     return loss
 
 
+def make_sacn_loss(**kwargs) -> SACNLoss:
+    """SACNLossConfig's ``_target_``."""
+    return _make(SACNLoss, kwargs)
+
+
 def make_oscar_loss(**kwargs) -> OSCARLoss:
     """OSCARLossConfig's ``_target_``."""
     return _make(OSCARLoss, kwargs)
@@ -97,8 +111,9 @@ def make_cqlh_loss(**kwargs) -> CQLHLoss:
 
 
 def register_configs() -> None:
-    """Stores ``loss/oscar`` and ``loss/cqlh`` in Hydra's ConfigStore (done on import)."""
+    """Stores ``loss/sacn``, ``loss/oscar`` and ``loss/cqlh`` in Hydra's ConfigStore (done on import)."""
     store = ConfigStore.instance()
+    store.store(group="loss", name="sacn", node=SACNLossConfig)
     store.store(group="loss", name="oscar", node=OSCARLossConfig)
     store.store(group="loss", name="cqlh", node=CQLHLossConfig)
 

@@ -12,7 +12,7 @@ from torchrl.data import Bounded
 from torchrl.objectives import SACLoss
 
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
-from oscar_torchrl.objectives import CQLHLoss
+from oscar_torchrl.objectives import ConservativeLoss, CQLHLoss
 from oscar_torchrl.train.algorithms import ALGORITHMS, episode_returns, get_algorithm
 from oscar_torchrl.train.config import register_configs
 
@@ -79,11 +79,11 @@ def test_cql_conservative_term_matches_a_slow_reference_on_the_datasets_states(n
     # replay the forward's draws: the TD target's next actions, Eq. 8's samples at s, then those at s'
     torch.manual_seed(11)
     loss.td_target(data.clone())
-    samples = loss.sample_ood_actions(loss._inputs(data))
+    samples = loss.sample_ood_actions(loss.conservative_inputs(data))
     extra = ()
     if next_state_actions:
         with torch.no_grad():
-            extra = loss._policy(loss._inputs(data["next"]), (N,))
+            extra = loss.policy_sample(loss.state_inputs(data["next"]), (N,))
     reference = slow_cql_h(loss, data, *samples, *extra)
     torch.testing.assert_close(out["loss_conservative"].double(), 5.0 * reference.sum(), rtol=1e-5, atol=1e-5)
 
@@ -96,6 +96,40 @@ def test_cql_with_and_without_next_state_actions_differ():
         torch.manual_seed(1)
         values[flag] = loss(data.clone())["loss_conservative"]
     assert not torch.allclose(values[False], values[True])
+
+
+class AtTheDatasetStates(ConservativeLoss):
+    """A user's leaf of the loss family: Eq. 8 at the dataset's own states, CQL(H) written anew."""
+
+    def conservative_inputs(self, batch):
+        return self.state_inputs(batch)
+
+
+def test_a_users_leaf_at_the_dataset_states_is_cqlh():
+    """ConservativeLoss's one abstract method is all a leaf needs: the same states give CQLHLoss, draw
+    for draw, value for value and gradient for gradient."""
+    with pytest.raises(TypeError, match="abstract"):
+        ConservativeLoss(make_actor(OBS, SPEC, (8,)), make_critic(OBS, ACT, (8,)))
+    cql = make_cql(2.0, False)
+    torch.manual_seed(0)
+    leaf = AtTheDatasetStates(
+        make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), beta=2.0, num_random=N
+    )
+    leaf.make_value_estimator(gamma=0.9)
+    data = make_batch(seed=4)
+    outs = []
+    for loss in (cql, leaf):
+        torch.manual_seed(3)
+        out = loss(data.clone())
+        loss.zero_grad(set_to_none=True)
+        (out["loss_qvalue"] + out["loss_conservative"]).backward()
+        outs.append((out, [p.grad for p in loss.qvalue_network_params.values(True, True)]))
+    (out_cql, grads_cql), (out_leaf, grads_leaf) = outs
+    assert list(out_cql.keys()) == list(out_leaf.keys())
+    for key in out_cql.keys():
+        torch.testing.assert_close(out_leaf[key], out_cql[key], rtol=0, atol=0, msg=key)
+    for a, b in zip(grads_cql, grads_leaf):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
 def test_sac_n_is_sacloss_with_n_critics():
@@ -117,7 +151,7 @@ def test_sac_n_is_sacloss_with_n_critics():
     out = agent.loss(batch.clone())
     torch.manual_seed(7)
     ref = sac(batch.clone())
-    assert out["loss_conservative"] == 0
+    assert out.get("loss_conservative", torch.zeros(())) == 0  # none, or 0 at beta = 0
     for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy", "alpha"):
         torch.testing.assert_close(out[key], ref[key], msg=key)
 

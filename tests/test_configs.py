@@ -1,4 +1,4 @@
-"""OSCARLossConfig and CQLHLossConfig in TorchRL's Hydra config store, instantiated by Hydra."""
+"""SACNLossConfig, OSCARLossConfig and CQLHLossConfig in TorchRL's Hydra config store, instantiated by Hydra."""
 
 import inspect
 
@@ -9,8 +9,10 @@ from hydra.core.config_store import ConfigStore
 from hydra.utils import instantiate
 from torchrl.data import Bounded
 
-from oscar_torchrl import CQLHLoss, OSCARLoss, make_actor, make_critic
-from oscar_torchrl.configs import CQLHLossConfig, OSCARLossConfig
+from oscar_torchrl import ConservativeLoss, CQLHLoss, OSCARLoss, SACNLoss, make_actor, make_critic
+from oscar_torchrl.configs import CQLHLossConfig, OSCARLossConfig, SACNLossConfig
+
+FAMILY = (SACNLoss, ConservativeLoss, OSCARLoss, CQLHLoss)
 
 SPEC = Bounded(-1.0, 1.0, (2,))
 
@@ -19,12 +21,15 @@ def networks():
     return {"actor_network": make_actor(3, SPEC, (8,)), "qvalue_network": make_critic(3, 2, (8,))}
 
 
-@pytest.mark.parametrize("loss_class, config", [(OSCARLoss, OSCARLossConfig), (CQLHLoss, CQLHLossConfig)])
+@pytest.mark.parametrize(
+    "loss_class, config",
+    [(SACNLoss, SACNLossConfig), (OSCARLoss, OSCARLossConfig), (CQLHLoss, CQLHLossConfig)],
+)
 def test_every_constructor_argument_is_a_field_with_the_same_default(loss_class, config):
     params = {
         name: p.default
         for cls in loss_class.__mro__
-        if cls in (OSCARLoss, CQLHLoss)
+        if cls in FAMILY and "__init__" in vars(cls)
         for name, p in inspect.signature(cls.__init__).parameters.items()
         if name not in ("self", "kwargs")
     }
@@ -37,15 +42,30 @@ def test_every_constructor_argument_is_a_field_with_the_same_default(loss_class,
             assert fields[name] == default, name
 
 
-@pytest.mark.parametrize("name, loss_class", [("oscar", OSCARLoss), ("cqlh", CQLHLoss)])
+def test_the_configs_inherit_their_parents_fields():
+    own = {
+        config: {name for name in vars(config).get("__annotations__", {}) if not name.startswith("_")}
+        for config in (SACNLossConfig, OSCARLossConfig, CQLHLossConfig)
+    }
+    assert own[OSCARLossConfig] == {"beta", "with_lagrange", "lagrange_thresh"}
+    assert own[CQLHLossConfig] == {"next_state_actions"}
+    assert issubclass(CQLHLossConfig, OSCARLossConfig) and issubclass(OSCARLossConfig, SACNLossConfig)
+
+
+@pytest.mark.parametrize("name, loss_class", [("sacn", SACNLoss), ("oscar", OSCARLoss), ("cqlh", CQLHLoss)])
 def test_a_torchrl_style_config_selects_the_loss_from_torchrls_store(name, loss_class):
     store = ConfigStore.instance()
     assert "cql.yaml" in store.list("loss") and f"{name}.yaml" in store.list("loss")  # beside TorchRL's own
     store.store(name="recipe", node={"defaults": [{"loss": name}, "_self_"]})
+    overrides = ["loss.num_qvalue_nets=2", "loss.gamma=0.9"]
+    if loss_class is not SACNLoss:
+        overrides += ["loss.beta=2.0", "loss.with_lagrange=true"]
     with initialize(version_base="1.3", config_path=None):
-        cfg = compose("recipe", overrides=["loss.beta=2.0", "loss.with_lagrange=true", "loss.gamma=0.9"])
+        cfg = compose("recipe", overrides=overrides)
     loss = instantiate(cfg.loss, **networks())
-    assert type(loss) is loss_class and loss.beta == 2.0 and loss.with_lagrange
+    assert type(loss) is loss_class and loss.num_qvalue_nets == 2
+    if loss_class is not SACNLoss:
+        assert loss.beta == 2.0 and loss.with_lagrange
     assert loss.value_estimator.gamma == pytest.approx(0.9)
     batch = {
         "observation": torch.randn(4, 3),

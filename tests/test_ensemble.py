@@ -101,6 +101,8 @@ def test_extra_inputs_take_the_fast_path_in_the_critics_key_order():
     # and a multi-dimensional batch keeps its shape
     wide = inputs.expand(5, 7)
     assert ensemble(wide, params).shape == (K, 5, 7)
+    # its first layer's width, read from the stacked parameters (what a batch's features must sum to)
+    assert ensemble.in_features(params) == OBS + 3 + ACT
 
 
 @pytest.mark.parametrize(
@@ -123,6 +125,7 @@ def test_other_critics_fall_back_to_vmap(module):
     ensemble = CriticEnsemble(critic, "state_action_value")
     assert not ensemble.fast
     params = stacked(critic)
+    assert ensemble.in_features(params) is None  # off the fused path the ensemble does not tell
     if isinstance(module, MLP) and module[-1].out_features == 2:
         return  # not a Q-function; only the choice of path is checked
     torch.testing.assert_close(ensemble(make_inputs(), params), reference(critic, make_inputs(), params))

@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from oscar_torchrl import OSCARLoss, make_actor, make_critic
+from oscar_torchrl import OSCARLoss, SACNLoss, make_actor, make_critic
 
 OBS, ACT, B, N = 4, 2, 12, 3
 SPEC = Bounded(-1.0, 1.0, (ACT,))
@@ -88,10 +88,19 @@ def test_each_loss_term_reaches_only_its_own_parameters():
     assert touched("loss_alpha") == {"log_alpha"}
 
 
-def beta_zero_beside_sacloss(alpha_init=1.0):
-    """OSCARLoss at beta = 0 and TorchRL's SACLoss (l2, 3 critics) with the same parameters, each run
-    on one batch from the same RNG state: (oscar, its output, sac, its output)."""
-    oscar = make_loss(beta=0.0, alpha_init=alpha_init)
+def make_sacn(seed=0, **kw):
+    torch.manual_seed(seed)
+    loss = SACNLoss(make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), num_random=N, **kw)
+    loss.make_value_estimator(gamma=0.9)
+    return loss
+
+
+def beta_zero_beside_sacloss(alpha_init=1.0, name="oscar"):
+    """OSCARLoss at beta = 0 (or SACNLoss) and TorchRL's SACLoss (l2, 3 critics) with the same parameters,
+    each run on one batch from the same RNG state: (oscar, its output, sac, its output)."""
+    oscar = (
+        make_loss(beta=0.0, alpha_init=alpha_init) if name == "oscar" else make_sacn(alpha_init=alpha_init)
+    )
     torch.manual_seed(0)
     sac = SACLoss(
         make_actor(OBS, SPEC, (16, 16)),
@@ -110,9 +119,13 @@ def beta_zero_beside_sacloss(alpha_init=1.0):
     return oscar, out, sac, sac(batch.clone())
 
 
-def test_beta_zero_is_exactly_sac_with_three_critics():
-    _, out, _, ref = beta_zero_beside_sacloss()
-    assert out["loss_conservative"] == 0
+@pytest.mark.parametrize("name", ["oscar", "sacn"])
+def test_beta_zero_is_exactly_sac_with_three_critics(name):
+    _, out, _, ref = beta_zero_beside_sacloss(name=name)
+    if name == "oscar":
+        assert out["loss_conservative"] == 0
+    else:
+        assert not any(k in out.keys() for k in ("loss_conservative", "q_ood", "conservative_gap"))
     for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy", "alpha"):
         torch.testing.assert_close(out[key], ref[key], msg=key)
 
@@ -143,6 +156,21 @@ def test_conservative_term_matches_a_slow_reference_of_eq8():
     torch.testing.assert_close(conservative.double(), 0.7 * alone.sum(), rtol=1e-5, atol=1e-5)
 
 
+def test_q_ood_is_q_at_the_ood_states_with_the_policy_samples():
+    loss = make_loss(beta=0.7)
+    data = make_batch(seed=3)
+    torch.manual_seed(11)
+    out = loss(data.clone())
+    torch.manual_seed(11)  # replay: the TD target's draws, then Eq. 8's
+    loss.td_target(data.clone())
+    inputs = loss.conservative_inputs(data)
+    _, policy_action, _ = loss.sample_ood_actions(inputs)
+    q = loss.critic_values(inputs, policy_action)  # (K, N, B)
+    assert q.shape == (3, N, B)
+    torch.testing.assert_close(out["q_ood"], q.mean().detach())
+    torch.testing.assert_close(out["conservative_gap"], out["q_data"] - out["q_ood"])
+
+
 def test_uniform_samples_cover_the_action_box_and_policy_samples_are_the_actors():
     loss = make_loss(action_spec=Bounded(torch.tensor([-2.0, 0.0]), torch.tensor([2.0, 0.5]), (ACT,)))
     torch.manual_seed(0)
@@ -163,10 +191,10 @@ def test_td_target_is_the_soft_backup_from_the_min_target_critic():
         torch.manual_seed(5)
         target = loss.td_target(data)
         torch.manual_seed(5)
-        next_inputs = loss._inputs(data["next"])
-        action, log_prob = loss._policy(next_inputs)
-        q_next = loss._qvalues(next_inputs, action, loss.target_qvalue_network_params).min(0)[0]
-        v_next = q_next if deterministic_backup else q_next - loss._alpha * log_prob
+        next_inputs = loss.state_inputs(data["next"])
+        action, log_prob = loss.policy_sample(next_inputs)
+        q_next = loss.critic_values(next_inputs, action, loss.target_qvalue_network_params).min(0)[0]
+        v_next = q_next if deterministic_backup else q_next - loss.alpha * log_prob
         not_terminal = (~data["next", "terminated"]).float().squeeze(-1)
         expected = data["next", "reward"].squeeze(-1) + 0.9 * not_terminal * v_next
         torch.testing.assert_close(target, expected.detach())
@@ -449,6 +477,22 @@ def test_renamed_keys_without_set_keys_name_every_missing_key_and_the_fix():
         loss(partly)
 
 
+@pytest.mark.parametrize("make", [make_loss, make_sacn])
+def test_forward_checks_the_batch_once_and_each_sub_loss_checks_its_own(make, monkeypatch):
+    loss = make()
+    calls = []
+    check = loss.check_batch
+    monkeypatch.setattr(loss, "check_batch", lambda td, keys=None: calls.append(keys) or check(td, keys))
+    loss(make_batch())
+    assert calls == [None]  # forward: once, for in_keys
+    loss.actor_loss(make_batch())
+    loss.qvalue_loss(make_batch())
+    assert len(calls) == 3 and all(keys is not None for keys in calls[1:])
+    renamed = make_batch(obs_key="obs")
+    with pytest.raises(KeyError, match="'observation'"):
+        loss.actor_loss(renamed)
+
+
 def test_sub_losses_return_loss_and_metadata_and_forward_is_their_assembly():
     loss = make_loss()
     data = make_batch(seed=2)
@@ -520,9 +564,10 @@ def test_priorities_reach_a_multi_dimensional_caller():
     assert data["td_error"].shape == (3, 4) and (data["td_error"] > 0).all()
 
 
-def test_beta_zero_has_sacloss_gradients_at_a_temperature_other_than_one():
+@pytest.mark.parametrize("name", ["oscar", "sacn"])
+def test_beta_zero_has_sacloss_gradients_at_a_temperature_other_than_one(name):
     """Every term's gradient, not only its value, matches SACLoss's at alpha = 0.5: a flipped sign fails."""
-    oscar, out, sac, ref = beta_zero_beside_sacloss(alpha_init=0.5)
+    oscar, out, sac, ref = beta_zero_beside_sacloss(alpha_init=0.5, name=name)
     for term in ("loss_qvalue", "loss_actor", "loss_alpha"):
         torch.testing.assert_close(out[term], ref[term], msg=term)
         grads = []
@@ -592,7 +637,7 @@ def test_the_lagrange_multiplier_tracks_the_conservative_term_against_its_thresh
         gap = float(out["conservative_term"]) - loss.lagrange_thresh
         assert (loss.log_alpha_prime.item() - before > 0) == (gap > 0), gap
         signs.append(gap > 0)
-        alphas.append(loss._alpha_prime.item())
+        alphas.append(loss.alpha_prime.item())
     assert signs[0] and not signs[-1]  # Eq. 8 started above the threshold and was pushed below it
     assert alphas[-1] < max(alphas)  # and the multiplier came down from its peak
 
@@ -621,14 +666,14 @@ def test_max_q_backup_is_the_min_over_critics_of_the_max_over_policy_actions():
     torch.manual_seed(3)
     target = loss.td_target(data)
     torch.manual_seed(3)
-    next_inputs = loss._inputs(data["next"])
-    actions, _ = loss._policy(next_inputs, (N,))
+    next_inputs = loss.state_inputs(data["next"])
+    actions, _ = loss.policy_sample(next_inputs, (N,))
     rows = []
     for i in range(B):
         per_critic = []
         for k in range(3):
             q = [
-                loss._qvalues(
+                loss.critic_values(
                     next_inputs[i : i + 1], actions[j, i : i + 1], loss.target_qvalue_network_params
                 )[k]
                 for j in range(N)
@@ -647,8 +692,8 @@ def test_actor_bc_loss_is_the_entropy_term_minus_the_datas_log_likelihood():
     torch.manual_seed(2)
     bc, metadata = loss.actor_bc_loss(data)
     torch.manual_seed(2)
-    inputs = loss._inputs(data)
-    _, log_prob = loss._policy(inputs)
+    inputs = loss.state_inputs(data)
+    _, log_prob = loss.policy_sample(inputs)
     with loss.actor_network_params.to_module(loss.actor_network):
         dist = loss.actor_network.get_dist(inputs.copy())
     data_log_prob = dist.log_prob(data["action"].clamp(-1 + 2e-6, 1 - 2e-6))

@@ -1,7 +1,8 @@
 """TorchRL's own generic loss checks (pytorch/rl test/objectives/test_sac.py, test_cql.py,
-test_loss_module.py), applied to OSCARLoss and CQLHLoss with TorchRL's SACLoss and CQLLoss
-as controls in the same parametrization: whatever a TorchRL user may do with SACLoss or
-CQLLoss, they may do with OSCAR's losses, or it is refused with one line.
+test_loss_module.py), applied to every leaf of the loss family (SACNLoss, OSCARLoss, CQLHLoss)
+with TorchRL's SACLoss and CQLLoss as controls in the same parametrization: whatever a TorchRL
+user may do with SACLoss or CQLLoss, they may do with the family's losses, or it is refused
+with one line. The checks of the conservative term run on the conservative leaves.
 """
 
 import copy
@@ -16,11 +17,12 @@ from torchrl.data.postprocs import MultiStep
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import CQLLoss, SACLoss, SoftUpdate, ValueEstimators, group_optimizers
 
-from oscar_torchrl import CQLHLoss, OSCARLoss, make_critic
+from oscar_torchrl import CQLHLoss, OSCARLoss, SACNLoss, make_critic
 
 OBS, ACT, B, T = 3, 2, 8, 4
 SPEC = Bounded(-1.0, 1.0, (ACT,))
-OURS = ("oscar", "cqlh")
+CONSERVATIVE = ("oscar", "cqlh")  # the leaves with Eq. 8
+OURS = (*CONSERVATIVE, "sacn")
 CONTROLS = ("sac", "cql")
 ALL = OURS + CONTROLS
 
@@ -74,6 +76,8 @@ def make_loss(name, *, actor=None, critic=None, num_qvalue_nets=2, **kwargs):
         loss = OSCARLoss(actor, critic, num_qvalue_nets=num_qvalue_nets, num_random=2, **kwargs)
     elif name == "cqlh":
         loss = CQLHLoss(actor, critic, num_qvalue_nets=num_qvalue_nets, num_random=2, **kwargs)
+    elif name == "sacn":
+        loss = SACNLoss(actor, critic, num_qvalue_nets=num_qvalue_nets, num_random=2, **kwargs)
     elif name == "sac":
         loss = SACLoss(actor, critic, num_qvalue_nets=num_qvalue_nets, **kwargs)
     else:
@@ -152,8 +156,8 @@ def test_the_input_tensordict_is_left_unchanged_but_for_the_priority(name):
 @pytest.mark.parametrize("name", ALL)
 @pytest.mark.parametrize("with_lagrange", [False, True])
 def test_each_loss_term_reaches_only_its_own_parameters(name, with_lagrange):
-    if name == "sac" and with_lagrange:
-        pytest.skip("SACLoss has no conservative term")
+    if name in ("sac", "sacn") and with_lagrange:
+        pytest.skip("SACLoss and SACNLoss have no conservative term")
     kwargs = {"with_lagrange": True, "lagrange_thresh": 1.0} if with_lagrange else {}
     loss = make_loss(name, **kwargs)
     out = loss(make_data())
@@ -170,7 +174,7 @@ def test_each_loss_term_reaches_only_its_own_parameters(name, with_lagrange):
     assert targets and all(p.grad is None for p in targets)
 
 
-@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+@pytest.mark.parametrize("name", (*OURS, "sac"))
 @pytest.mark.parametrize("num_qvalue_nets", [1, 2, 4, 8])
 @pytest.mark.parametrize("delay_qvalue", [True, False])
 def test_any_number_of_critics_with_and_without_targets(name, num_qvalue_nets, delay_qvalue):
@@ -255,7 +259,7 @@ def test_reset_parameters_recursive(name):
         assert any((a != b).any() for a, b in zip(old.values(True, True), new.values(True, True)))
 
 
-@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+@pytest.mark.parametrize("name", (*OURS, "sac"))
 def test_a_list_of_critics(name):
     critics = [mock_critic() for _ in range(3)]
     loss = make_loss(name, critic=critics, num_qvalue_nets=3)
@@ -286,14 +290,16 @@ RENAMED = {
 
 
 # CQLLoss reads the action under "action" before set_keys can rename it, and takes no keys from its actor
-@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+@pytest.mark.parametrize("name", (*OURS, "sac"))
 def test_set_keys_for_every_key(name):
     actor = mock_actor("obs", "act")
     critic = mock_critic("obs", "act", "q")
     loss = make_loss(name, actor=actor, critic=critic)
     keys = {**RENAMED, "state_action_value": "q", "action": "act"}
     if name in OURS:
-        keys.update(observation="obs", ood_observation="ood_states", log_prob="logp")
+        keys.update(observation="obs", log_prob="logp")
+    if name == "oscar":  # the one leaf that reads states of its own
+        keys.update(ood_observation="ood_states")
     loss.set_keys(**keys)
     data = make_data(obs_key="obs", action_key="act", ood_observation="ood_states", **RENAMED)
     torch.manual_seed(0)
@@ -305,12 +311,12 @@ def test_set_keys_for_every_key(name):
     assert not torch.allclose(loss(weighted)["loss_qvalue"], out["loss_qvalue"])
     assert "prio" in weighted.keys()
     if name in OURS:
-        assert set(loss.in_keys) >= {"obs", "act", ("next", "rew"), ("next", "ended"), "ood_states"} - (
-            {"ood_states"} if name == "cqlh" else set()
-        )
+        ood = {"ood_states"} if name == "oscar" else set()
+        assert set(loss.in_keys) >= {"obs", "act", ("next", "rew"), ("next", "ended"), *ood}
+        assert ("ood_states" in loss.in_keys) == (name == "oscar")
 
 
-@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+@pytest.mark.parametrize("name", (*OURS, "sac"))
 def test_keys_default_to_the_actors_as_in_sacloss(name):
     """Without set_keys, the observation, action and log-prob keys come from the actor."""
     loss = make_loss(name, actor=mock_actor("obs", "act"), critic=mock_critic("obs", "act"))
@@ -376,7 +382,7 @@ def trunk_gradients(name, separate_losses):
     return grads
 
 
-@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+@pytest.mark.parametrize("name", (*OURS, "sac"))
 def test_separate_losses_with_a_shared_trunk(name):
     """separate_losses: the critic's loss leaves the trunk it shares with the actor alone; the actor's trains it."""
     together, separate = trunk_gradients(name, False), trunk_gradients(name, True)
@@ -385,7 +391,7 @@ def test_separate_losses_with_a_shared_trunk(name):
     assert separate["loss_actor"] == [False, True]
 
 
-@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+@pytest.mark.parametrize("name", (*OURS, "sac"))
 def test_skip_done_states_never_runs_the_actor_at_a_terminated_state(name):
     loss = make_loss(name, skip_done_states=True)
     data = make_data()
@@ -408,7 +414,7 @@ class _UnvmappableValue(_Value):
         return value if float(value.sum()) > -1e30 else -value
 
 
-@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+@pytest.mark.parametrize("name", (*OURS, "sac"))
 def test_deactivate_vmap_evaluates_a_critic_vmap_cannot_trace(name):
     critic = ValueOperator(
         _UnvmappableValue(), in_keys=["observation", "action"], out_keys=["state_action_value"]
@@ -424,13 +430,14 @@ def test_deactivate_vmap_evaluates_a_critic_vmap_cannot_trace(name):
 
 def critic_values(name, loss, data):
     """Q_k for every critic k at the batch's (s, a): (K, B)."""
-    inputs = data.select("observation", "action")
     if name in OURS:
-        return loss.critic_ensemble(inputs, loss.qvalue_network_params)
+        return loss.critic_values(loss.state_inputs(data), data["action"])
+    # SACLoss, the control, has no public evaluation of its critics: its own vmap, as its forward runs it
+    inputs = data.select("observation", "action")
     return loss._vmap_qnetworkN0(inputs, loss.qvalue_network_params)["state_action_value"].squeeze(-1)
 
 
-@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+@pytest.mark.parametrize("name", (*OURS, "sac"))
 def test_set_vmap_randomness_reaches_the_critics_evaluation(name):
     """Identical critics with dropout: one mask for all under "same", one each under "different"."""
     torch.manual_seed(0)
@@ -507,6 +514,8 @@ def test_prioritized_weights_weight_the_td_actor_and_temperature_losses(name):
         rows = per_sample(data.clone())
         for key in ("loss_qvalue", "loss_actor", "loss_alpha"):
             torch.testing.assert_close(mean[key], (rows[key] * weights).sum() / weights.sum(), msg=key)
+        if name not in CONSERVATIVE:
+            return
         unweighted = make_loss(name)
         unweighted.load_state_dict(loss.state_dict())
         torch.manual_seed(0)
@@ -550,7 +559,7 @@ def test_an_unbounded_spec_with_an_unbounded_policy_is_refused_with_one_line(nam
     assert "\n" not in str(error.value)
 
 
-@pytest.mark.parametrize("name", ("oscar", "cqlh", "sac"))
+@pytest.mark.parametrize("name", (*OURS, "sac"))
 def test_group_optimizers_and_soft_update_around_the_loss(name):
     loss = make_loss(name)
     actor_opt = torch.optim.Adam(list(loss.actor_network_params.values(True, True)), lr=1e-2)
@@ -603,7 +612,9 @@ def test_an_empty_or_overflowing_action_box(name):
         )
     # a box too wide for float32's U(a) is treated as unbounded: the TanhNormal's bounds
     loss = make_loss(name, actor=mock_actor(spec=Bounded(-3e38, 3e38, (ACT,))))
-    assert torch.isfinite(loss.uniform_log_prob) and (loss.action_high == 1).all()
+    assert (loss.action_high == 1).all()
+    if name in CONSERVATIVE:
+        torch.testing.assert_close(loss.uniform_log_prob, -torch.tensor(4.0).log())
 
 
 def test_a_goal_conditioned_actor_never_has_its_goal_taken_for_the_observation():
@@ -628,10 +639,51 @@ def test_a_goal_conditioned_actor_never_has_its_goal_taken_for_the_observation()
     assert loss.tensor_keys.observation == "observation"
 
 
-@pytest.mark.parametrize("name", OURS)
+@pytest.mark.parametrize("name", CONSERVATIVE)
 def test_keyword_calls_at_beta_zero(name):
     loss = make_loss(name, beta=0.0)
     data = make_data()
     kwargs = {"_".join(k) if isinstance(k, tuple) else k: data.get(k) for k in loss.in_keys}
     values = loss(**kwargs)
     assert len(values) == len(loss.out_keys) and "q_ood" not in loss.out_keys
+
+
+@pytest.mark.parametrize("name", CONSERVATIVE)
+def test_a_conservative_leaf_at_beta_zero_is_sacnloss(name):
+    """SACNLoss is the family's base: a conservative leaf at beta = 0 gives its losses and gradients
+    from the same draws, with loss_conservative = 0 (and at beta > 0 a term of its own)."""
+    torch.manual_seed(0)
+    sacn = make_loss("sacn", critic=fused_critic())
+    torch.manual_seed(0)
+    leaf = make_loss(name, critic=fused_critic(), beta=0.0)
+    data = make_data()
+    data.pop("ood")  # SACNLoss's batches: no OOD states
+    outs = []
+    for loss in (sacn, leaf):
+        torch.manual_seed(1)
+        out = loss(data.clone())
+        loss.zero_grad(set_to_none=True)
+        total(out).backward()
+        outs.append((out, {n: p.grad for n, p in loss.named_parameters() if p.grad is not None}))
+    (a, grads_a), (b, grads_b) = outs
+    assert b["loss_conservative"] == 0 and "loss_conservative" not in a.keys()
+    for key in a.keys():
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+    assert grads_a.keys() == grads_b.keys()
+    for n in grads_a:
+        torch.testing.assert_close(grads_a[n], grads_b[n], rtol=0, atol=0, msg=n)
+    conservative = make_loss(name, critic=fused_critic(), beta=1.0)
+    conservative.load_state_dict(leaf.state_dict())
+    assert conservative(make_data())["loss_conservative"] != 0
+
+
+@pytest.mark.parametrize("name", OURS)
+def test_the_priority_is_the_largest_td_error_over_the_critics(name):
+    loss = make_loss(name)
+    data = make_data()
+    torch.manual_seed(0)
+    loss(data)
+    torch.manual_seed(0)  # the TD target's draws come first in forward
+    target = loss.td_target(data.clone())
+    q = loss.critic_values(loss.state_inputs(data), data["action"])
+    torch.testing.assert_close(data["td_error"], (q - target).abs().max(0)[0].detach())

@@ -5,10 +5,11 @@ parameter sets at once. A critic whose module is a torchrl ``MLP`` of ``Linear``
 ``ReLU`` layers (with or without biases, over any input keys, which the MLP
 concatenates in order) runs as fused matmuls on the stacked weights: one
 ``addmm`` per critic and layer on CPU, where ``bmm`` hands each thread whole
-matrices and K = 3 critics on 2 threads would take as long as 4
-(benchmarks/README.md), and one ``baddbmm`` per layer over all K critics
-elsewhere, fewer and larger kernels for a GPU. Any other critic runs as vmap over
-its functional call. Both give the same values and gradients (tests/test_ensemble.py).
+matrices, so that an ensemble that does not divide evenly over the threads waits
+for its last critic (the measurements are in benchmarks/README.md), and one
+``baddbmm`` per layer over all K critics elsewhere, fewer and larger kernels for a
+GPU. Any other critic runs as vmap over its functional call. Both give the same
+values and gradients (tests/test_ensemble.py).
 """
 
 from __future__ import annotations
@@ -117,11 +118,22 @@ class CriticEnsemble:
         """Whether the fused-matmul path is taken."""
         return self.layers is not None
 
+    def in_features(self, params: TensorDictBase) -> int | None:
+        """The fused critic's first layer's in_features, read from ``params``; None off the fused path."""
+        if self.layers is None:
+            return None
+        return self._weight(params, self.layers[0]).shape[-1]
+
+    @staticmethod
+    def _weight(params: TensorDictBase, layer: LinearLayer, name: str = "weight") -> Tensor:
+        return params.get(("module", layer.name, name))
+
     def weights(self, params: TensorDictBase) -> list[tuple[Tensor, Tensor | None, bool]]:
+        """The stacked (weight, bias or None, relu) of each layer, from ``params``."""
         return [
             (
-                params.get(("module", layer.name, "weight")),
-                params.get(("module", layer.name, "bias")) if layer.bias else None,
+                self._weight(params, layer),
+                self._weight(params, layer, "bias") if layer.bias else None,
                 layer.relu,
             )
             for layer in self.layers

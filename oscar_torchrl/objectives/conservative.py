@@ -1,0 +1,325 @@
+"""ConservativeLoss: SACNLoss plus the conservative term of Eq. 8 at states that each leaf names
+(OSCARLoss: D_ood's; CQLHLoss: the dataset's), with an optional self-tuning weight."""
+
+from __future__ import annotations
+
+import abc
+import math
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+
+from oscar_torchrl.objectives import checks
+from oscar_torchrl.objectives.sac_n import SACNLoss
+
+__all__ = ["ConservativeLoss"]
+
+#: the Lagrange multiplier's cap, as in TorchRL's CQLLoss
+ALPHA_PRIME_MAX = 1e6
+
+
+class ConservativeLoss(SACNLoss):
+    r"""SACNLoss with Eq. 8: Q pushed down at the states of :meth:`conservative_inputs`, up on the data.
+
+    For each critic k the critic loss of Eq. 3 gains ``loss_conservative``,
+
+    .. math::
+
+        \beta \Big(\mathbb{E}_{s}\Big[\log \tfrac{1}{M}\sum_{j=1}^{M}
+          e^{Q_k(s,a_j) - \log w(a_j|s)}\Big] - \mathbb{E}_{D} Q_k(s,a)\Big)    \quad \text{(Eq. 8)}
+
+    summed over critics, the expectation over the conservative states s and the M = 2N samples
+    of each being N uniform actions (:math:`w = \mathcal{U}(a)`) and N current-policy actions
+    (:math:`w = \pi(a|s)`, log-probs detached), as in reference CQL; the logsumexp runs over
+    all 2N samples of each state (TorchRL's ``CQLLoss`` takes it over an axis of 3). The TD and
+    conservative terms come from one evaluation of the critic ensemble. Diagnostics, detached:
+    ``q_ood`` (Q at the conservative states with policy actions), ``conservative_gap``
+    (``q_data - q_ood``), ``conservative_term`` (Eq. 8, averaged over critics, without beta).
+    At beta = 0 this is SACNLoss, with ``loss_conservative`` = 0 and ``q_ood`` still reported
+    when the batch has conservative states.
+
+    A leaf implements :meth:`conservative_inputs`, the one abstract method (and, where those
+    states come from keys of their own, :attr:`conservative_state_keys`); it may add samples by
+    overriding :meth:`conservative_samples`.
+
+    Keyword Args:
+        beta: the conservative weight (0.5; 5 for medium-expert and expert).
+        num_random: N, the uniform and the policy samples per conservative state (10).
+        with_lagrange, lagrange_thresh: tune the weight by dual gradient descent, as CQL(H) with a
+            Lagrange multiplier: the term becomes beta * alpha' * (Eq. 8 - lagrange_thresh) (alpha'
+            detached), and ``loss_alpha_prime`` = -alpha' * (Eq. 8 - lagrange_thresh) trains
+            ``log_alpha_prime`` (alpha' = 1 at first): alpha' grows while Eq. 8 stays above the
+            threshold and shrinks below it (``alpha_prime`` is reported). Not the paper's.
+        use_prioritized_weights: as SACNLoss's; Eq. 8 compares the batch with states the
+            sampler did not draw, and is not weighted.
+        reduction: with ``"sum"`` or ``"none"``, row i of Eq. 8 is taken at the i-th
+            conservative state (as many as transitions are needed).
+        Every other argument is :class:`SACNLoss`'s.
+
+    Examples:
+        A leaf conservative at the dataset's next states:
+
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from oscar_torchrl import ConservativeLoss, make_actor, make_critic
+        >>> class AtNextStates(ConservativeLoss):
+        ...     def conservative_inputs(self, batch):
+        ...         return self.state_inputs(batch.get("next"))
+        >>> loss = AtNextStates(make_actor(3, Bounded(-1.0, 1.0, (2,)), (32,)), make_critic(3, 2, (32,)))
+        >>> loss.make_value_estimator(gamma=0.99)
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(8, 3), "action": torch.rand(8, 2) * 2 - 1,
+        ...     ("next", "observation"): torch.randn(8, 3), ("next", "reward"): torch.randn(8, 1),
+        ...     ("next", "done"): torch.zeros(8, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(8, 1, dtype=torch.bool)}, [8])
+        >>> out = loss(data)
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_actor', 'loss_alpha', 'loss_conservative', 'loss_qvalue']
+    """
+
+    #: forward's loss entries (``loss_alpha_prime`` with ``with_lagrange``), then its detached diagnostics
+    loss_keys = ("loss_qvalue", "loss_conservative", "loss_actor", "loss_alpha", "loss_alpha_prime")
+    diagnostic_keys = (
+        "alpha",
+        "entropy",
+        "q_data",
+        "q_ood",
+        "conservative_gap",
+        "conservative_term",
+        "alpha_prime",
+        "td_error",
+    )
+    _action_box_use = "Eq. 8's uniform actions"
+
+    def __init__(
+        self,
+        actor_network,
+        qvalue_network,
+        *,
+        beta: float = 0.5,
+        with_lagrange: bool = False,
+        lagrange_thresh: float = 0.0,
+        **kwargs,
+    ) -> None:
+        # read while SACNLoss builds its keys and checks its hyperparameters
+        self.beta, self.with_lagrange = beta, with_lagrange
+        super().__init__(actor_network, qvalue_network, **kwargs)
+        self.beta = float(beta)
+        if with_lagrange:
+            self.lagrange_thresh = float(lagrange_thresh)
+            device = next(self.parameters()).device
+            self.register_parameter("log_alpha_prime", torch.nn.Parameter(torch.zeros((), device=device)))
+        # log U(a) for the uniform distribution over the action box
+        log_volume = (self.action_high.cpu() - self.action_low.cpu()).log().sum()
+        self.register_buffer("uniform_log_prob", -log_volume.to(self.action_low.device))
+
+    def _check_hyperparameters(self, **hyperparameters) -> None:
+        checks.check_hyperparameters(beta=self.beta, with_lagrange=self.with_lagrange, **hyperparameters)
+
+    # ---- the states to be conservative at, and their samples ------------------------------
+
+    @abc.abstractmethod
+    def conservative_inputs(self, batch: TensorDictBase) -> TensorDictBase | None:
+        """The actor's and critic's inputs (:meth:`state_inputs`) at the states where Eq. 8 pushes
+        Q down, for the flattened ``batch``; None where the batch has none (then beta must be 0)."""
+
+    @property
+    def conservative_state_keys(self) -> list[NestedKey]:
+        """The batch keys of the states :meth:`conservative_inputs` reads beyond SAC's, checked like
+        the observation (dtype and dim) and added to ``in_keys``; none by default."""
+        return []
+
+    def inputs_at(self, batch: TensorDictBase, observation: Tensor) -> TensorDictBase:
+        """The batch's inputs (:meth:`state_inputs`) with ``observation`` (B_s, S) for the observation:
+        the other keys (a goal, ...) stay the row's, so B_s must then be the batch's size."""
+        context = self.context_keys
+        if context and observation.shape[:-1] != batch.batch_size:
+            raise ValueError(
+                f"{type(self).__name__}: {observation.shape[0]} conservative states cannot be paired with the "
+                f"batch's {batch.batch_size[0]} rows for the other inputs {context}: draw as many as transitions"
+            )
+        inputs = (
+            batch.select(*context)
+            if context
+            else TensorDict({}, observation.shape[:-1], device=observation.device)
+        )
+        inputs.set(self.tensor_keys.observation, observation)
+        return inputs
+
+    def sample_ood_actions(self, ood_inputs: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
+        """Eq. 8's 2N action samples per conservative state, at the actor's ``ood_inputs`` (B rows):
+        N uniform actions (N, B, A), N current-policy actions (N, B, A) and their log pi(a|s) (N, B),
+        all without gradient."""
+        n, batch = self.num_random, ood_inputs.batch_size[0]
+        with torch.no_grad():
+            policy_action, policy_log_prob = self.policy_sample(ood_inputs, (n,))
+        uniform_action = self.action_low + (self.action_high - self.action_low) * torch.rand(
+            (n, batch, self.action_low.shape[-1]), device=self.action_low.device
+        )
+        return uniform_action, policy_action, policy_log_prob
+
+    def conservative_action_samples(self, inputs: TensorDictBase) -> tuple[Tensor, Tensor]:
+        """Eq. 8's importance-weighted samples at ``inputs``: actions (M, B, A) and log w (M, B), the
+        first N rows the uniform actions (w = U(a)), the next N the policy's (w = pi(a|s), detached)."""
+        uniform_action, policy_action, policy_log_prob = self.sample_ood_actions(inputs)
+        log_weight = torch.cat([self.uniform_log_prob.expand_as(policy_log_prob), policy_log_prob.detach()])
+        return torch.cat([uniform_action, policy_action]), log_weight
+
+    def conservative_samples(self, batch: TensorDictBase) -> tuple[TensorDictBase, Tensor, Tensor]:
+        """The flattened ``batch``'s conservative inputs (B_s rows) and their samples (M, B_s, A) with
+        log w (M, B_s): :meth:`conservative_inputs` and :meth:`conservative_action_samples`."""
+        inputs = self.conservative_inputs(batch)
+        actions, log_weight = self.conservative_action_samples(inputs)
+        return inputs, actions, log_weight
+
+    # ---- Eq. 8 ------------------------------------------------------------------------------
+
+    @staticmethod
+    def weighted_logsumexp(q_samples: Tensor, log_weight: Tensor) -> Tensor:
+        """Eq. 8's first term per critic and conservative state: log (1/M) sum_j exp(Q_k(s, a_j) - log w_j).
+
+        Args:
+            q_samples: (K, M, B_s) Q on the M samples of each conservative state.
+            log_weight: (M, B_s) the samples' log importance weights.
+
+        Returns:
+            (K, B_s).
+        """
+        return torch.logsumexp(q_samples - log_weight, dim=1) - math.log(q_samples.shape[1])
+
+    @classmethod
+    def weighted_logsumexp_penalty(cls, q_data: Tensor, q_samples: Tensor, log_weight: Tensor) -> Tensor:
+        """Eq. 8 per critic k: mean_s [log (1/M) sum_j exp(Q_k(s, a_j) - log w_j)] - mean_D Q_k(s, a).
+
+        The logsumexp runs over all M importance-weighted samples of each conservative state. The
+        one code path of Eq. 8, for training and for every sub-loss (with ``reduction="none"``,
+        row i is the logsumexp at the i-th conservative state minus Q at the i-th pair).
+
+        Args:
+            q_data: (K, B) Q on the dataset pairs.
+            q_samples: (K, M, B_s) Q on the M samples of each conservative state.
+            log_weight: (M, B_s) the samples' log importance weights.
+
+        Returns:
+            (K,) the penalty per critic.
+        """
+        return cls.weighted_logsumexp(q_samples, log_weight).mean(-1) - q_data.mean(-1)
+
+    @property
+    def _alpha_prime(self) -> Tensor:
+        return self.log_alpha_prime.exp().clamp_max(ALPHA_PRIME_MAX)
+
+    @property
+    def alpha_prime(self) -> Tensor | None:
+        """The Lagrange multiplier on the conservative term, detached (``with_lagrange``; else None)."""
+        return self._alpha_prime.detach() if self.with_lagrange else None
+
+    def _data_and_sample_values(
+        self, data_inputs, action, sample_inputs, sample_actions
+    ) -> tuple[Tensor, Tensor]:
+        """Q on the B dataset pairs (K, B) and on the (M, B_s) samples (K, M, B_s), in one evaluation."""
+        m, b_s = sample_actions.shape[:2]
+        inputs = torch.cat([data_inputs, sample_inputs.expand(m, b_s).reshape(m * b_s)])
+        q = self.critic_values(inputs, torch.cat([action, sample_actions.flatten(0, 1)]))
+        batch = action.shape[0]
+        return q[:, :batch], q[:, batch:].unflatten(1, (m, b_s))
+
+    def _conservative_terms(self, tensordict, q_data, q_samples, log_weight) -> dict:
+        """``loss_conservative``: beta * Eq. 8 summed over critics, with ``with_lagrange``
+        beta * alpha' * (Eq. 8 - lagrange_thresh), alpha' detached; and ``loss_alpha_prime``,
+        -alpha' * (mean_k Eq. 8_k - lagrange_thresh), Eq. 8 detached (dual gradient descent)."""
+        per_critic = self.weighted_logsumexp_penalty(q_data, q_samples, log_weight)  # Eq. 8, (K,)
+        out = {"conservative_term": per_critic.detach().mean()}
+        if self.reduction == "mean":
+            penalty = per_critic
+        else:
+            lse = self.weighted_logsumexp(q_samples, log_weight)  # (K, B_s)
+            if lse.shape[-1] != q_data.shape[-1]:
+                raise ValueError(
+                    f"{type(self).__name__}: reduction={self.reduction!r} pairs each transition with one "
+                    f"conservative state, but the batch has {q_data.shape[-1]} transitions and "
+                    f"{lse.shape[-1]} OOD states: draw as many OOD states as transitions"
+                )
+            penalty = lse - q_data  # (K, B)
+        terms = {}
+        if self.with_lagrange:
+            alpha_prime = self._alpha_prime
+            terms["loss_conservative"] = (
+                self.beta * alpha_prime.detach() * (penalty - self.lagrange_thresh).sum(0)
+            )
+            terms["loss_alpha_prime"] = -alpha_prime * (penalty.detach().mean(0) - self.lagrange_thresh)
+            out["alpha_prime"] = alpha_prime.detach()
+        else:
+            terms["loss_conservative"] = self.beta * penalty.sum(0)
+        for key, value in terms.items():
+            if self.reduction == "sum":
+                value = value.sum()
+            elif self.reduction == "none":
+                value = value.reshape(tensordict.shape)
+            out[key] = value
+        return out
+
+    def _critic_values(self, tensordict, batch, data_inputs, action, *, extra: bool) -> tuple[Tensor, dict]:
+        """With ``extra``: Q on the pairs and Eq. 8's samples in one evaluation, and Eq. 8's terms."""
+        if not (extra and self.beta > 0):
+            q_data, out = super()._critic_values(tensordict, batch, data_inputs, action, extra=extra)
+            if extra:
+                out["loss_conservative"] = q_data.new_zeros(
+                    tensordict.shape if self.reduction == "none" else ()
+                )
+            return q_data, out
+        inputs, sample_actions, log_weight = self.conservative_samples(batch)
+        q_data, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
+        out = self._conservative_terms(tensordict, q_data, q_samples, log_weight)
+        out["q_ood"] = q_samples[:, self.num_random : 2 * self.num_random].detach().mean()  # the policy's
+        return q_data, out
+
+    def conservative_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
+        """beta times Eq. 8, summed over critics; metadata: ``q_data``, ``q_ood``, ``conservative_term``
+        and, with ``with_lagrange``, ``loss_alpha_prime`` and ``alpha_prime``."""
+        keys = self.tensor_keys
+        needed = [keys.observation, keys.action, *self.context_keys, *self.conservative_state_keys]
+        self.check_batch(tensordict, list(dict.fromkeys(needed)))
+        out = self._critic_terms(tensordict, td=False, extra=True)
+        return out.pop("loss_conservative"), out
+
+    # ---- keys, checks and forward's entries ---------------------------------------------------
+
+    def _set_in_keys(self):
+        super()._set_in_keys()
+        self._in_keys = list(dict.fromkeys([*self._in_keys, *self.conservative_state_keys]))
+
+    def _state_keys(self) -> list[NestedKey]:
+        return [*super()._state_keys(), *self.conservative_state_keys]
+
+    def _described_as(self) -> str:
+        return f"{type(self).__name__} (beta={self.beta:g})"
+
+    def _output_keys(self) -> tuple[list[str], list[str]]:
+        losses = [k for k in self.loss_keys if k != "loss_alpha_prime" or self.with_lagrange]
+        diagnostics = [k for k in self.diagnostic_keys if k != "alpha_prime" or self.with_lagrange]
+        if self.beta == 0:  # no conservative term: the OOD diagnostics only with OOD states in the batch
+            diagnostics = [
+                k for k in diagnostics if k not in ("q_ood", "conservative_gap", "conservative_term")
+            ]
+        return losses, diagnostics
+
+    def _add_outputs(self, tensordict, out: dict, losses: dict, diagnostics: dict) -> None:
+        losses["loss_conservative"] = out["loss_conservative"]
+        if self.with_lagrange:  # beta > 0 then, so the conservative terms wrote it
+            losses["loss_alpha_prime"] = out["loss_alpha_prime"]
+        if "q_ood" not in out and self.beta == 0:
+            inputs = self.conservative_inputs(self._flat(tensordict))
+            if inputs is not None:  # Q at the conservative states with one policy action each
+                with torch.no_grad():
+                    action, _ = self.policy_sample(inputs)
+                    out["q_ood"] = self.critic_values(inputs, action).mean()
+        if "q_ood" in out:
+            diagnostics["q_ood"] = out["q_ood"]
+            diagnostics["conservative_gap"] = diagnostics["q_data"] - diagnostics["q_ood"]
+        for key in ("conservative_term", "alpha_prime"):
+            if key in out:
+                diagnostics[key] = out[key]
