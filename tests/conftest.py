@@ -111,6 +111,29 @@ def run_train(*overrides, env=None, timeout=300, fresh=False):
     return subprocess.CompletedProcess(argv, reply["returncode"], reply["stdout"], reply["stderr"])
 
 
+def for_algo(algo: str, overrides) -> list[str]:
+    """``overrides`` without the keys that ``algo``'s run config does not have (``vae.steps`` for a
+    baseline, ``loss.num_random`` for TD3+BC): a run's config holds only its algorithm's nodes.
+    An unknown ``algo`` gets them all (Hydra refuses the algo first)."""
+    from omegaconf import OmegaConf
+
+    from oscar_torchrl.train.algorithms import ALGORITHMS
+
+    if algo not in ALGORITHMS:
+        return list(overrides)
+    schema = OmegaConf.structured(ALGORITHMS[algo].run_config)
+
+    def has(key: str) -> bool:
+        node = schema
+        for part in key.split("."):
+            if not OmegaConf.is_dict(node) or part not in node.keys():
+                return False
+            node = node._get_node(part)
+        return True
+
+    return [o for o in overrides if o.startswith(("+", "hydra")) or has(o.split("=", 1)[0])]
+
+
 def run_report(*args):
     """``python -m oscar_torchrl.report ARGS`` (oscar-report) as a user runs it."""
     return subprocess.run(

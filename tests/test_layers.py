@@ -92,6 +92,6 @@ def test_no_import_goes_round():
 
 def test_the_layers_are_read_as_they_are_meant():
     # the checks above see real edges: the trainer imports the library, the report the run files
-    assert "oscar_torchrl.objectives" in imports("oscar_torchrl.train.algorithms")
+    assert "oscar_torchrl.objectives" in imports("oscar_torchrl.train.algorithms.base")
     assert imports("oscar_torchrl.report.runs") == {"oscar_torchrl.train.run_files"}
     assert layer("oscar_torchrl.manifold") == "library" and layer("oscar_torchrl.train.trainer") == "train"

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import make_ted, write_raw
+from conftest import for_algo, make_ted, write_raw
 from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
@@ -112,10 +112,7 @@ CATALOGUE = {
         ["ood.pairing=matched"],
         "ood.pairing must be one of independent, paired, got 'matched'",
     ),
-    "paired without D_ood": (
-        ["algo=cql", "ood.pairing=paired"],
-        "ood.pairing=paired pairs D_ood's states with the batch's, but algo=cql builds no D_ood",
-    ),
+    "another algorithm's node": (["algo=cql", "ood.pairing=paired"], "Could not override 'ood.pairing'"),
     "beta < 0": (["loss.beta=-0.5"], "loss.beta must be >= 0"),
     "num_random = 0": (["loss.num_random=0"], "loss.num_random must be >= 1"),
     "latent_dim >= state dim": (
@@ -129,10 +126,7 @@ CATALOGUE = {
     "unwritable output dir": (["hydra.run.dir={a_file}/run"], "cannot be written: Not a directory"),
     "typo": (["loss.betta=1"], "Could not override 'loss.betta'"),
     "unknown algo": (["algo=bcq"], "Could not find 'algo/bcq'"),
-    "sac-n with beta > 0": (
-        ["algo=sac-n", "loss.beta=0.5"],
-        "algo=sac-n is OSCAR with beta = 0 and no D_ood, got loss.beta=0.5",
-    ),
+    "sac-n with a beta": (["algo=sac-n", "loss.beta=0.5"], "Could not override 'loss.beta'"),
     "td3bc compiled": (["algo=td3bc", "compile=true"], "algo=td3bc does not support compile=True"),
     "td3bc policy delay 0": (
         ["algo=td3bc", "td3bc.policy_delay=0"],
@@ -146,7 +140,7 @@ CATALOGUE = {
     ),
     "lagrange for td3bc": (
         ["algo=td3bc", "loss.with_lagrange=true"],
-        "algo=td3bc does not support loss.with_lagrange=True",
+        "Could not override 'loss.with_lagrange'",
     ),
     "lagrange at beta 0": (
         ["loss.beta=0", "loss.with_lagrange=true"],
@@ -164,7 +158,8 @@ def test_bad_input_catalogue(case, files, earlier_run):
     overrides = [o.format(**files) for o in overrides]
     before = tree_digest(earlier_run / "earlier")
     run_dir = earlier_run / ("bad-" + "".join(c if c.isalnum() else "_" for c in case))
-    args = [*TINY, f"dataset.path={files['good']}", *overrides]
+    algo = next((o.split("=")[1] for o in overrides if o.startswith("algo=")), "oscar")
+    args = [*for_algo(algo, TINY), f"dataset.path={files['good']}", *overrides]
     if not any(o.startswith("hydra.run.dir") for o in overrides):
         args.append(f"hydra.run.dir={run_dir}")
     # one case in a new interpreter, as a user starts it: what its imports print comes first too
@@ -173,7 +168,8 @@ def test_bad_input_catalogue(case, files, earlier_run):
     assert "Traceback" not in result.stderr, result.stderr[-3000:]
     first_lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert any(expected in line for line in first_lines[:3]), result.stderr[-2000:]
-    if case not in ("unknown env", "unknown dataset type", "unknown algo", "typo", "wrong type"):
+    hydra_errors = ("unknown env", "unknown dataset type", "unknown algo", "typo", "wrong type")
+    if case not in (*hydra_errors, "another algorithm's node", "sac-n with a beta", "lagrange for td3bc"):
         errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
         assert len(errors) == 1 and expected in errors[0]
     assert tree_digest(earlier_run / "earlier") == before

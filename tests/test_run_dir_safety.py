@@ -12,7 +12,7 @@ import time
 
 import pytest
 import torch
-from conftest import ROOT, make_ted
+from conftest import ROOT, for_algo, make_ted
 from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
@@ -194,7 +194,8 @@ def test_a_failed_job_writes_its_error_line_while_it_still_holds_the_run_dir(tmp
 
     from oscar_torchrl.atomic import partial_writes
     from oscar_torchrl.train import run_files, run_lock, trainer
-    from oscar_torchrl.train.config import ConfigError, register_configs
+    from oscar_torchrl.train.config import ConfigError
+    from oscar_torchrl.train.config_groups import register_configs
 
     register_configs()
     job_dir = tmp_path / "job"
@@ -245,7 +246,7 @@ def test_resuming_an_oscar_run_from_a_checkpoint_without_a_vae_is_one_line_that_
 ):
     run_dir = tmp_path / "run"
     base = [*TINY, "train.steps=60", f"dataset.path={data_file}", f"hydra.run.dir={run_dir}"]
-    assert train(*base, "algo=sac-n").returncode == 0
+    assert train(*for_algo("sac-n", base), "algo=sac-n").returncode == 0
     (run_dir / "config.yaml").unlink()  # so that the config check cannot tell the runs apart
     before = (run_dir / "metrics.csv").read_bytes()
     resumed = train(*base, "algo=oscar", "resume=auto")

@@ -10,9 +10,11 @@ import time
 
 import pytest
 import torch
-from conftest import ROOT, make_ted, run_report
+import yaml
+from conftest import ROOT, for_algo, make_ted, run_report
 from conftest import run_train as train
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from oscar_torchrl import save_d4rl_hdf5
 
@@ -181,8 +183,8 @@ def test_the_bc_warm_up_replaces_the_actors_loss_only_in_its_steps():
     """train.bc_steps=N: steps 1..N train the actor by BC; a captured CUDA-graph step (step 0) never does."""
     from torchrl.data import Bounded
 
-    from oscar_torchrl.train.algorithms import get_algorithm
-    from oscar_torchrl.train.config import register_configs
+    from oscar_torchrl.train.algorithms import make_algorithm
+    from oscar_torchrl.train.config_groups import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
@@ -190,16 +192,16 @@ def test_the_bc_warm_up_replaces_the_actors_loss_only_in_its_steps():
             "config", overrides=["train.actor_hidden=[8]", "train.critic_hidden=[8]", "loss.num_random=2"]
         )
 
-    algorithm = get_algorithm("oscar")
     data = make_ted(n=32, obs_dim=11, act_dim=3)
     data["ood", "observation"] = torch.randn(32, 11)
     for bc_steps, step, bc in ((0, 0, False), (0, 1, False), (3, 3, True), (3, 4, False)):
         cfg.train.bc_steps = bc_steps
-        agent = algorithm.make_agent(cfg, 11, Bounded(-1.0, 1.0, (3,)), "cpu")
+        algorithm = make_algorithm(cfg)
+        agent = algorithm.make_agent(11, Bounded(-1.0, 1.0, (3,)), "cpu")
         calls = []
         bc_loss = agent.loss.actor_bc_loss
         agent.loss.actor_bc_loss = lambda td, bc_loss=bc_loss, calls=calls: calls.append(1) or bc_loss(td)
-        algorithm.make_update_step(agent, cfg)(data.clone(), step)
+        algorithm.make_update_step(agent)(data.clone(), step)
         assert bool(calls) == bc, (bc_steps, step)
 
 
@@ -225,7 +227,7 @@ def test_the_trainers_prioritized_sampler_takes_each_steps_td_errors():
 
 
 def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins():
-    from oscar_torchrl.train.config import register_configs
+    from oscar_torchrl.train.config_groups import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
@@ -333,11 +335,17 @@ ALGOS = ("oscar", "cql", "sac-n", "td3bc", "iql")
 @pytest.mark.slow
 def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_compares_them(tmp_path):
     sweep_dir = tmp_path / "sweep"
-    overrides = [o for o in TINY if not o.startswith(("env=", "dataset="))]
+    # the keys every algorithm has on the command line; each one's own (the VAE's steps, N) in an
+    # experiment of the tests' config dir
+    shared = [o for o in TINY if all(o in for_algo(algo, TINY) for algo in ALGOS)]
+    overrides = [o for o in shared if not o.startswith(("env=", "dataset=", "train.steps="))]
+    assert "vae.steps=50" in TINY and not any(o.startswith(("vae.", "loss.num_random")) for o in overrides)
     result = train(
         "-m",
         "hydra/launcher=joblib",
         *overrides,
+        f"hydra.searchpath=[file://{ROOT / 'tests' / 'conf'}]",
+        "+experiment=tiny",
         "+task=hopper-medium-replay",
         "progress=false",
         f"algo={','.join(ALGOS)}",
@@ -354,6 +362,12 @@ def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_c
         with open(job.parent / "metrics.csv", newline="") as handle:
             headers.add(tuple(next(csv.reader(handle))))
         assert "bundled" in summary["dataset"] and summary["steps"] == 200
+        config = yaml.safe_load((job.parent / "config.yaml").read_text())
+        assert (config["loss"].get("num_random"), config.get("vae", {}).get("steps")) == {
+            "oscar": (4, 50),
+            "cql": (4, None),
+            "sac-n": (4, None),
+        }.get(summary["algo"], (None, None))
     assert set(summaries) == {(algo, seed) for algo in ALGOS for seed in (0, 1)}
     assert len({tuple(sorted(s)) for s in summaries.values()}) == 1, (
         "summary.json fields differ between algos"
@@ -426,7 +440,8 @@ def test_a_failing_job_does_not_lose_the_others(tmp_path, hopper_file):
 def test_presets_do_not_depend_on_the_defaults_order_and_the_groups_come_from_the_registry(tmp_path):
     from oscar_torchrl.data.sources import bundled_tasks
     from oscar_torchrl.tasks import DATASET_TYPES, ENVIRONMENTS
-    from oscar_torchrl.train.config import APPENDIX_B, register_configs
+    from oscar_torchrl.train.algorithms.oscar import APPENDIX_B
+    from oscar_torchrl.train.config_groups import register_configs
 
     register_configs()
     user_conf = tmp_path / "my_conf" / "dataset"
@@ -435,9 +450,10 @@ def test_presets_do_not_depend_on_the_defaults_order_and_the_groups_come_from_th
     with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
         # an algorithm's own beta wins over the dataset's preset, whichever group comes last
         for overrides in (["algo=cql", "dataset=expert"], ["dataset=expert", "algo=cql"]):
-            cql = compose("config", overrides=overrides)
-            assert (cql.ood.alpha, cql.loss.beta) == (0.005, 5.0)
-        assert compose("config", overrides=["algo=sac-n", "dataset=expert"]).loss.beta == 0.0
+            assert compose("config", overrides=overrides).loss.beta == 5.0
+        assert (
+            "beta" not in compose("config", overrides=["algo=sac-n", "dataset=expert"]).loss
+        )  # it is beta = 0
         assert set(APPENDIX_B) - {None} <= set(DATASET_TYPES)  # a misspelt key would never match
         for dataset in DATASET_TYPES:
             cfg = compose("config", overrides=[f"dataset={dataset}"])
@@ -455,14 +471,48 @@ def test_presets_do_not_depend_on_the_defaults_order_and_the_groups_come_from_th
         assert (cfg.dataset.path, cfg.ood.alpha, cfg.loss.beta) == ("/data/mine.hdf5", 0.01, 0.5)
 
 
+def test_a_runs_config_holds_only_its_own_algorithms_nodes():
+    from hydra.errors import ConfigCompositionException
+
+    from oscar_torchrl.train.algorithms import ALGORITHMS
+    from oscar_torchrl.train.config_groups import register_configs
+
+    register_configs()
+    shared = {"algo", "env", "dataset", "loss", "train", "eval", "checkpoint"}
+    own = {"oscar": {"vae", "ood"}, "cql": {"cql"}, "sac-n": set(), "td3bc": {"td3bc"}, "iql": {"iql"}}
+    assert set(own) == set(ALGORITHMS)
+    with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
+        for name, nodes in own.items():
+            for extra in ([], ["+experiment=quick"]):
+                cfg = compose("config", overrides=[f"algo={name}", *extra])
+                assert {key for key in cfg if OmegaConf.is_dict(cfg[key])} == shared | nodes, (name, extra)
+                assert cfg.algo.name == name
+        # the conservative and SAC keys are in the loss nodes of the algorithms that take them
+        assert {"beta", "with_lagrange", "num_random"} <= set(compose("config", overrides=["algo=cql"]).loss)
+        assert not {"beta", "num_random", "alpha_init"} & set(compose("config", overrides=["algo=iql"]).loss)
+        for overrides in (
+            ["algo=td3bc", "loss.beta=1"],
+            ["algo=cql", "vae.steps=10"],
+            ["algo=oscar", "iql.expectile=0.5"],
+        ):
+            with pytest.raises(ConfigCompositionException):
+                compose("config", overrides=overrides)
+
+
 def test_quick_preset_composes():
-    from oscar_torchrl.train.config import register_configs
+    from oscar_torchrl.train.config_groups import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
         quick = compose("config", overrides=["+experiment=quick", "dataset=expert"])
     assert (quick.train.steps, quick.eval.every, quick.vae.steps) == (20_000, 2000, 2000)
     assert (quick.ood.alpha, quick.loss.beta) == (0.005, 5.0)  # the dataset's choices still apply
+    assert quick.loss.num_random == 4
+    with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
+        # the algorithm's own nodes take the preset's values where it has them
+        assert compose("config", overrides=["+experiment=quick", "algo=cql"]).loss.num_random == 4
+        td3bc = compose("config", overrides=["+experiment=quick", "algo=td3bc"])
+    assert (td3bc.train.steps, td3bc.dataset.normalize_states) == (20_000, True)
 
 
 @pytest.mark.slow
@@ -616,7 +666,7 @@ def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper
 
 
 def compose_trainer_config(*overrides):
-    from oscar_torchrl.train.config import register_configs
+    from oscar_torchrl.train.config_groups import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):

@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, for_algo
 
 SMALL = [
     "+task=halfcheetah-medium", "vae.steps=20", "train.steps=20", "train.log_every=10", "eval.every=20",
@@ -79,7 +79,7 @@ def test_the_wheel_trains_sweeps_reports_and_takes_a_users_config_dir(installed,
         "--config-dir",
         "my_conf",
         "algo=gentle_cql",
-        *SMALL,
+        *for_algo("cql", SMALL),
         "hydra.run.dir=mine",
     )
     assert mine.returncode == 0, mine.stderr[-3000:]
@@ -88,7 +88,14 @@ def test_the_wheel_trains_sweeps_reports_and_takes_a_users_config_dir(installed,
 
     # a two-job multirun, then the report over it
     sweep = run_installed(
-        installed, elsewhere, "oscar-train", "-m", "algo=cql", "seed=0,1", *SMALL, "hydra.sweep.dir=sweep"
+        installed,
+        elsewhere,
+        "oscar-train",
+        "-m",
+        "algo=cql",
+        "seed=0,1",
+        *for_algo("cql", SMALL),
+        "hydra.sweep.dir=sweep",
     )
     assert sweep.returncode == 0, sweep.stderr[-3000:]
     assert sorted(p.name for p in (elsewhere / "sweep").iterdir() if p.is_dir()) == ["0", "1"]

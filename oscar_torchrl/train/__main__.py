@@ -7,7 +7,7 @@ oscar-train --config-dir my_conf algo=my_algo    # a user's own algo/, dataset/,
 
 import hydra
 
-from oscar_torchrl.train.config import register_configs
+from oscar_torchrl.train.config_groups import register_configs
 from oscar_torchrl.train.trainer import hydra_entry
 
 register_configs()

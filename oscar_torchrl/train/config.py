@@ -1,28 +1,25 @@
-"""The trainer's configuration: structured configs registered in Hydra's ConfigStore.
+"""The trainer's configuration: the structured configs of the nodes every run has.
 
 :class:`RunConfig` holds the nodes every run has (algo, env, dataset, loss, train, eval,
 checkpoint and the top-level keys); each algorithm extends it with its own ``loss`` node and
 nodes of its own (``Algorithm.run_config``, oscar_torchrl/train/algorithms/), stored as the
-``algo`` group's option, so a run's config.yaml holds only its own algorithm's settings. The
-YAML files in conf/ fill these schemas: a typo, a wrong type or another algorithm's key in an
-override fails in Hydra before anything runs. Values that are well-typed but out of range are
-caught by :func:`check_config` with a one-line :class:`ConfigError`. The ``env``, ``dataset``
-and ``task`` groups are stored from the registry (:mod:`oscar_torchrl.tasks`) and the bundled
-files, not written out as YAML.
+``algo`` group's option (:func:`oscar_torchrl.train.config_groups.register_configs`), so a
+run's config.yaml holds only its own algorithm's settings. The YAML files in conf/ fill these
+schemas: a typo, a wrong type or another algorithm's key in an override fails in Hydra before
+anything runs. Values that are well-typed but out of range are caught by :func:`check_config`
+with a one-line :class:`ConfigError`.
 """
 
 from dataclasses import dataclass, field
 from typing import List, Optional
 
-from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
 from oscar_torchrl.data.buffers import SAMPLERS
-from oscar_torchrl.data.sources import D4RL_BASE_URL, bundled_tasks
-from oscar_torchrl.tasks import DATASET_TYPES, ENVIRONMENTS
+from oscar_torchrl.data.sources import D4RL_BASE_URL
 from oscar_torchrl.train import run_files
 
-__all__ = ["ConfigError", "LossConfig", "RunConfig", "check_config", "register_configs"]
+__all__ = ["ConfigError", "LossConfig", "RunConfig", "check_config"]
 
 
 class ConfigError(ValueError):
@@ -134,25 +131,6 @@ def _register_resolvers() -> None:
 
 
 _register_resolvers()
-
-
-def register_configs() -> None:
-    """Stores the groups conf/config.yaml's defaults list names: ``algo`` (each algorithm's run
-    config, the whole run's schema), ``env`` (each registry env), ``dataset`` (each D4RL dataset
-    type) and ``task`` (each bundled env and dataset pair, for sweeping pairs:
-    ``+task=halfcheetah-medium,hopper-medium-replay``)."""
-    from oscar_torchrl.train.algorithms import ALGORITHMS
-
-    store = ConfigStore.instance()
-    for name, algorithm in ALGORITHMS.items():
-        store.store(group="algo", name=name, node=algorithm.run_config, package="_global_")
-    for env in ENVIRONMENTS:
-        store.store(group="env", name=env, node={"name": env})
-    for dataset in DATASET_TYPES:
-        store.store(group="dataset", name=dataset, node={"name": dataset})
-    for env, dataset in bundled_tasks():
-        defaults = [{"override /env": env}, {"override /dataset": dataset}]
-        store.store(group="task", name=f"{env}-{dataset}", node={"defaults": defaults}, package="_global_")
 
 
 def check_config(cfg) -> None:

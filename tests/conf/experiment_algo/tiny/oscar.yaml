@@ -1,0 +1,5 @@
+# @package _global_
+defaults:
+  - tiny/sac-n
+vae:
+  steps: 50

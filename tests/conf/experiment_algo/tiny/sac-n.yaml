@@ -1,0 +1,3 @@
+# @package _global_
+loss:
+  num_random: 4
