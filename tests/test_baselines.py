@@ -11,10 +11,11 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.objectives import SACLoss
 
+from oscar_torchrl.data.episodes import episode_returns
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
-from oscar_torchrl.objectives import ConservativeLoss, CQLHLoss
-from oscar_torchrl.train.algorithms import ALGORITHMS, episode_returns, get_algorithm
-from oscar_torchrl.train.config import register_configs
+from oscar_torchrl.objectives import ConservativeLoss, CQLHLoss, SACNLoss
+from oscar_torchrl.train.algorithms import ALGORITHMS, make_algorithm
+from oscar_torchrl.train.config_groups import register_configs
 
 OBS, ACT, B, N = 4, 2, 10, 3
 SPEC = Bounded(-1.0, 1.0, (ACT,))
@@ -134,9 +135,12 @@ def test_a_users_leaf_at_the_dataset_states_is_cqlh():
 
 def test_sac_n_is_sacloss_with_n_critics():
     cfg = compose_cfg("algo=sac-n", "train.actor_hidden=[16,16]", "train.critic_hidden=[16,16]")
-    assert cfg.loss.beta == 0 and cfg.loss.num_qvalue_nets == 3 and not get_algorithm("sac-n").uses_ood_states
+    algorithm = make_algorithm(cfg)
+    assert "beta" not in cfg.loss and cfg.loss.num_qvalue_nets == 3 and not algorithm.uses_ood_states
+    assert algorithm.summary_fields()["beta"] == 0.0  # SAC-N is the paper's beta = 0
     torch.manual_seed(0)
-    agent = get_algorithm("sac-n").make_agent(cfg, OBS, SPEC, "cpu")
+    agent = algorithm.make_agent(OBS, SPEC, "cpu")
+    assert type(agent.loss) is SACNLoss
     sac = SACLoss(
         make_actor(OBS, SPEC, (16, 16)),
         make_critic(OBS, ACT, (16, 16)),
@@ -151,7 +155,7 @@ def test_sac_n_is_sacloss_with_n_critics():
     out = agent.loss(batch.clone())
     torch.manual_seed(7)
     ref = sac(batch.clone())
-    assert out.get("loss_conservative", torch.zeros(())) == 0  # none, or 0 at beta = 0
+    assert "loss_conservative" not in out.keys()
     for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy", "alpha"):
         torch.testing.assert_close(out[key], ref[key], msg=key)
 
@@ -161,7 +165,7 @@ def test_cql_defaults_and_the_command_line():
     assert cfg.loss.beta == 5.0 and cfg.loss.num_random == 10 and cfg.loss.num_qvalue_nets == 3
     assert cfg.cql.next_state_actions is False
     cfg = compose_cfg("algo=cql", "loss.num_qvalue_nets=2", "cql.next_state_actions=true", "loss.beta=1")
-    agent = get_algorithm("cql").make_agent(cfg, OBS, SPEC, "cpu")
+    agent = make_algorithm(cfg).make_agent(OBS, SPEC, "cpu")
     assert isinstance(agent.loss, CQLHLoss) and agent.loss.num_qvalue_nets == 2
     assert agent.loss.next_state_actions and agent.loss.beta == 1.0
     # the default algorithm and its dataset presets are unchanged
@@ -172,11 +176,11 @@ def test_cql_defaults_and_the_command_line():
 def test_td3bc_settings_reach_torchrls_loss():
     cfg = compose_cfg("algo=td3bc")
     assert cfg.dataset.normalize_states is True and cfg.loss.num_qvalue_nets == 2
-    agent = get_algorithm("td3bc").make_agent(cfg, OBS, SPEC, "cpu")
+    agent = make_algorithm(cfg).make_agent(OBS, SPEC, "cpu")
     assert (agent.loss.alpha, agent.loss.policy_noise, agent.loss.noise_clip) == (2.5, 0.2, 0.5)
     assert agent.loss.num_qvalue_nets == 2 and agent.loss.loss_function == "l2"
     cfg = compose_cfg("algo=td3bc", "td3bc.alpha=1.5", "td3bc.policy_noise=0.1", "td3bc.noise_clip=0.3")
-    agent = get_algorithm("td3bc").make_agent(cfg, OBS, SPEC, "cpu")
+    agent = make_algorithm(cfg).make_agent(OBS, SPEC, "cpu")
     assert (agent.loss.alpha, agent.loss.policy_noise, agent.loss.noise_clip) == (1.5, 0.1, 0.3)
 
 
@@ -184,9 +188,9 @@ def test_td3bc_updates_the_actor_and_targets_every_policy_delay_steps():
     cfg = compose_cfg(
         "algo=td3bc", "td3bc.policy_delay=3", "train.actor_hidden=[16]", "train.critic_hidden=[16]"
     )
-    algo = get_algorithm("td3bc")
-    agent = algo.make_agent(cfg, OBS, SPEC, "cpu")
-    update = algo.make_update_step(agent, cfg)
+    algo = make_algorithm(cfg)
+    agent = algo.make_agent(OBS, SPEC, "cpu")
+    update = algo.make_update_step(agent)
     actor = agent.loss.actor_network_params.clone()
     target_q = agent.loss.target_qvalue_network_params.clone()
     critic = agent.loss.qvalue_network_params.clone()
@@ -205,12 +209,12 @@ def test_td3bc_updates_the_actor_and_targets_every_policy_delay_steps():
 
 def test_iql_settings_reach_torchrls_loss():
     cfg = compose_cfg("algo=iql")
-    agent = get_algorithm("iql").make_agent(cfg, OBS, SPEC, "cpu")
+    agent = make_algorithm(cfg).make_agent(OBS, SPEC, "cpu")
     assert (agent.loss.expectile, agent.loss.temperature) == (0.7, 3.0)
     assert agent.loss.num_qvalue_nets == 2 and agent.loss.loss_function == "l2"
     assert cfg.iql.scale_rewards is True
     cfg = compose_cfg("algo=iql", "iql.expectile=0.9", "iql.temperature=10")
-    agent = get_algorithm("iql").make_agent(cfg, OBS, SPEC, "cpu")
+    agent = make_algorithm(cfg).make_agent(OBS, SPEC, "cpu")
     assert (agent.loss.expectile, agent.loss.temperature) == (0.9, 10.0)
 
 
@@ -221,14 +225,14 @@ def test_iql_scales_rewards_by_1000_over_the_spread_of_episode_returns():
     returns = torch.stack([raw[i : i + 16].double().sum() for i in (0, 16, 32)])
     torch.testing.assert_close(episode_returns(data), returns)
     cfg = compose_cfg("algo=iql")
-    get_algorithm("iql").prepare_dataset(cfg, data)
+    make_algorithm(cfg).prepare_dataset(data)
     scale = 1000.0 / (returns.max() - returns.min())
     torch.testing.assert_close(data.get(("next", "reward")).double(), raw.double() * scale)
     # the other algorithms leave D as it is
     for name in ALGORITHMS.keys() - {"iql"}:
         other = make_ted(n=48, episode_len=16)
         other["observation"][1:] = other["next", "observation"][:-1]
-        assert get_algorithm(name).prepare_dataset(compose_cfg(f"algo={name}"), other) is None
+        assert make_algorithm(compose_cfg(f"algo={name}")).prepare_dataset(other) is None
         torch.testing.assert_close(other.get(("next", "reward")), raw)
 
 

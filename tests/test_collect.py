@@ -97,14 +97,17 @@ def test_behaviour_return_counts_complete_episodes_only():
     truncated = torch.zeros(n, 1, dtype=torch.bool)
     truncated[[999, 1999]] = True
     terminated = torch.zeros(n, 1, dtype=torch.bool)
+    states = torch.arange(n + 1.0).unsqueeze(-1)  # each step starts where the last ended
     data = TensorDict(
         {
+            "observation": states[:-1],
             "next": {
+                "observation": states[1:],
                 "reward": torch.ones(n, 1),
                 "terminated": terminated,
                 "truncated": truncated,
                 "done": truncated.clone(),
-            }
+            },
         },
         [n],
     )

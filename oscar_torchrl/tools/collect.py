@@ -45,6 +45,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from oscar_torchrl.data.buffers import TED_KEYS
+from oscar_torchrl.data.episodes import episode_returns
 from oscar_torchrl.data.hdf5 import save_d4rl_hdf5
 from oscar_torchrl.data.scores import env_family, normalized_score
 from oscar_torchrl.data.sources import generated_file_name
@@ -109,15 +110,8 @@ def mean_episode_return(data: TensorDict, max_episode_steps: int = 1000) -> floa
     """Mean return of the complete episodes in ``data``: those that terminate or reach the
     time limit. Episodes cut short by the recording are left out (all of it counts if
     no episode is complete)."""
-    rewards = data.get(("next", "reward")).squeeze(-1)
-    terminated = data.get(("next", "terminated")).squeeze(-1)
-    ends = data.get(("next", "done")).squeeze(-1).nonzero().squeeze(-1).tolist()
-    returns, start = [], 0
-    for end in ends:
-        if terminated[end] or end + 1 - start >= max_episode_steps:
-            returns.append(rewards[start : end + 1].sum().item())
-        start = end + 1
-    return sum(returns) / len(returns) if returns else rewards.sum().item()
+    returns = episode_returns(data, complete_only=True, max_episode_steps=max_episode_steps)
+    return returns.mean().item() if returns.numel() else data.get(("next", "reward")).sum().item()
 
 
 def run_sac(cfg: CollectConfig, gym_id: str, stop_at_medium: bool):
