@@ -40,7 +40,7 @@ from oscar_torchrl import (
 )
 from oscar_torchrl.data.scores import normalized_score
 from oscar_torchrl.data.sources import bundled_path
-from oscar_torchrl.envs import evaluate_policy, gym_id, make_eval_env
+from oscar_torchrl.envs import evaluate_policy, gym_id, make_env
 
 
 @dataclass
@@ -154,7 +154,7 @@ def main(cfg: DictConfig) -> None:
     )
 
     data = load_d4rl_hdf5(bundled_path(cfg.env.name, cfg.env.dataset))
-    eval_env = make_eval_env(gym_id(cfg.env.name))
+    eval_env = make_env(gym_id(cfg.env.name))
     vae = fit_state_vae(data["observation"], steps=cfg.model.vae_steps)  # Algorithm 1, lines 2-5
     replay_buffer = make_offline_replay_buffer(cfg, data, vae)
     actor, critic = make_model(cfg, data["observation"].shape[-1], eval_env.action_spec)
