@@ -224,7 +224,7 @@ def test_sigkill_anywhere_then_resume_ends_like_an_uninterrupted_run(point, tmp_
 def test_a_baseline_killed_mid_interval_resumes_bit_identically(algo, tmp_path, files):
     # log_every 40 with checkpoints every 60: the step-60 checkpoint holds a half-done log interval,
     # and TD3+BC's delayed actor loss has been computed on only half of its steps
-    args = [*TINY, f"algo={algo}", "train.log_every=40", f"dataset.path={files['good']}"]
+    args = [*for_algo(algo, TINY), f"algo={algo}", "train.log_every=40", f"dataset.path={files['good']}"]
     straight, killed = tmp_path / "straight", tmp_path / "killed"
     assert train(*args, f"hydra.run.dir={straight}").returncode == 0
     result = train(*args, f"hydra.run.dir={killed}", env={"OSCAR_FAULT": "train_step:75"})

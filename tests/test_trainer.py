@@ -644,11 +644,15 @@ def test_a_logger_without_its_package_is_a_clear_error(tmp_path, hopper_file):
 @pytest.mark.slow
 def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper_file):
     from oscar_torchrl.envs import evaluate_policy, make_env
-    from oscar_torchrl.train.algorithms import get_algorithm
+    from oscar_torchrl.train.algorithms import make_algorithm
 
     run_dir = tmp_path / "run"
     result = train(
-        *TINY, "algo=iql", f"dataset.path={hopper_file}", "progress=false", f"hydra.run.dir={run_dir}"
+        *for_algo("iql", TINY),
+        "algo=iql",
+        f"dataset.path={hopper_file}",
+        "progress=false",
+        f"hydra.run.dir={run_dir}",
     )
     assert result.returncode == 0, result.stderr[-3000:]
     assert (
@@ -656,9 +660,9 @@ def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper
     )
     summary = json.loads((run_dir / "summary.json").read_text())
     # replaying the final policy in the env gives the reported return: evaluation is unscaled
-    cfg = compose_trainer_config("algo=iql", *TINY, f"dataset.path={hopper_file}")
+    cfg = compose_trainer_config("algo=iql", *for_algo("iql", TINY), f"dataset.path={hopper_file}")
     env = make_env("Hopper-v5")
-    agent = get_algorithm("iql").make_agent(cfg, 11, env.action_spec, "cpu")
+    agent = make_algorithm(cfg).make_agent(11, env.action_spec, "cpu")
     checkpoint = torch.load(run_dir / "checkpoints" / "step_000000200.pt", weights_only=True)
     agent.loss.load_state_dict(checkpoint["loss"])
     returns = evaluate_policy(agent.policy, env, 2, seed=0 + 200)
