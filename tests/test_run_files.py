@@ -1,0 +1,93 @@
+"""The run dir's schema (train/run_files.py): the checkpoint record's round trip, the names, the columns."""
+
+import pytest
+import torch
+
+from oscar_torchrl.atomic import atomic_path, partial_writes, remove_partial_writes
+from oscar_torchrl.manifold import StateVAE
+from oscar_torchrl.train import run_files
+from oscar_torchrl.train.checkpoint import CheckpointDir, load_checkpoint
+from oscar_torchrl.train.recording import METRIC_FIELDS, MetricsRecorder
+
+# the payload's keys as every checkpoint so far has them on disk: a resume reads older files
+PAYLOAD_KEYS = {
+    "step", "loss", "optimizer", "vae", "vae_config", "ood_seed", "sampler", "rng_torch", "rng_cuda",
+    "scalars", "sums", "counts", "elapsed_s",
+}  # fmt: skip
+
+
+def record(vae=None, **changes):
+    fields = dict(
+        step=60,
+        loss={"w": torch.ones(2)},
+        optimizer={"state": {}, "param_groups": []},
+        **run_files.Checkpoint.vae_fields(vae),
+        ood_seed=10_007,
+        sampler=None,
+        rng_torch=torch.get_rng_state(),
+        rng_cuda=None,
+        last_return=12.5,
+        last_score=3.0,
+        best_score=4.0,
+        last_log_step=30,
+        sums={"loss_actor": 1.5},
+        counts={"loss_actor": 3},
+        elapsed_s=7.0,
+    )
+    return run_files.Checkpoint(**{**fields, **changes})
+
+
+def test_a_checkpoint_round_trips_through_disk_with_the_keys_it_always_had(tmp_path):
+    torch.manual_seed(0)
+    vae = StateVAE(6, hidden=(8, 8)).eval()
+    written = record(vae)
+    assert set(written.to_payload()) == PAYLOAD_KEYS
+    path = CheckpointDir(tmp_path).save(written.to_payload(), written.step)
+    assert path.name == run_files.checkpoint_name(60) == "step_000000060.pt"
+    read = run_files.Checkpoint.from_payload(load_checkpoint(path))
+    assert (read.step, read.ood_seed, read.last_log_step, read.sums, read.counts) == (
+        60,
+        10_007,
+        30,
+        {"loss_actor": 1.5},
+        {"loss_actor": 3},
+    )
+    rebuilt = read.rebuild_vae("cpu")
+    states = torch.randn(4, 6)
+    torch.testing.assert_close(rebuilt(states), vae(states), rtol=0, atol=0)
+    assert not rebuilt.training
+
+
+def test_a_checkpoint_written_before_the_prioritized_sampler_still_reads():
+    payload = record().to_payload()
+    del payload["sampler"]
+    read = run_files.Checkpoint.from_payload(payload)
+    assert read.sampler is None and read.vae is None and read.rebuild_vae("cpu") is None
+
+
+def test_checkpoint_names_and_their_partial_writes_have_one_pattern(tmp_path):
+    assert run_files.checkpoint_step(run_files.checkpoint_name(1234)) == 1234
+    assert run_files.checkpoint_step("step_12.pt.tmp") is None
+    target = tmp_path / run_files.checkpoint_name(5)
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        left = tmp
+        assert partial_writes(tmp_path, run_files.CHECKPOINT_NAMES) == [tmp]
+        raise RuntimeError  # atomic_path removes its file; a kill would leave it
+    assert not left.exists() and not target.exists()
+    (tmp_path / f".{target.name}.abc.tmp").write_bytes(b"half")  # what a kill leaves
+    (tmp_path / ".metrics.csv.abc.tmp").write_bytes(b"other")
+    remove_partial_writes(tmp_path, run_files.CHECKPOINT_NAMES)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".metrics.csv.abc.tmp"]
+
+
+def test_metrics_columns_are_read_by_name(tmp_path):
+    assert METRIC_FIELDS[:2] == list(run_files.KEY_COLUMNS)
+    assert METRIC_FIELDS[-4:] == [run_files.STEPS_PER_S, *run_files.VAE_COLUMNS]
+    recorder = MetricsRecorder(tmp_path / run_files.METRICS)
+    recorder.record(10, run_files.VAE, {"vae_loss": 1.0})
+    recorder.record(20, run_files.TRAIN, {"beta": 5.0, run_files.STEPS_PER_S: 100.0})
+    recorder.record(20, run_files.EVAL, dict(zip(run_files.EVAL_COLUMNS, (1.0, 0.0, 2.0))))
+    assert [r["kind"] for r in run_files.read_metrics(recorder.path)] == ["vae", "train", "eval"]
+    (evaluation,) = run_files.read_metrics(recorder.path, kinds=(run_files.EVAL,))
+    assert (evaluation["step"], evaluation["normalized_score"]) == ("20", "2")
+    assert run_files.read_metrics(tmp_path / "missing.csv") == []
