@@ -219,7 +219,7 @@ def main():
         ("oscar", "OSCARLoss, 3 critics"),
         ("cql", "CQLLoss, 2 critics"),
         ("sac3", "SACLoss, 3 critics"),
-        ("sac-n", "SAC-N (OSCARLoss, b=0)"),
+        ("sac-n", "SAC-N (SACNLoss)"),
     ):
         t = sorted(times[kind])
         print(
@@ -229,7 +229,9 @@ def main():
     oscar, cql = statistics.median(times["oscar"]), statistics.median(times["cql"])
     print(f"  OSCAR/CQL ratio {oscar / cql:.3f}")
     sac_n, sac = statistics.median(times["sac-n"]), statistics.median(times["sac3"])
-    print(f"  SAC-N/SACLoss ratio {sac_n / sac:.3f} (OSCARLoss's SAC half against TorchRL's SACLoss)")
+    print(
+        f"  SAC-N/SACLoss ratio {sac_n / sac:.3f} (SACNLoss, the base of OSCARLoss, against TorchRL's SACLoss)"
+    )
     if device.type == "cuda":
         print(
             f"  peak GPU memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB (all three losses)"

@@ -21,8 +21,7 @@ Rollouts sample the stochastic policy, as D4RL's did. Files use D4RL's layout
 behaviour policy's mean return. If SAC never reaches ``medium_score``, medium is
 taken from the final policy and the metadata says so.
 
-Budgets: on 2 CPU cores one SAC update of 256x2 networks costs about 17 ms, so
-100k steps take about half an hour; run it in the background.
+The SAC run is the cost (docs/datasets.md gives its budget): run it in the background.
 """
 
 from __future__ import annotations
