@@ -42,7 +42,9 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import SACLoss, SoftUpdate
+from tqdm.auto import tqdm
 
+from oscar_torchrl.atomic import remove_partial_writes
 from oscar_torchrl.data.buffers import TED_KEYS
 from oscar_torchrl.data.episodes import episode_returns
 from oscar_torchrl.data.hdf5 import save_d4rl_hdf5
@@ -91,7 +93,11 @@ def rollout(policy, gym_id: str, steps: int, seed: int) -> TensorDict:
         exploration_type=ExplorationType.RANDOM,
         auto_register_policy_transforms=False,
     )
-    batches = [batch.reshape(-1).select(*TED_KEYS).clone() for batch in collector]
+    batches = []
+    with tqdm(total=steps, desc=f"rollout {gym_id}", unit="step", mininterval=10) as bar:
+        for batch in collector:
+            batches.append(batch.reshape(-1).select(*TED_KEYS).clone())
+            bar.update(batch.numel())
     collector.shutdown()
     return cut_episode(torch.cat(batches)[:steps])
 
@@ -178,8 +184,13 @@ def run_sac(cfg: CollectConfig, gym_id: str, stop_at_medium: bool):
     return medium_policy, medium_replay, actor, full_replay, info
 
 
-def collect(cfg: CollectConfig) -> dict[str, Path]:
-    """Makes the requested dataset type(s) and writes them; returns {type: path}."""
+def collect(cfg: CollectConfig, command: str | None = None) -> dict[str, Path]:
+    """Makes the requested dataset type(s) and writes them; returns {type: path}. ``command``, the
+    command line that ran it, goes into each file's metadata.
+
+    Each file is written whole or not at all (save_d4rl_hdf5 renames a complete temporary file into
+    place); the temporary files of a generation killed before will be removed at the start, and the
+    generation restarts from the beginning."""
     from oscar_torchrl import __version__
 
     family = env_family(cfg.env)
@@ -192,6 +203,12 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
         )
     if cfg.out and len(wanted) > 1:
         raise ValueError("out= names one file; use out_dir= with dataset=all")
+    paths = {
+        kind: Path(cfg.out) if cfg.out else Path(cfg.out_dir) / generated_file_name(family, kind)
+        for kind in wanted
+    }
+    for path in paths.values():
+        remove_partial_writes(path.parent, path.name)  # a killed generation's temporary files
     datasets: dict[str, TensorDict] = {}
     info: dict = {"sac_steps": 0}
     if "random" in wanted:
@@ -236,7 +253,9 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
             "behaviour_normalized_score": float(normalized_score(env_id, behaviour_return)),
             "transitions": data.shape[0],
         }
-        path = Path(cfg.out) if cfg.out else Path(cfg.out_dir) / generated_file_name(family, kind)
+        if command is not None:
+            metadata["command"] = command
+        path = paths[kind]
         if not cfg.next_observations:
             data = data.exclude(("next", "observation"))
         save_d4rl_hdf5(data, path, metadata=metadata)
@@ -255,8 +274,11 @@ def collect(cfg: CollectConfig) -> dict[str, Path]:
 def main(cfg) -> None:
     if cfg.num_threads:
         torch.set_num_threads(cfg.num_threads)
+    from hydra.core.hydra_config import HydraConfig
+
+    command = " ".join(["python -m oscar_torchrl.tools.collect", *HydraConfig.get().overrides.task])
     try:
-        collect(cfg)
+        collect(cfg, command)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
