@@ -22,6 +22,16 @@
 #             walker2d-medium-replay, 3 seeds; lagrange-<task> runs one task, into a sweep dir of that name
 #   pairing-report
 #             the study's report from the run files kept in benchmarks/runs/ (benchmarks/keep_runs.py)
+#   size-data "Is it the data?": the D4RL-sized halfcheetah-medium, 1M transitions of the bundled file's
+#             medium policy (the generator's seed 0, SAC stopped at a normalized score of 40), into the
+#             data cache; kept if it is already there with its sha256 (${size_sha256})
+#   size-<n>  OSCAR at its preset (beta 0.5, the paper's draw) and CQL at weight 5 on the file's first
+#             n transitions (dataset.max_transitions=n: 50000, 200000 or 1000000), 3 seeds, the quick
+#             preset at 20k steps, two jobs of one thread
+#   size-control
+#             CQL at OSCAR's weight 0.5 on the whole file, 3 seeds
+#   size-report
+#             the study's report from the run files kept in benchmarks/runs/
 # With no part: main, beta, then their report. Wall times are printed per part.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -36,6 +46,10 @@ study=("${quick[@]}" checkpoint.every=2000 checkpoint.keep=5)
 tasks=halfcheetah-medium,halfcheetah-medium-replay,hopper-medium-replay,walker2d-medium-replay
 # the tasks of a four-task part: all four, or the one its name ends with (pairing-paired-<task>)
 part_tasks() { if [ "$part" = "$1" ]; then echo "$tasks"; else echo "${part#"$1"-}"; fi; }
+size_file="${OSCAR_DATA_DIR:-$HOME/.cache/oscar_torchrl}/halfcheetah-medium-1m-v5.hdf5"
+size_sha256=PENDING
+size=(hydra/launcher=joblib hydra.launcher.n_jobs=2 +experiment=quick num_threads=1 progress=false
+  checkpoint.every=10000 env=halfcheetah dataset=medium "dataset.path=$size_file" "dataset.sha256=$size_sha256")
 for part in "${parts[@]}"; do
   date -u +"$part start %F %T"
   case "$part" in
@@ -78,6 +92,21 @@ for part in "${parts[@]}"; do
       python benchmarks/conservative_push.py "$out"/pairing-{paired,baselines,beta}*/[0-9]* \
         --csv benchmarks/results/pairing/conservative_push.csv --plot benchmarks/results/pairing/conservative_push.png \
         --metrics-from benchmarks/runs/pairing-{paired,baselines,beta}*/* ;;
+    size-data)
+      if [ -f "$size_file" ] && [ "$(sha256sum "$size_file" | cut -d' ' -f1)" = "$size_sha256" ]; then
+        echo "$size_file is there, sha256 $size_sha256"
+      else
+        python -m oscar_torchrl.tools.collect env=halfcheetah dataset=medium seed=0 sac_steps=100000 medium_score=40 \
+          rollout_steps=1000000 next_observations=false num_threads=1 out="$size_file"
+        sha256sum "$size_file"
+      fi ;;
+    size-control)
+      python train.py -m "${size[@]}" algo=cql loss.beta=0.5 seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
+    size-report)
+      oscar-report benchmarks/runs/size-* --out benchmarks/results/size ;;
+    size-*)
+      python train.py -m "${size[@]}" algo=oscar,cql "dataset.max_transitions=${part#size-}" seed=0,1,2 \
+        hydra.sweep.dir="$out/$part" ;;
     *) echo "unknown part: $part" >&2; exit 2 ;;
   esac
   date -u +"$part done %F %T"

@@ -147,6 +147,12 @@ CATALOGUE = {
         "loss.with_lagrange tunes the conservative weight beta * alpha_prime, so it needs beta > 0, got 0",
     ),
     "bc steps < 0": (["train.bc_steps=-1"], "train.bc_steps must be >= 0, got -1"),
+    "sha256 mismatch": ([f"dataset.sha256={'0' * 64}"], "its sha256 is "),
+    "sha256 without a path": (
+        ["dataset.path=null", f"dataset.sha256={'0' * 64}"],
+        "dataset.sha256 checks the file of dataset.path, which is not set",
+    ),
+    "subset of 0": (["dataset.max_transitions=0"], "dataset.max_transitions must be >= 1, got 0"),
     "prioritized iql": (["algo=iql", "train.sampler=prioritized"], "algo=iql does not support train.sampler"),
 }
 

@@ -254,3 +254,27 @@ def test_paired_ood_jobs_are_their_own_row_and_enter_the_aggregate(sweep):
     assert paired.tasks == ["hopper-medium", "walker2d-medium"] and paired.iqm == pytest.approx(91.0)
     # the plain oscar label (the paper's independent draw) is still the reference
     assert results["oscar"].improvement is None and paired.improvement == pytest.approx(0.0)
+
+
+def test_dataset_subsets_are_their_own_rows(tmp_path):
+    """dataset.max_transitions (nested subsets of one file) splits the jobs: a row per size."""
+    from oscar_torchrl.report.runs import label
+
+    for size, score in (("50000", 5.0), ("200000", 20.0), ("1000000", 40.0)):
+        for seed in range(3):
+            write_job(
+                tmp_path,
+                f"{size}-{seed}",
+                "oscar",
+                "halfcheetah-medium",
+                seed,
+                score + seed,
+                overrides=[f"dataset.max_transitions={size}"],
+            )
+    jobs = collect_jobs(tmp_path)
+    labels = sorted({label(job, ["dataset.max_transitions"]) for job in jobs})
+    assert labels == [f"oscar dataset.max_transitions={size}" for size in ("1000000", "200000", "50000")]
+    table = format_table(jobs, resamples=200)
+    for size, mean in (("50000", "6.0"), ("200000", "21.0"), ("1000000", "41.0")):
+        row = next(line for line in table.splitlines() if f"dataset.max_transitions={size}" in line)
+        assert mean in row, row

@@ -687,3 +687,27 @@ def test_resuming_compares_only_the_keys_both_configs_have():
     check_resumable(saved, current, "dir")  # schema additions and removals, and a longer budget, pass
     with pytest.raises(ConfigError, match="dir holds a run with loss.beta=0.5, not 1"):
         check_resumable(saved, OmegaConf.create({"loss": {"beta": 1}}), "dir")
+
+
+@pytest.mark.slow
+def test_a_dataset_subset_and_its_checksum_go_through_train_py_into_the_summary(tmp_path):
+    """dataset.max_transitions keeps the file's first whole episodes; dataset.sha256 is checked first."""
+    from oscar_torchrl.data.hdf5 import file_sha256
+
+    data = make_ted(n=1000, obs_dim=11, act_dim=3, episode_len=200)
+    data["observation"][1:] = data["next", "observation"][:-1]  # contiguous episodes: ends at the timeouts
+    path = save_d4rl_hdf5(data, tmp_path / "hopper-like.hdf5")
+    run_dir = tmp_path / "run"
+    result = train(
+        *TINY,
+        "train.steps=20",
+        f"dataset.path={path}",
+        f"dataset.sha256={file_sha256(path)}",
+        "dataset.max_transitions=450",
+        "progress=false",
+        f"hydra.run.dir={run_dir}",
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert (summary["transitions"], summary["max_transitions"]) == (400, 450)  # two whole episodes
+    assert "its first 400 transitions (dataset.max_transitions=450)" in summary["dataset"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
-__all__ = ["episode_ends", "episode_returns"]
+__all__ = ["episode_ends", "episode_returns", "first_episodes"]
 
 
 def episode_ends(data: TensorDict) -> torch.Tensor:
@@ -38,3 +38,15 @@ def episode_returns(
     last = ends.nonzero().squeeze(-1)
     terminated[episode[last]] = data.get(("next", "terminated")).reshape(-1)[last]
     return returns[terminated | (lengths >= max_episode_steps)]
+
+
+def first_episodes(data: TensorDict, max_transitions: int) -> TensorDict:
+    """The first ``max_transitions`` transitions of ``data``, cut back to the last episode end among
+    them, so that nested subsets of one file differ only in their size. Raises ValueError when they
+    hold no episode end."""
+    if max_transitions >= data.shape[0]:
+        return data
+    ends = episode_ends(data)[:max_transitions].nonzero().squeeze(-1)
+    if ends.numel() == 0:
+        raise ValueError(f"its first {max_transitions:,} transitions hold no episode end")
+    return data[: int(ends[-1]) + 1]

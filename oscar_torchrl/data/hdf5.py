@@ -12,6 +12,7 @@ comes from ``terminals`` only, so bootstrapping goes on through a timeout.
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -26,6 +27,15 @@ from oscar_torchrl.atomic import atomic_path
 __all__ = ["D4RLFormatError", "load_d4rl_hdf5", "save_d4rl_hdf5", "load_d4rl_metadata"]
 
 REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts")
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """The sha256 of a file's bytes, as ``sha256sum`` prints it."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 class D4RLFormatError(ValueError):

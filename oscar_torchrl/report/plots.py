@@ -73,11 +73,15 @@ def plot_report(
         for handle, name in zip(*ax.get_legend_handles_labels()):
             legend.setdefault(name, handle)
     handles, labels = list(legend.values()), list(legend)
-    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize="small")
+    # as many legend columns as fit the figure's width at about 0.07 inch a character, below the
+    # panels; the saved image's bounding box takes in the whole legend (bbox_inches="tight")
+    per_column = 0.07 * max(len(label) for label in labels) + 0.6
+    ncol = max(1, min(len(labels), int(fig.get_figwidth() // per_column)))
     fig.suptitle("learning curves: mean over seeds, 95% bootstrap CI", fontsize="medium")
-    fig.tight_layout(rect=(0, 0.07, 1, 0.97))
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol, fontsize="small")
     written.append(out_dir / "learning_curves.png")
-    fig.savefig(written[-1], dpi=80)
+    fig.savefig(written[-1], dpi=80, bbox_inches="tight")
     plt.close(fig)
 
     if results:
@@ -96,7 +100,7 @@ def plot_report(
         ax.set_title(f"aggregate over {len(compared_tasks(results))} task(s)", fontsize="medium")
         fig.tight_layout()
         written.append(out_dir / "aggregate_iqm.png")
-        fig.savefig(written[-1], dpi=80)
+        fig.savefig(written[-1], dpi=80, bbox_inches="tight")
         plt.close(fig)
 
     # OSCAR's beta ablation (Table 3): sac-n is OSCAR at beta = 0, with no D_ood, so on every alpha's line
@@ -128,6 +132,6 @@ def plot_report(
         ax.legend(fontsize="small")
         fig.tight_layout()
         written.append(out_dir / "score_vs_beta.png")
-        fig.savefig(written[-1], dpi=80)
+        fig.savefig(written[-1], dpi=80, bbox_inches="tight")
         plt.close(fig)
     return written

@@ -25,6 +25,8 @@ REFERENCE_ALGO = "oscar"
 # overrides that name the task, the algorithm or the seed, or the device: never a "swept key"; nor
 # are run_files.STEERING_KEYS (a requeued job gets resume=auto; checkpoint.every may differ)
 _IDENTITY = ("seed", "algo", "env", "dataset", "task", "hydra", "device")
+# a key under those nodes that changes the data, not which task it is: it splits (nested subsets)
+_SPLITTING = ("dataset.max_transitions",)
 
 
 @dataclass
@@ -133,7 +135,8 @@ def swept_keys(jobs: Sequence[Job]) -> list[str]:
             key
             for job in jobs
             for key in job.overrides
-            if key.split(".")[0].split("/")[0] not in _IDENTITY and key not in run_files.STEERING_KEYS
+            if (key.split(".")[0].split("/")[0] not in _IDENTITY or key in _SPLITTING)
+            and key not in run_files.STEERING_KEYS
         }
     )
     return [key for key in keys if len({job.overrides.get(key) for job in jobs}) > 1]

@@ -42,6 +42,10 @@ class DatasetConfig:
     minari_id: Optional[str] = None  # e.g. mujoco/halfcheetah/medium-v0, for source=minari
     d4rl_url: str = D4RL_BASE_URL
     normalize_states: bool = False  # standardize with the dataset's mean and std (trainer.load_dataset)
+    # the first max_transitions transitions, cut back to the last episode end among them (nested
+    # subsets of one file, so that only the size changes); None: all of it
+    max_transitions: Optional[int] = None
+    sha256: Optional[str] = None  # the sha256 of dataset.path's file, checked before it is read
 
 
 @dataclass
@@ -139,6 +143,14 @@ def check_config(cfg) -> None:
     checks = [
         (0 < cfg.loss.gamma <= 1, f"loss.gamma must be in (0, 1], got {cfg.loss.gamma}"),
         (0 < cfg.loss.tau <= 1, f"loss.tau must be in (0, 1], got {cfg.loss.tau}"),
+        (
+            cfg.dataset.max_transitions is None or cfg.dataset.max_transitions >= 1,
+            f"dataset.max_transitions must be >= 1, got {cfg.dataset.max_transitions}",
+        ),
+        (
+            cfg.dataset.sha256 is None or cfg.dataset.path is not None,
+            "dataset.sha256 checks the file of dataset.path, which is not set",
+        ),
         (cfg.train.steps >= 0, f"train.steps must be >= 0, got {cfg.train.steps}"),
         (cfg.train.batch_size >= 1, f"train.batch_size must be >= 1, got {cfg.train.batch_size}"),
         (cfg.train.log_every >= 1, f"train.log_every must be >= 1, got {cfg.train.log_every}"),

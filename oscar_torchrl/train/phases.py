@@ -18,11 +18,14 @@ from omegaconf import DictConfig
 from tqdm.auto import tqdm
 
 from oscar_torchrl.data import D4RLFormatError, make_ood_buffer
+from oscar_torchrl.data.episodes import first_episodes
+from oscar_torchrl.data.hdf5 import file_sha256
 from oscar_torchrl.data.scores import normalize_return
 from oscar_torchrl.data.sources import OfflineDataset, resolve_dataset
 from oscar_torchrl.envs import evaluate_policy
 from oscar_torchrl.manifold import StateVAE, fit_state_vae, perturb_states, reconstruction_error
 from oscar_torchrl.train import hooks, run_files
+from oscar_torchrl.train.config import ConfigError
 from oscar_torchrl.train.recording import MetricsRecorder
 from oscar_torchrl.train.run_state import RunState
 
@@ -41,8 +44,17 @@ def load_dataset(dataset: DictConfig, env_name: str, progress: bool = False) -> 
     """D for ``env_name`` from the ``dataset`` node's source (a path, D4RL's cache or URL, Minari,
     or the bundled files), checked and optionally standardized.
 
-    Raises D4RLFormatError for actions outside [-1, 1] (refused, not rescaled).
+    Raises D4RLFormatError for actions outside [-1, 1] (refused, not rescaled) and for a file
+    whose sha256 is not ``dataset.sha256``; ``dataset.max_transitions`` keeps the first episodes.
     """
+    if dataset.sha256 is not None:
+        digest = file_sha256(dataset.path)
+        if digest != dataset.sha256.lower():
+            raise D4RLFormatError(
+                dataset.path,
+                f"its sha256 is {digest}, not dataset.sha256={dataset.sha256}: it is not the file the run "
+                "names (rebuild it with the command in its metadata, or drop dataset.sha256)",
+            )
     resolved = resolve_dataset(
         env_name,
         dataset.name,
@@ -53,6 +65,18 @@ def load_dataset(dataset: DictConfig, env_name: str, progress: bool = False) -> 
         progress=progress,
     )
     data = resolved.data
+    if dataset.max_transitions is not None:
+        try:
+            data = first_episodes(data, dataset.max_transitions)
+        except ValueError as err:
+            raise ConfigError(
+                f"dataset.max_transitions={dataset.max_transitions}: {resolved.description}: {err}"
+            ) from None
+        resolved = dataclasses.replace(
+            resolved,
+            description=f"{resolved.description}, its first {data.shape[0]:,} transitions "
+            f"(dataset.max_transitions={dataset.max_transitions:,})",
+        )
     action = data.get("action")
     if action.abs().max() > 1 + 1e-3:
         raise D4RLFormatError(

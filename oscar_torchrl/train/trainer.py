@@ -152,6 +152,8 @@ def write_summary(
             else None
         ),
         "dataset": dataset.description,
+        "transitions": dataset.data.shape[0],
+        "max_transitions": cfg.dataset.max_transitions,
         "normalize_states": bool(cfg.dataset.normalize_states),
         "sampler": cfg.train.sampler,
         **algorithm.summary_fields(),
