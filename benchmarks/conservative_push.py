@@ -40,7 +40,7 @@ from oscar_torchrl.manifold import perturb_states
 from oscar_torchrl.train import run_files
 from oscar_torchrl.train.algorithms import make_algorithm
 from oscar_torchrl.train.checkpoint import CheckpointDir, load_checkpoint
-from oscar_torchrl.train.trainer import load_dataset
+from oscar_torchrl.train.phases import load_dataset
 
 FIELDS = (
     "task",

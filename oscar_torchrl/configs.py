@@ -32,7 +32,13 @@ from torchrl.trainers.algorithms.configs.objectives import LossConfig
 
 from oscar_torchrl.objectives import CQLHLoss, OSCARLoss, SACNLoss
 
-__all__ = ["CQLHLossConfig", "OSCARLossConfig", "SACNLossConfig", "register_configs"]
+__all__ = [
+    "CQLHLossConfig",
+    "ConservativeLossConfig",
+    "OSCARLossConfig",
+    "SACNLossConfig",
+    "register_configs",
+]
 
 
 @dataclass
@@ -65,19 +71,26 @@ class SACNLossConfig(LossConfig):
 
 
 @dataclass
-class OSCARLossConfig(SACNLossConfig):
-    """Hydra configuration for :class:`~oscar_torchrl.OSCARLoss`: SACNLossConfig's fields and
-    ConservativeLoss's (``beta``, ``with_lagrange``, ``lagrange_thresh``)."""
+class ConservativeLossConfig(SACNLossConfig):
+    """SACNLossConfig's fields and ConservativeLoss's (``beta``, ``with_lagrange``, ``lagrange_thresh``):
+    the base of the conservative leaves' configs."""
 
     beta: float = 0.5
     with_lagrange: bool = False
     lagrange_thresh: float = 0.0
+
+
+@dataclass
+class OSCARLossConfig(ConservativeLossConfig):
+    """Hydra configuration for :class:`~oscar_torchrl.OSCARLoss`: every constructor argument a field."""
+
     _target_: str = "oscar_torchrl.configs.make_oscar_loss"
 
 
 @dataclass
-class CQLHLossConfig(OSCARLossConfig):
-    """Hydra configuration for :class:`~oscar_torchrl.CQLHLoss` (OSCARLossConfig's fields and ``next_state_actions``)."""
+class CQLHLossConfig(ConservativeLossConfig):
+    """Hydra configuration for :class:`~oscar_torchrl.CQLHLoss`: ConservativeLossConfig's fields and
+    ``next_state_actions``."""
 
     next_state_actions: bool = False
     _target_: str = "oscar_torchrl.configs.make_cqlh_loss"

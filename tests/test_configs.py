@@ -10,7 +10,7 @@ from hydra.utils import instantiate
 from torchrl.data import Bounded
 
 from oscar_torchrl import ConservativeLoss, CQLHLoss, OSCARLoss, SACNLoss, make_actor, make_critic
-from oscar_torchrl.configs import CQLHLossConfig, OSCARLossConfig, SACNLossConfig
+from oscar_torchrl.configs import ConservativeLossConfig, CQLHLossConfig, OSCARLossConfig, SACNLossConfig
 
 FAMILY = (SACNLoss, ConservativeLoss, OSCARLoss, CQLHLoss)
 
@@ -43,13 +43,15 @@ def test_every_constructor_argument_is_a_field_with_the_same_default(loss_class,
 
 
 def test_the_configs_inherit_their_parents_fields():
+    """The configs mirror the loss family: no leaf inherits its sibling."""
     own = {
         config: {name for name in vars(config).get("__annotations__", {}) if not name.startswith("_")}
-        for config in (SACNLossConfig, OSCARLossConfig, CQLHLossConfig)
+        for config in (SACNLossConfig, ConservativeLossConfig, OSCARLossConfig, CQLHLossConfig)
     }
-    assert own[OSCARLossConfig] == {"beta", "with_lagrange", "lagrange_thresh"}
-    assert own[CQLHLossConfig] == {"next_state_actions"}
-    assert issubclass(CQLHLossConfig, OSCARLossConfig) and issubclass(OSCARLossConfig, SACNLossConfig)
+    assert own[ConservativeLossConfig] == {"beta", "with_lagrange", "lagrange_thresh"}
+    assert own[OSCARLossConfig] == set() and own[CQLHLossConfig] == {"next_state_actions"}
+    assert OSCARLossConfig.__bases__ == CQLHLossConfig.__bases__ == (ConservativeLossConfig,)
+    assert issubclass(ConservativeLossConfig, SACNLossConfig)
 
 
 @pytest.mark.parametrize("name, loss_class", [("sacn", SACNLoss), ("oscar", OSCARLoss), ("cqlh", CQLHLoss)])

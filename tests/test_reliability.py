@@ -153,7 +153,7 @@ CATALOGUE = {
         "dataset.sha256 checks the file of dataset.path, which is not set",
     ),
     "subset of 0": (["dataset.max_transitions=0"], "dataset.max_transitions must be >= 1, got 0"),
-    "prioritized iql": (["algo=iql", "train.sampler=prioritized"], "algo=iql does not support train.sampler"),
+    "prioritized iql": (["algo=iql", "train.sampler=prioritized"], "Could not override 'train.sampler'"),
 }
 
 
@@ -175,7 +175,13 @@ def test_bad_input_catalogue(case, files, earlier_run):
     first_lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert any(expected in line for line in first_lines[:3]), result.stderr[-2000:]
     hydra_errors = ("unknown env", "unknown dataset type", "unknown algo", "typo", "wrong type")
-    if case not in (*hydra_errors, "another algorithm's node", "sac-n with a beta", "lagrange for td3bc"):
+    other_algorithms_keys = (
+        "another algorithm's node",
+        "sac-n with a beta",
+        "lagrange for td3bc",
+        "prioritized iql",
+    )
+    if case not in (*hydra_errors, *other_algorithms_keys):
         errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
         assert len(errors) == 1 and expected in errors[0]
     assert tree_digest(earlier_run / "earlier") == before

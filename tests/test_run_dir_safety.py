@@ -254,3 +254,28 @@ def test_resuming_an_oscar_run_from_a_checkpoint_without_a_vae_is_one_line_that_
     errors = [line for line in resumed.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and "step_000000060.pt holds no VAE, which algo=oscar needs" in errors[0]
     assert (run_dir / "metrics.csv").read_bytes() == before and not (run_dir / "config.yaml").exists()
+
+
+@pytest.mark.slow
+def test_a_checkpoint_of_another_loss_version_is_refused_in_one_line(tmp_path, data_file):
+    """SAC-N's checkpoints from before the loss family hold OSCARLoss's buffer uniform_log_prob, which
+    SACNLoss has not: resuming one is a line naming the step and the mismatch, not a traceback."""
+    from oscar_torchrl.train import run_files
+
+    run_dir = tmp_path / "run"
+    base = [*for_algo("sac-n", TINY), "algo=sac-n", "train.steps=60", f"dataset.path={data_file}"]
+    assert train(*base, f"hydra.run.dir={run_dir}").returncode == 0
+    newest = sorted((run_dir / run_files.CHECKPOINTS).glob("step_*.pt"))[-1]
+    payload = torch.load(newest, weights_only=True)
+    payload["loss"]["uniform_log_prob"] = torch.tensor(-1.0)
+    torch.save(payload, newest)
+    before = (run_dir / run_files.METRICS).read_bytes()
+    resumed = train(*base, "train.steps=120", "resume=auto", f"hydra.run.dir={run_dir}")
+    assert resumed.returncode == 2 and "Traceback" not in resumed.stderr, resumed.stderr[-2000:]
+    errors = [line for line in resumed.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1, resumed.stderr[-2000:]
+    assert (
+        "the step-60 checkpoint does not fit this run's SACNLoss" in errors[0]
+        and "uniform_log_prob" in errors[0]
+    )
+    assert (run_dir / run_files.METRICS).read_bytes() == before

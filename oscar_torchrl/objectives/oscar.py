@@ -8,10 +8,9 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 from oscar_torchrl.data.buffers import OOD_KEY
-from oscar_torchrl.objectives.checks import LOSS_FUNCTIONS, check_hyperparameters
 from oscar_torchrl.objectives.conservative import ConservativeLoss
 
-__all__ = ["LOSS_FUNCTIONS", "OSCARLoss", "check_hyperparameters"]
+__all__ = ["OSCARLoss"]
 
 
 class OSCARLoss(ConservativeLoss):

@@ -53,6 +53,7 @@ from oscar_torchrl.data.sources import generated_file_name
 from oscar_torchrl.envs import evaluate_policy, gym_id, make_env
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.tasks import DATASET_TYPES
+from oscar_torchrl.train.entry import EXIT_USER_ERROR
 
 log = logging.getLogger("oscar_torchrl.tools.collect")  # its __name__, also when run as __main__
 
@@ -281,7 +282,7 @@ def main(cfg) -> None:
         collect(cfg, command)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
+        sys.exit(EXIT_USER_ERROR)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,13 @@ import torch
 from oscar_torchrl.atomic import atomic_path, remove_partial_writes
 from oscar_torchrl.train import hooks, run_files
 
-__all__ = ["CheckpointDir", "UnsafeCheckpoint", "check_safe_payload", "load_checkpoint"]
+__all__ = [
+    "CheckpointDir",
+    "IncompatibleCheckpoint",
+    "UnsafeCheckpoint",
+    "check_safe_payload",
+    "load_checkpoint",
+]
 
 log = logging.getLogger(__name__)
 _SCALARS = (bool, int, float, str, type(None), torch.Tensor)
@@ -28,6 +34,10 @@ _SCALARS = (bool, int, float, str, type(None), torch.Tensor)
 
 class UnsafeCheckpoint(Exception):
     """A checkpoint that only full unpickling (which can run code) would restore."""
+
+
+class IncompatibleCheckpoint(Exception):
+    """A checkpoint whose loss or optimiser does not fit the run's (another version's, or another run's)."""
 
 
 def check_safe_payload(value, where: str = "checkpoint") -> None:

@@ -15,7 +15,6 @@ from typing import List, Optional
 
 from omegaconf import MISSING, OmegaConf
 
-from oscar_torchrl.data.buffers import SAMPLERS
 from oscar_torchrl.data.sources import D4RL_BASE_URL
 from oscar_torchrl.train import run_files
 
@@ -41,7 +40,7 @@ class DatasetConfig:
     path: Optional[str] = None  # any D4RL-format HDF5 file
     minari_id: Optional[str] = None  # e.g. mujoco/halfcheetah/medium-v0, for source=minari
     d4rl_url: str = D4RL_BASE_URL
-    normalize_states: bool = False  # standardize with the dataset's mean and std (trainer.load_dataset)
+    normalize_states: bool = False  # standardize with the dataset's mean and std (phases.load_dataset)
     # the first max_transitions transitions, cut back to the last episode end among them (nested
     # subsets of one file, so that only the size changes); None: all of it
     max_transitions: Optional[int] = None
@@ -65,23 +64,16 @@ class LossConfig:
 
 @dataclass
 class TrainConfig:
+    """The ``train`` node every algorithm has; the SAC family's adds its own keys (algorithms/sac_n.py)."""
+
     steps: int = 1_000_000
     batch_size: int = 256
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
-    alpha_lr: float = 3e-4
     actor_hidden: List[int] = field(default_factory=lambda: [256, 256, 256])
     critic_hidden: List[int] = field(default_factory=lambda: [256, 256, 256])
     log_every: int = 1000
     precision: str = "fp32"  # fp32 (the paper's) | bf16 (autocast; faster on AMX CPUs and recent GPUs)
-    alpha_prime_lr: float = 3e-4  # the Lagrange multiplier's (loss.with_lagrange)
-    # the first bc_steps steps train the actor by behaviour cloning (CQLLoss's loss_actor_bc), not Eq. 9
-    bc_steps: int = 0
-    # how D's transitions are drawn: uniform (the paper's) | prioritized (TorchRL's
-    # TensorDictPrioritizedReplayBuffer, priorities from each step's TD error)
-    sampler: str = "uniform"
-    priority_alpha: float = 0.6
-    priority_beta: float = 0.4
 
 
 @dataclass
@@ -154,19 +146,6 @@ def check_config(cfg) -> None:
         (cfg.train.steps >= 0, f"train.steps must be >= 0, got {cfg.train.steps}"),
         (cfg.train.batch_size >= 1, f"train.batch_size must be >= 1, got {cfg.train.batch_size}"),
         (cfg.train.log_every >= 1, f"train.log_every must be >= 1, got {cfg.train.log_every}"),
-        (cfg.train.bc_steps >= 0, f"train.bc_steps must be >= 0, got {cfg.train.bc_steps}"),
-        (
-            cfg.train.sampler in SAMPLERS,
-            f"train.sampler must be one of {', '.join(SAMPLERS)}, got {cfg.train.sampler!r}",
-        ),
-        (
-            cfg.train.priority_alpha >= 0,
-            f"train.priority_alpha must be >= 0, got {cfg.train.priority_alpha}",
-        ),
-        (
-            0 <= cfg.train.priority_beta <= 1,
-            f"train.priority_beta must be in [0, 1], got {cfg.train.priority_beta}",
-        ),
         (cfg.eval.every >= 1, f"eval.every must be >= 1, got {cfg.eval.every}"),
         (cfg.eval.episodes >= 1, f"eval.episodes must be >= 1, got {cfg.eval.episodes}"),
         (cfg.checkpoint.every >= 1, f"checkpoint.every must be >= 1, got {cfg.checkpoint.every}"),

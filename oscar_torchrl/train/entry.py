@@ -22,7 +22,7 @@ from oscar_torchrl.atomic import WRITE_ERRORS, atomic_write_text
 from oscar_torchrl.data import D4RLFormatError
 from oscar_torchrl.data.sources import DatasetNotFound
 from oscar_torchrl.train import run_files, run_lock
-from oscar_torchrl.train.checkpoint import CheckpointDir, UnsafeCheckpoint
+from oscar_torchrl.train.checkpoint import CheckpointDir, IncompatibleCheckpoint, UnsafeCheckpoint
 from oscar_torchrl.train.config import ConfigError, lock_wait_seconds
 from oscar_torchrl.train.loop import TrainingDiverged
 from oscar_torchrl.train.preemption import EXIT_INTERRUPTED, RunInterrupted, StopSignals
@@ -44,7 +44,14 @@ EXIT_USER_ERROR = 2
 #: the exit code of a run stopped by an output the OS would not write (sysexits' EX_IOERR)
 EXIT_WRITE_FAILED = 74
 #: the errors a user can fix, reported as their message's first line
-USER_ERRORS = (ConfigError, D4RLFormatError, DatasetNotFound, UnsafeCheckpoint, run_lock.RunDirLocked)
+USER_ERRORS = (
+    ConfigError,
+    D4RLFormatError,
+    DatasetNotFound,
+    UnsafeCheckpoint,
+    IncompatibleCheckpoint,
+    run_lock.RunDirLocked,
+)
 
 
 def error_line(err: BaseException) -> str:

@@ -11,6 +11,7 @@ from omegaconf import DictConfig
 
 from oscar_torchrl.train import run_lock
 from oscar_torchrl.train.config import lock_wait_seconds
+from oscar_torchrl.train.entry import EXIT_USER_ERROR
 
 __all__ = ["CheckOutputDir"]
 
@@ -24,7 +25,7 @@ def _check_writable(directory: str) -> None:
         probe.unlink()
     except OSError as err:
         print(f"error: output dir {path} cannot be written: {err.strerror or err}", file=sys.stderr)
-        sys.exit(2)
+        sys.exit(EXIT_USER_ERROR)
 
 
 class CheckOutputDir(Callback):
@@ -40,10 +41,10 @@ class CheckOutputDir(Callback):
             )  # creating the lock file shows it is writable
         except run_lock.RunDirLocked as err:
             print(f"error: {err}", file=sys.stderr)
-            sys.exit(2)
+            sys.exit(EXIT_USER_ERROR)
         except OSError as err:
             print(f"error: output dir {run_dir} cannot be written: {err.strerror or err}", file=sys.stderr)
-            sys.exit(2)
+            sys.exit(EXIT_USER_ERROR)
 
     def on_run_end(self, config: DictConfig, **kwargs) -> None:
         run_lock.release(config.hydra.run.dir)

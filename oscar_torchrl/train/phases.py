@@ -47,12 +47,14 @@ def load_dataset(dataset: DictConfig, env_name: str, progress: bool = False) -> 
     Raises D4RLFormatError for actions outside [-1, 1] (refused, not rescaled) and for a file
     whose sha256 is not ``dataset.sha256``; ``dataset.max_transitions`` keeps the first episodes.
     """
-    if dataset.sha256 is not None:
+    # an older run's config.yaml (plot_ood, conservative_push) has neither key
+    sha256, max_transitions = dataset.get("sha256"), dataset.get("max_transitions")
+    if sha256 is not None:
         digest = file_sha256(dataset.path)
-        if digest != dataset.sha256.lower():
+        if digest != sha256.lower():
             raise D4RLFormatError(
                 dataset.path,
-                f"its sha256 is {digest}, not dataset.sha256={dataset.sha256}: it is not the file the run "
+                f"its sha256 is {digest}, not dataset.sha256={sha256}: it is not the file the run "
                 "names (rebuild it with the command in its metadata, or drop dataset.sha256)",
             )
     resolved = resolve_dataset(
@@ -65,17 +67,17 @@ def load_dataset(dataset: DictConfig, env_name: str, progress: bool = False) -> 
         progress=progress,
     )
     data = resolved.data
-    if dataset.max_transitions is not None:
+    if max_transitions is not None:
         try:
-            data = first_episodes(data, dataset.max_transitions)
+            data = first_episodes(data, max_transitions)
         except ValueError as err:
             raise ConfigError(
-                f"dataset.max_transitions={dataset.max_transitions}: {resolved.description}: {err}"
+                f"dataset.max_transitions={max_transitions}: {resolved.description}: {err}"
             ) from None
         resolved = dataclasses.replace(
             resolved,
             description=f"{resolved.description}, its first {data.shape[0]:,} transitions "
-            f"(dataset.max_transitions={dataset.max_transitions:,})",
+            f"(dataset.max_transitions={max_transitions:,})",
         )
     action = data.get("action")
     if action.abs().max() > 1 + 1e-3:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import torch
 
 from oscar_torchrl.manifold import StateVAE
+from oscar_torchrl.train.checkpoint import IncompatibleCheckpoint
 from oscar_torchrl.train.run_files import Checkpoint
 
 __all__ = ["RunState"]
@@ -75,9 +76,17 @@ class RunState:
 
     def restore(self, agent, batches, checkpoint: Checkpoint) -> None:
         """Loads ``agent``, the sampler's priorities, the RNG states and this state's fields from
-        ``checkpoint``."""
-        agent.loss.load_state_dict(checkpoint.loss)
-        agent.optimizer.load_state_dict(checkpoint.optimizer)
+        ``checkpoint``; one that does not fit the agent raises IncompatibleCheckpoint."""
+        try:
+            agent.loss.load_state_dict(checkpoint.loss)
+            agent.optimizer.load_state_dict(checkpoint.optimizer)
+        except (RuntimeError, ValueError, KeyError) as err:
+            details = [line.strip() for line in str(err).splitlines() if line.strip()]
+            raise IncompatibleCheckpoint(
+                f"the step-{checkpoint.step} checkpoint does not fit this run's {type(agent.loss).__name__} "
+                f"({details[-1] if details else type(err).__name__}): it was written by another version or "
+                "another run; move the checkpoints away to start again, or choose another hydra.run.dir"
+            ) from None
         batches.load_sampler_state(checkpoint.sampler)
         # map_location moved the RNG states to the device; the setters take CPU byte tensors
         torch.set_rng_state(checkpoint.rng_torch.cpu())

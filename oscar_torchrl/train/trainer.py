@@ -49,7 +49,7 @@ from oscar_torchrl.train.preflight import (
 )
 from oscar_torchrl.train.run_state import RunState
 
-__all__ = ["run", "run_checked", "hydra_entry", "load_dataset", "write_summary"]
+__all__ = ["run", "run_checked", "hydra_entry", "write_summary"]
 
 log = logging.getLogger(__name__)
 
@@ -111,9 +111,7 @@ def run_checked(algorithm: Algorithm, run_dir: Path, stop: StopSignals | None = 
             dataset.data,
             cfg.train.batch_size,
             device=device,
-            sampler=cfg.train.sampler,
-            priority_alpha=cfg.train.priority_alpha,
-            priority_beta=cfg.train.priority_beta,
+            **algorithm.replay_settings(),
         ),
         d_ood,
         **({"pairing": cfg.ood.pairing} if algorithm.uses_ood_states else {}),
@@ -155,7 +153,7 @@ def write_summary(
         "transitions": dataset.data.shape[0],
         "max_transitions": cfg.dataset.max_transitions,
         "normalize_states": bool(cfg.dataset.normalize_states),
-        "sampler": cfg.train.sampler,
+        "sampler": algorithm.replay_settings()["sampler"],
         **algorithm.summary_fields(),
         "seed": cfg.seed,
         "wall_time_s": state.wall_time(),

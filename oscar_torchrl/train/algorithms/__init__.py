@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from omegaconf import DictConfig, OmegaConf
 
-from oscar_torchrl.train.algorithms.base import OPTIONAL_SETTINGS, Agent, Algorithm
+from oscar_torchrl.train.algorithms.base import Agent, Algorithm
 from oscar_torchrl.train.algorithms.cql import CQL
 from oscar_torchrl.train.algorithms.iql import IQL
 from oscar_torchrl.train.algorithms.oscar import OSCAR
@@ -26,7 +26,6 @@ from oscar_torchrl.train.config import ConfigError
 
 __all__ = [
     "ALGORITHMS",
-    "OPTIONAL_SETTINGS",
     "Agent",
     "Algorithm",
     "make_algorithm",

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.objectives import LossModule, SoftUpdate
@@ -25,16 +25,9 @@ from oscar_torchrl.objectives import check_hyperparameters
 from oscar_torchrl.train import run_files
 from oscar_torchrl.train.config import ConfigError, RunConfig, check_against_data
 
-__all__ = ["OPTIONAL_SETTINGS", "Agent", "Algorithm", "UpdateStep"]
+__all__ = ["Agent", "Algorithm", "UpdateStep"]
 
 UpdateStep = Callable[[TensorDict, int], TensorDict]
-
-#: the ``train`` settings beyond the paper that only some algorithms honour (``Algorithm.options``),
-#: and when each is in use
-OPTIONAL_SETTINGS: dict[str, Callable[[DictConfig], bool]] = {
-    "train.bc_steps": lambda cfg: cfg.train.bc_steps > 0,
-    "train.sampler": lambda cfg: cfg.train.sampler != "uniform",
-}
 
 
 @dataclass
@@ -67,8 +60,6 @@ class Algorithm:
     diagnostics: ClassVar[tuple[str, ...]] = ()
     #: the update-step options it honours, of compile, precision (bf16) and cudagraphs
     speedups: ClassVar[tuple[str, ...]] = ("compile", "precision")
-    #: the OPTIONAL_SETTINGS it honours; it refuses the others
-    options: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, cfg: DictConfig) -> None:
         self.cfg = cfg
@@ -87,12 +78,6 @@ class Algorithm:
         ):
             if used and key.split(".")[-1] not in self.speedups:
                 raise ConfigError(f"algo={self.name} does not support {key}={value}")
-        for key, in_use in OPTIONAL_SETTINGS.items():
-            if in_use(cfg) and key not in self.options:
-                raise ConfigError(f"algo={self.name} does not support {key}={OmegaConf.select(cfg, key)}")
-            if in_use(cfg) and cfg.cudagraphs:
-                # the graph replays one captured step: neither a changing actor loss nor priorities fit
-                raise ConfigError(f"cudagraphs does not support {key}={OmegaConf.select(cfg, key)}")
         self.check_loss()
 
     def loss_hyperparameters(self) -> dict:
@@ -113,6 +98,14 @@ class Algorithm:
         """The checks that need the dataset."""
         check_against_data(self.cfg, num_transitions)
 
+    def replay_settings(self) -> dict:
+        """How D's transitions are drawn: ``make_dataset_buffer``'s sampler and its priority exponents."""
+        return {"sampler": "uniform"}
+
+    def behaviour_cloning_steps(self) -> int:
+        """The first steps whose actor loss is behaviour cloning (the loss's ``actor_bc_loss``)."""
+        return 0
+
     def prepare_dataset(self, data: TensorDict) -> str | None:
         """Changes D's training copy in place (e.g. reward scaling); returns a line for the log."""
         return None
@@ -125,8 +118,8 @@ class Algorithm:
         raise NotImplementedError
 
     def optimizer(self, groups: list[dict]) -> torch.optim.Optimizer:
-        # the fused Adam kernel is several times faster than the per-tensor loop on CPU too;
-        # a CUDA graph needs its state on the GPU (capturable)
+        # the fused Adam kernel, on CPU too (benchmarks/README.md, "Update step"); a CUDA graph
+        # needs its state on the GPU (capturable)
         return torch.optim.Adam(groups, fused=True, capturable=bool(self.cfg.cudagraphs))
 
     def agent(self, loss: LossModule, *extra_groups: dict) -> Agent:
@@ -146,15 +139,16 @@ class Algorithm:
 
         ``compile`` wraps the loss in torch.compile; ``train.precision=bf16`` runs the loss
         forward under bfloat16 autocast (matmuls in bf16 with fp32 accumulation): an opt-in that
-        departs from the paper's fp32 numerics. The first ``train.bc_steps`` steps train the
-        actor by behaviour cloning (the loss's ``actor_bc_loss``) in place of its own actor loss.
+        departs from the paper's fp32 numerics. The first :meth:`behaviour_cloning_steps` steps
+        train the actor by behaviour cloning (the loss's ``actor_bc_loss``) in place of its own
+        actor loss.
         """
         cfg = self.cfg
         loss_module = torch.compile(agent.loss) if cfg.compile else agent.loss
         device_type = next(agent.loss.parameters()).device.type
         autocast = cfg.train.precision == "bf16"
         loss_keys = self.loss_keys
-        bc_steps = cfg.train.bc_steps
+        bc_steps = self.behaviour_cloning_steps()
 
         def update(batch: TensorDict, step: int) -> TensorDict:
             with torch.autocast(device_type, dtype=torch.bfloat16, enabled=autocast):

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from oscar_torchrl.train.algorithms.sac_n import SACN, SACNLossNode
+from oscar_torchrl.train.algorithms.sac_n import SACN, SACNLossNode, SACNTrainNode
 
-__all__ = ["ConservativeLossNode", "ConservativeSAC"]
+__all__ = ["ConservativeLossNode", "ConservativeSAC", "ConservativeTrainNode"]
 
 
 @dataclass
@@ -18,6 +18,11 @@ class ConservativeLossNode(SACNLossNode):
     # (the conservative_term column) settles at lagrange_thresh, as CQL(H) with a Lagrange multiplier
     with_lagrange: bool = False
     lagrange_thresh: float = 0.0
+
+
+@dataclass
+class ConservativeTrainNode(SACNTrainNode):
+    alpha_prime_lr: float = 3e-4  # the Lagrange multiplier's (loss.with_lagrange)
 
 
 class ConservativeSAC(SACN):

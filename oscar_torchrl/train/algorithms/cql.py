@@ -5,7 +5,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from oscar_torchrl.objectives import CQLHLoss
-from oscar_torchrl.train.algorithms.conservative import ConservativeLossNode, ConservativeSAC
+from oscar_torchrl.train.algorithms.conservative import (
+    ConservativeLossNode,
+    ConservativeSAC,
+    ConservativeTrainNode,
+)
 from oscar_torchrl.train.config import AlgoConfig, RunConfig
 
 __all__ = ["CQL", "CQLConfig", "CQLLossNode", "CQLRunConfig"]
@@ -29,6 +33,7 @@ class CQLRunConfig(RunConfig):
     algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="cql"))
     loss: CQLLossNode = field(default_factory=CQLLossNode)
     cql: CQLConfig = field(default_factory=CQLConfig)
+    train: ConservativeTrainNode = field(default_factory=ConservativeTrainNode)
 
 
 class CQL(ConservativeSAC):
@@ -37,8 +42,6 @@ class CQL(ConservativeSAC):
     name = "cql"
     run_config = CQLRunConfig
     loss_class = CQLHLoss
-    loss_keys = CQLHLoss.loss_keys
-    diagnostics = CQLHLoss.diagnostic_keys
 
     def loss_kwargs(self) -> dict:
         return {**super().loss_kwargs(), "next_state_actions": self.cfg.cql.next_state_actions}

@@ -10,7 +10,11 @@ from omegaconf import OmegaConf
 from oscar_torchrl.data.buffers import OOD_PAIRINGS
 from oscar_torchrl.manifold import default_latent_dim
 from oscar_torchrl.objectives import OSCARLoss
-from oscar_torchrl.train.algorithms.conservative import ConservativeLossNode, ConservativeSAC
+from oscar_torchrl.train.algorithms.conservative import (
+    ConservativeLossNode,
+    ConservativeSAC,
+    ConservativeTrainNode,
+)
 from oscar_torchrl.train.config import AlgoConfig, ConfigError, RunConfig
 
 __all__ = ["APPENDIX_B", "OSCAR", "OSCARLossNode", "OSCARRunConfig", "OODConfig", "VAEConfig", "appendix_b"]
@@ -59,6 +63,7 @@ class OSCARRunConfig(RunConfig):
     loss: OSCARLossNode = field(default_factory=OSCARLossNode)
     vae: VAEConfig = field(default_factory=VAEConfig)
     ood: OODConfig = field(default_factory=OODConfig)
+    train: ConservativeTrainNode = field(default_factory=ConservativeTrainNode)
 
 
 class OSCAR(ConservativeSAC):
@@ -67,8 +72,6 @@ class OSCAR(ConservativeSAC):
     name = "oscar"
     run_config = OSCARRunConfig
     loss_class = OSCARLoss
-    loss_keys = OSCARLoss.loss_keys
-    diagnostics = OSCARLoss.diagnostic_keys
     uses_ood_states = True
 
     def check(self) -> None:

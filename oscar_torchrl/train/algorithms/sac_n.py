@@ -5,12 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Optional
 
+from oscar_torchrl.data.buffers import SAMPLERS
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.objectives import SACNLoss
-from oscar_torchrl.train.algorithms.base import OPTIONAL_SETTINGS, Agent, Algorithm, UpdateStep
-from oscar_torchrl.train.config import AlgoConfig, LossConfig, RunConfig
+from oscar_torchrl.train.algorithms.base import Agent, Algorithm, UpdateStep
+from oscar_torchrl.train.config import AlgoConfig, ConfigError, LossConfig, RunConfig, TrainConfig
 
-__all__ = ["SACN", "SACNLossNode", "SACNRunConfig"]
+__all__ = ["SACN", "SACNLossNode", "SACNRunConfig", "SACNTrainNode"]
 
 
 @dataclass
@@ -27,9 +28,24 @@ class SACNLossNode(LossConfig):
 
 
 @dataclass
+class SACNTrainNode(TrainConfig):
+    """SAC's ``train`` node: the temperature's learning rate and the SAC family's options beyond the paper."""
+
+    alpha_lr: float = 3e-4
+    # the first bc_steps steps train the actor by behaviour cloning (CQLLoss's loss_actor_bc), not Eq. 9
+    bc_steps: int = 0
+    # how D's transitions are drawn: uniform (the paper's) | prioritized (TorchRL's
+    # TensorDictPrioritizedReplayBuffer, priorities from each step's TD error)
+    sampler: str = "uniform"
+    priority_alpha: float = 0.6
+    priority_beta: float = 0.4
+
+
+@dataclass
 class SACNRunConfig(RunConfig):
     algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="sac-n"))
     loss: SACNLossNode = field(default_factory=SACNLossNode)
+    train: SACNTrainNode = field(default_factory=SACNTrainNode)
 
 
 class SACN(Algorithm):
@@ -41,7 +57,48 @@ class SACN(Algorithm):
     loss_keys = SACNLoss.loss_keys
     diagnostics = SACNLoss.diagnostic_keys
     speedups = ("compile", "precision", "cudagraphs")
-    options = tuple(OPTIONAL_SETTINGS)
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.loss_keys, cls.diagnostics = cls.loss_class.loss_keys, cls.loss_class.diagnostic_keys
+
+    def check(self) -> None:
+        train = self.cfg.train
+        checks = (
+            (train.bc_steps >= 0, f"train.bc_steps must be >= 0, got {train.bc_steps}"),
+            (
+                train.sampler in SAMPLERS,
+                f"train.sampler must be one of {', '.join(SAMPLERS)}, got {train.sampler!r}",
+            ),
+            (train.priority_alpha >= 0, f"train.priority_alpha must be >= 0, got {train.priority_alpha}"),
+            (
+                0 <= train.priority_beta <= 1,
+                f"train.priority_beta must be in [0, 1], got {train.priority_beta}",
+            ),
+        )
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(message)
+        if self.cfg.cudagraphs:
+            # the graph replays one captured step: neither a changing actor loss nor priorities fit
+            for key, value, used in (
+                ("train.bc_steps", train.bc_steps, train.bc_steps > 0),
+                ("train.sampler", train.sampler, train.sampler != "uniform"),
+            ):
+                if used:
+                    raise ConfigError(f"cudagraphs does not support {key}={value}")
+        super().check()
+
+    def replay_settings(self) -> dict:
+        train = self.cfg.train
+        return {
+            "sampler": train.sampler,
+            "priority_alpha": train.priority_alpha,
+            "priority_beta": train.priority_beta,
+        }
+
+    def behaviour_cloning_steps(self) -> int:
+        return self.cfg.train.bc_steps
 
     def loss_hyperparameters(self) -> dict:
         return {**super().loss_hyperparameters(), "num_random": self.cfg.loss.num_random}
