@@ -25,9 +25,11 @@
 #   size-data "Is it the data?": the D4RL-sized halfcheetah-medium, 1M transitions of the bundled file's
 #             medium policy (the generator's seed 0, SAC stopped at a normalized score of 40), into the
 #             data cache; kept if it is already there with its sha256 (${size_sha256})
-#   size-<n>  OSCAR at its preset (beta 0.5, the paper's draw) and CQL at weight 5 on the file's first
-#             n transitions (dataset.max_transitions=n: 50000, 200000 or 1000000), 3 seeds, the quick
-#             preset at 20k steps, two jobs of one thread
+#   size-oscar, size-cql, size-oscar-<n>, size-cql-<n>
+#             OSCAR at its preset (beta 0.5, the paper's draw) or CQL at weight 5 on the file's first n
+#             transitions (dataset.max_transitions=n: 1000000, 200000 and 50000, or the one the part's
+#             name ends with, into a sweep dir of that name), 3 seeds, the quick preset at 20k steps;
+#             each part is one process of one thread: run two side by side
 #   size-control
 #             CQL at OSCAR's weight 0.5 on the whole file, 3 seeds
 #   size-report
@@ -48,8 +50,8 @@ tasks=halfcheetah-medium,halfcheetah-medium-replay,hopper-medium-replay,walker2d
 part_tasks() { if [ "$part" = "$1" ]; then echo "$tasks"; else echo "${part#"$1"-}"; fi; }
 size_file="${OSCAR_DATA_DIR:-$HOME/.cache/oscar_torchrl}/halfcheetah-medium-1m-v5.hdf5"
 size_sha256=PENDING
-size=(hydra/launcher=joblib hydra.launcher.n_jobs=2 +experiment=quick num_threads=1 progress=false
-  checkpoint.every=10000 env=halfcheetah dataset=medium "dataset.path=$size_file" "dataset.sha256=$size_sha256")
+size=(+experiment=quick num_threads=1 progress=false checkpoint.every=10000 env=halfcheetah dataset=medium
+  "dataset.path=$size_file" "dataset.sha256=$size_sha256")
 for part in "${parts[@]}"; do
   date -u +"$part start %F %T"
   case "$part" in
@@ -103,9 +105,13 @@ for part in "${parts[@]}"; do
     size-control)
       python train.py -m "${size[@]}" algo=cql loss.beta=0.5 seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
     size-report)
-      oscar-report benchmarks/runs/size-* --out benchmarks/results/size ;;
-    size-*)
-      python train.py -m "${size[@]}" algo=oscar,cql "dataset.max_transitions=${part#size-}" seed=0,1,2 \
+      oscar-report benchmarks/runs/size-* --out benchmarks/results/size
+      python benchmarks/q_trajectories.py benchmarks/runs/size-* --plot benchmarks/results/size/q_data.png ;;
+    size-oscar | size-oscar-* | size-cql | size-cql-*)
+      algo="${part#size-}" && algo="${algo%%-*}"
+      sizes=1000000,200000,50000
+      [ "$part" != "size-$algo" ] && sizes="${part#size-"$algo"-}"
+      python train.py -m "${size[@]}" algo="$algo" dataset.max_transitions="$sizes" seed=0,1,2 \
         hydra.sweep.dir="$out/$part" ;;
     *) echo "unknown part: $part" >&2; exit 2 ;;
   esac
