@@ -49,7 +49,7 @@ tasks=halfcheetah-medium,halfcheetah-medium-replay,hopper-medium-replay,walker2d
 # the tasks of a four-task part: all four, or the one its name ends with (pairing-paired-<task>)
 part_tasks() { if [ "$part" = "$1" ]; then echo "$tasks"; else echo "${part#"$1"-}"; fi; }
 size_file="${OSCAR_DATA_DIR:-$HOME/.cache/oscar_torchrl}/halfcheetah-medium-1m-v5.hdf5"
-size_sha256=PENDING
+size_sha256=789635a2c90cdcaf52b5cccd42d70e190b134056b43606cb3ef1ede2d59ce9cf
 size=(+experiment=quick num_threads=1 progress=false checkpoint.every=10000 env=halfcheetah dataset=medium
   "dataset.path=$size_file" "dataset.sha256=$size_sha256")
 for part in "${parts[@]}"; do
