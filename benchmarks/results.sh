@@ -32,6 +32,8 @@
 #             each part is one process of one thread: run two side by side
 #   size-control
 #             CQL at OSCAR's weight 0.5 on the whole file, 3 seeds
+#             The size parts take ${seeds} (default 0,1,2): a study run over several sessions runs the
+#             seeds it lacks, into a sweep dir named after the part and the seeds (size-oscar-50000-s12)
 #   size-report
 #             the study's report from the run files kept in benchmarks/runs/
 # With no part: main, beta, then their report. Wall times are printed per part.
@@ -51,7 +53,9 @@ part_tasks() { if [ "$part" = "$1" ]; then echo "$tasks"; else echo "${part#"$1"
 size_file="${OSCAR_DATA_DIR:-$HOME/.cache/oscar_torchrl}/halfcheetah-medium-1m-v5.hdf5"
 size_sha256=789635a2c90cdcaf52b5cccd42d70e190b134056b43606cb3ef1ede2d59ce9cf
 size=(+experiment=quick num_threads=1 progress=false checkpoint.every=10000 env=halfcheetah dataset=medium
-  "dataset.path=$size_file" "dataset.sha256=$size_sha256")
+  "dataset.path=$size_file" "dataset.sha256=$size_sha256" "seed=${seeds:-0,1,2}")
+# the sweep dir of a size part: the part's name, and the seeds when they are not all three
+size_sweep() { echo "$out/$part${seeds:+-s${seeds//,/}}"; }
 for part in "${parts[@]}"; do
   date -u +"$part start %F %T"
   case "$part" in
@@ -103,7 +107,7 @@ for part in "${parts[@]}"; do
         sha256sum "$size_file"
       fi ;;
     size-control)
-      python train.py -m "${size[@]}" algo=cql loss.beta=0.5 seed=0,1,2 hydra.sweep.dir="$out/$part" ;;
+      python train.py -m "${size[@]}" algo=cql loss.beta=0.5 hydra.sweep.dir="$(size_sweep)" ;;
     size-report)
       oscar-report benchmarks/runs/size-* --out benchmarks/results/size
       python benchmarks/q_trajectories.py benchmarks/runs/size-* --plot benchmarks/results/size/q_data.png ;;
@@ -111,8 +115,7 @@ for part in "${parts[@]}"; do
       algo="${part#size-}" && algo="${algo%%-*}"
       sizes=1000000,200000,50000
       [ "$part" != "size-$algo" ] && sizes="${part#size-"$algo"-}"
-      python train.py -m "${size[@]}" algo="$algo" dataset.max_transitions="$sizes" seed=0,1,2 \
-        hydra.sweep.dir="$out/$part" ;;
+      python train.py -m "${size[@]}" algo="$algo" dataset.max_transitions="$sizes" hydra.sweep.dir="$(size_sweep)" ;;
     *) echo "unknown part: $part" >&2; exit 2 ;;
   esac
   date -u +"$part done %F %T"
