@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         for label, per_job in curves.items():
             common = sorted(set.intersection(*(set(c) for c in per_job)))
             ax.plot(common, [np.mean([c[s] for c in per_job]) for s in common], label=label)
-        ax.set_yscale("log")
+        ax.axhline(0.0, color="grey", linewidth=0.5)  # CQL pushes q_data below zero early on
         ax.set_xlabel("gradient step")
         ax.set_ylabel("q_data (mean Q on the data), mean over seeds")
         fig.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize="small")
