@@ -35,6 +35,10 @@
 #             The size parts take ${seeds} (default 0,1,2): a study run over several sessions runs the
 #             seeds it lacks, into a sweep dir named after the part and the seeds (size-oscar-50000-s12)
 #   size-report
+#   flip-data, flip-oscar
+#             the bundled halfcheetah-medium less its one episode in which the cheetah turns over
+#             (benchmarks/halfcheetah_flips.py), into the data cache; OSCAR's preset on it, as
+#             pairing-baselines runs it on the whole file (10k steps), seeds ${seeds} (default 0,1,2)
 #             the study's report from the run files kept in benchmarks/runs/
 # With no part: main, beta, then their report. Wall times are printed per part.
 set -euo pipefail
@@ -54,8 +58,10 @@ size_file="${OSCAR_DATA_DIR:-$HOME/.cache/oscar_torchrl}/halfcheetah-medium-1m-v
 size_sha256=789635a2c90cdcaf52b5cccd42d70e190b134056b43606cb3ef1ede2d59ce9cf
 size=(+experiment=quick num_threads=1 progress=false checkpoint.every=10000 env=halfcheetah dataset=medium
   "dataset.path=$size_file" "dataset.sha256=$size_sha256" "seed=${seeds:-0,1,2}")
-# the sweep dir of a size part: the part's name, and the seeds when they are not all three
-size_sweep() { echo "$out/$part${seeds:+-s${seeds//,/}}"; }
+flip_file="${OSCAR_DATA_DIR:-$HOME/.cache/oscar_torchrl}/halfcheetah-medium-noflip-v5.hdf5"
+flip_sha256=e7eecc7f0f0f3e4ce8f991eacedbec56a4243cef1afc834d2086cafda2b33779
+# the sweep dir of a size or flip part: the part's name, and the seeds when they are not all three
+seed_sweep() { echo "$out/$part${seeds:+-s${seeds//,/}}"; }
 for part in "${parts[@]}"; do
   date -u +"$part start %F %T"
   case "$part" in
@@ -107,7 +113,14 @@ for part in "${parts[@]}"; do
         sha256sum "$size_file"
       fi ;;
     size-control)
-      python train.py -m "${size[@]}" algo=cql loss.beta=0.5 hydra.sweep.dir="$(size_sweep)" ;;
+      python train.py -m "${size[@]}" algo=cql loss.beta=0.5 hydra.sweep.dir="$(seed_sweep)" ;;
+    flip-data)
+      python benchmarks/halfcheetah_flips.py oscar_torchrl/data/bundled/halfcheetah-medium-v5.hdf5 \
+        --drop-into "$flip_file" ;;
+    flip-oscar)
+      python train.py -m "${quick[@]}" checkpoint.every=10000 env=halfcheetah dataset=medium algo=oscar \
+        "dataset.path=$flip_file" "dataset.sha256=$flip_sha256" "seed=${seeds:-0,1,2}" \
+        hydra.sweep.dir="$(seed_sweep)" ;;
     size-report)
       oscar-report benchmarks/runs/size-* --out benchmarks/results/size
       python benchmarks/q_trajectories.py benchmarks/runs/size-* --plot benchmarks/results/size/q_data.png ;;
@@ -115,7 +128,7 @@ for part in "${parts[@]}"; do
       algo="${part#size-}" && algo="${algo%%-*}"
       sizes=1000000,200000,50000
       [ "$part" != "size-$algo" ] && sizes="${part#size-"$algo"-}"
-      python train.py -m "${size[@]}" algo="$algo" dataset.max_transitions="$sizes" hydra.sweep.dir="$(size_sweep)" ;;
+      python train.py -m "${size[@]}" algo="$algo" dataset.max_transitions="$sizes" hydra.sweep.dir="$(seed_sweep)" ;;
     *) echo "unknown part: $part" >&2; exit 2 ;;
   esac
   date -u +"$part done %F %T"
