@@ -278,3 +278,32 @@ def test_dataset_subsets_are_their_own_rows(tmp_path):
     for size, mean in (("50000", "6.0"), ("200000", "21.0"), ("1000000", "41.0")):
         row = next(line for line in table.splitlines() if f"dataset.max_transitions={size}" in line)
         assert mean in row, row
+
+
+def test_another_file_of_the_same_task_is_its_own_row(tmp_path):
+    """dataset.path splits the jobs (the bundled halfcheetah-medium and a generated one are one task
+    name, two datasets), and the label names the file, not the directory it is kept in."""
+    from oscar_torchrl.report.runs import label, swept_keys
+
+    for seed in range(3):
+        write_job(tmp_path, f"bundled-{seed}", "oscar", "halfcheetah-medium", seed, 5.0 + seed)
+        write_job(
+            tmp_path,
+            f"other-{seed}",
+            "oscar",
+            "halfcheetah-medium",
+            seed,
+            30.0 + seed,
+            overrides=["dataset.path=/somewhere/cache/halfcheetah-medium-noflip-v5.hdf5"],
+        )
+    jobs = collect_jobs(tmp_path)
+    assert swept_keys(jobs) == ["dataset.path"]
+    assert sorted({label(job, ["dataset.path"]) for job in jobs}) == [
+        "oscar",
+        "oscar dataset.path=halfcheetah-medium-noflip-v5.hdf5",
+    ]
+    table = format_table(jobs, resamples=200)
+    assert "/somewhere" not in table
+    bundled, other = (line for line in table.splitlines() if line.startswith("halfcheetah-medium"))
+    assert "noflip" not in bundled and "6.0 [  5.0,   7.0]" in bundled
+    assert "noflip" in other and "31.0 [ 30.0,  32.0]" in other

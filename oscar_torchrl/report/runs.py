@@ -25,8 +25,11 @@ REFERENCE_ALGO = "oscar"
 # overrides that name the task, the algorithm or the seed, or the device: never a "swept key"; nor
 # are run_files.STEERING_KEYS (a requeued job gets resume=auto; checkpoint.every may differ)
 _IDENTITY = ("seed", "algo", "env", "dataset", "task", "hydra", "device")
-# a key under those nodes that changes the data, not which task it is: it splits (nested subsets)
-_SPLITTING = ("dataset.max_transitions",)
+# a key under those nodes that changes the data, not which task it is: it splits (nested subsets,
+# another file of the same task)
+_SPLITTING = ("dataset.max_transitions", "dataset.path")
+# keys whose value is a file: a label names the file, not where this machine keeps it
+_FILE_KEYS = ("dataset.path",)
 
 
 @dataclass
@@ -143,8 +146,13 @@ def swept_keys(jobs: Sequence[Job]) -> list[str]:
 
 
 def label(job: Job, keys: Sequence[str]) -> str:
-    """The algorithm and the job's values of the swept keys: 'oscar', 'oscar loss.beta=5'."""
-    return " ".join([job.algo] + [f"{key}={job.overrides[key]}" for key in keys if key in job.overrides])
+    """The algorithm and the job's values of the swept keys: 'oscar', 'oscar loss.beta=5',
+    'oscar dataset.path=halfcheetah-medium-1m-v5.hdf5' (a file key shows the file's name)."""
+
+    def value(key: str) -> str:
+        return Path(job.overrides[key]).name if key in _FILE_KEYS else job.overrides[key]
+
+    return " ".join([job.algo] + [f"{key}={value(key)}" for key in keys if key in job.overrides])
 
 
 def group_jobs(jobs: Sequence[Job]) -> dict[tuple[str, str], list[Job]]:
