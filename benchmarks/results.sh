@@ -35,10 +35,12 @@
 #             The size parts take ${seeds} (default 0,1,2): a study run over several sessions runs the
 #             seeds it lacks, into a sweep dir named after the part and the seeds (size-oscar-50000-s12)
 #   size-report
-#   flip-data, flip-oscar
+#   flip-data, flip-oscar, flip-whole, flip-report
 #             the bundled halfcheetah-medium less its one episode in which the cheetah turns over
 #             (benchmarks/halfcheetah_flips.py), into the data cache; OSCAR's preset on it, as
-#             pairing-baselines runs it on the whole file (10k steps), seeds ${seeds} (default 0,1,2)
+#             pairing-baselines runs it on the whole file (10k steps), seeds ${seeds} (default 0,1,2);
+#             flip-whole: the same on the whole bundled file, with this tree and torch; the report
+#             beside pairing-baselines' halfcheetah-medium jobs (0-5: oscar, cql)
 #             the study's report from the run files kept in benchmarks/runs/
 # With no part: main, beta, then their report. Wall times are printed per part.
 set -euo pipefail
@@ -121,6 +123,13 @@ for part in "${parts[@]}"; do
       python train.py -m "${quick[@]}" checkpoint.every=10000 env=halfcheetah dataset=medium algo=oscar \
         "dataset.path=$flip_file" "dataset.sha256=$flip_sha256" "seed=${seeds:-0,1,2}" \
         hydra.sweep.dir="$(seed_sweep)" ;;
+    flip-whole)
+      python train.py -m "${quick[@]}" checkpoint.every=10000 env=halfcheetah dataset=medium algo=oscar \
+        "seed=${seeds:-0,1,2}" hydra.sweep.dir="$(seed_sweep)" ;;
+    flip-report)
+      oscar-report benchmarks/runs/flip-oscar* benchmarks/runs/pairing-baselines/[0-5] --out benchmarks/results/flip
+      python benchmarks/q_trajectories.py benchmarks/runs/flip-oscar* benchmarks/runs/pairing-baselines/[0-5] \
+        --steps 2000,5000,10000 --plot benchmarks/results/flip/q_data.png ;;
     size-report)
       oscar-report benchmarks/runs/size-* --out benchmarks/results/size
       python benchmarks/q_trajectories.py benchmarks/runs/size-* --plot benchmarks/results/size/q_data.png ;;
