@@ -1,13 +1,17 @@
-"""The halfcheetah episodes in which the cheetah turns over, and a copy of a file without them.
+"""The halfcheetah episodes in which the cheetah turns over, in a dataset or in a trained policy's
+rollouts, and a copy of a dataset without them.
 
-    python benchmarks/halfcheetah_flips.py FILE [FILE ...] [--first N]
+    python benchmarks/halfcheetah_flips.py FILE|RUN_DIR [...] [--first N] [--episodes K]
     python benchmarks/halfcheetah_flips.py FILE --drop-into OUT
 
-For each D4RL-format HalfCheetah file (of its first ``N`` transitions, cut at an episode end, as
-``dataset.max_transitions`` cuts them): the episodes, those in which the root's pitch (observation
-1) passes pi/2 at some step, their returns and their share of the transitions. With
-``--drop-into``, writes the file's transitions less those episodes to OUT, with the source's
-metadata and a note that names what was dropped.
+An episode turns over when the root's pitch (observation 1) passes pi/2 at some step. For each
+D4RL-format HalfCheetah FILE (of its first ``N`` transitions, cut at an episode end, as
+``dataset.max_transitions`` cuts them): the episodes, those that turn over, their returns and
+their share of the transitions. For each training RUN_DIR: its latest checkpoint's policy,
+rolled out deterministically for K episodes from the seed of the evaluation at that step (so the
+returns are that evaluation's), and which episodes turn over. With ``--drop-into``, writes the
+FILE's transitions less its turned-over episodes to OUT, with the source's metadata and a note
+that names what was dropped.
 """
 
 from __future__ import annotations
@@ -56,6 +60,48 @@ def describe(path: Path, first: int | None) -> None:
         print(f"    episode {index}: return {returns[index]:.1f}")
 
 
+def policy_rollouts(run_dir: Path, episodes: int) -> tuple[str, int, list[tuple[float, float]]]:
+    """(algorithm, checkpoint step, [(return, max |pitch|) per episode]) of a run dir's latest
+    checkpoint, from the seed phases.evaluate used at that step."""
+    from omegaconf import OmegaConf
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from oscar_torchrl.train import run_files
+    from oscar_torchrl.train.algorithms import make_algorithm
+    from oscar_torchrl.train.checkpoint import CheckpointDir
+    from oscar_torchrl.train.phases import load_dataset
+    from oscar_torchrl.train.preflight import make_checked_eval_env
+
+    cfg = OmegaConf.load(run_dir / run_files.CONFIG)
+    checkpoint = run_files.Checkpoint.from_payload(
+        CheckpointDir(run_dir / run_files.CHECKPOINTS).load_latest(map_location="cpu")
+    )
+    dataset = load_dataset(cfg.dataset, cfg.env.name)
+    env = make_checked_eval_env(cfg, dataset)
+    agent = make_algorithm(cfg).make_agent(dataset.data.get("observation").shape[-1], env.action_spec, "cpu")
+    agent.loss.load_state_dict(checkpoint.loss)
+    env.set_seed(cfg.seed + checkpoint.step)  # phases.evaluate's seed at this step
+    lines = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        for _ in range(episodes):
+            rollout = env.rollout(cfg.env.max_episode_steps, agent.policy, break_when_any_done=True)
+            pitch = rollout.get("observation")[:, PITCH]
+            if dataset.state_std is not None:  # the env's observations are the normalized ones
+                pitch = pitch * dataset.state_std[PITCH] + dataset.state_mean[PITCH]
+            episode_return = rollout.get(("next", "reward")).sum().item()
+            lines.append((episode_return, pitch.abs().max().item()))
+    env.close()
+    return cfg.algo.name, checkpoint.step, lines
+
+
+def describe_policy(run_dir: Path, episodes: int) -> None:
+    algo, step, lines = policy_rollouts(run_dir, episodes)
+    flipped = sum(max_pitch > math.pi / 2 for _, max_pitch in lines)
+    print(f"{run_dir} ({algo}, step {step:,}): {flipped} of {episodes} episodes turn over")
+    for index, (episode_return, max_pitch) in enumerate(lines):
+        print(f"    episode {index}: return {episode_return:.1f}, max |pitch| {max_pitch:.2f}")
+
+
 def drop_flipped(source: Path, out: Path) -> None:
     data = load_d4rl_hdf5(source)
     episode, flipped, _ = flipped_episodes(data)
@@ -75,17 +121,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("files", nargs="+", type=Path)
+    parser.add_argument("paths", nargs="+", type=Path, help="D4RL-format files or training run dirs")
     parser.add_argument("--first", type=int, help="only the first N transitions, cut at an episode end")
+    parser.add_argument("--episodes", type=int, default=5, help="a run dir's rollouts (default 5)")
     parser.add_argument("--drop-into", type=Path, help="write FILE less its turned-over episodes here")
     args = parser.parse_args()
     if args.drop_into is not None:
-        if len(args.files) != 1:
+        if len(args.paths) != 1 or args.paths[0].is_dir():
             parser.error("--drop-into takes one FILE")
-        drop_flipped(args.files[0], args.drop_into)
+        drop_flipped(args.paths[0], args.drop_into)
         return
-    for path in args.files:
-        describe(path, args.first)
+    for path in args.paths:
+        if path.is_dir():
+            describe_policy(path, args.episodes)
+        else:
+            describe(path, args.first)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,10 @@
 """benchmarks/halfcheetah_flips.py: which episodes turn over, and the copy of a file without them."""
 
 import importlib.util
+import json
 from pathlib import Path
 
+import pytest
 import torch
 from conftest import make_ted
 
@@ -50,3 +52,32 @@ def test_the_copy_holds_the_other_episodes_and_says_what_it_dropped(tmp_path, ca
     assert metadata["note"].startswith("the source | source.hdf5") and "episodes [1]" in metadata["note"]
     flips.describe(out, None)
     assert "turned over: 0 episodes" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_a_run_dirs_rollouts_are_its_last_evaluation(tmp_path, capsys):
+    """The policy is the checkpoint's and the env's seed the evaluation's: the returns printed are
+    those the run's last evaluation recorded."""
+    from conftest import run_train
+
+    source, run_dir = tmp_path / "cheetah.hdf5", tmp_path / "run"
+    save_d4rl_hdf5(three_episodes(), source)
+    overrides = ["env=halfcheetah", "dataset=medium", f"dataset.path={source}", f"hydra.run.dir={run_dir}"]
+    tiny = [
+        "vae.steps=20",
+        "vae.batch_size=16",
+        "train.steps=40",
+        "eval.every=40",
+        "eval.episodes=2",
+        "checkpoint.every=40",
+    ]
+    sizes = ["train.actor_hidden=[16,16]", "train.critic_hidden=[16,16]", "loss.num_random=2"]
+    result = run_train(*overrides, *tiny, *sizes, "train.batch_size=16", "num_threads=1")
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    algo, step, rollouts = flips.policy_rollouts(run_dir, episodes=2)
+    assert (algo, step, len(rollouts)) == ("oscar", 40, 2)
+    assert sum(r for r, _ in rollouts) / 2 == pytest.approx(summary["final_return"], rel=1e-5)
+    assert all(0 <= max_pitch < 10 for _, max_pitch in rollouts)
+    flips.describe_policy(run_dir, episodes=2)
+    assert "(oscar, step 40): " in capsys.readouterr().out
