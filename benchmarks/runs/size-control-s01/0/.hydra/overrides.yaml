@@ -1,0 +1,11 @@
+- +experiment=quick
+- num_threads=1
+- progress=False
+- checkpoint.every=10000
+- env=halfcheetah
+- dataset=medium
+- dataset.path=/root/.cache/oscar_torchrl/halfcheetah-medium-1m-v5.hdf5
+- dataset.sha256=789635a2c90cdcaf52b5cccd42d70e190b134056b43606cb3ef1ede2d59ce9cf
+- seed=0
+- algo=cql
+- loss.beta=0.5
