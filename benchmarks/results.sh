@@ -39,7 +39,8 @@
 #             the bundled halfcheetah-medium less its one episode in which the cheetah turns over
 #             (benchmarks/halfcheetah_flips.py), into the data cache; OSCAR's preset on it, as
 #             pairing-baselines runs it on the whole file (10k steps), seeds ${seeds} (default 0,1,2);
-#             flip-whole: the same on the whole bundled file, with this tree and torch; the report
+#             flip-whole: the same on the whole bundled file, with this tree and torch (it repeats
+#             pairing-baselines' job 0 bit for bit, so the report leaves it out); the report
 #             beside pairing-baselines' halfcheetah-medium jobs (0-5: oscar, cql)
 #             the study's report from the run files kept in benchmarks/runs/
 # With no part: main, beta, then their report. Wall times are printed per part.

@@ -1,0 +1,12 @@
+- +experiment=quick
+- train.steps=10000
+- eval.every=2000
+- num_threads=1
+- progress=False
+- checkpoint.every=10000
+- env=halfcheetah
+- dataset=medium
+- algo=oscar
+- dataset.path=/root/.cache/oscar_torchrl/halfcheetah-medium-noflip-v5.hdf5
+- dataset.sha256=e7eecc7f0f0f3e4ce8f991eacedbec56a4243cef1afc834d2086cafda2b33779
+- seed=2

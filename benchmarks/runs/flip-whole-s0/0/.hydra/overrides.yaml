@@ -1,0 +1,10 @@
+- +experiment=quick
+- train.steps=10000
+- eval.every=2000
+- num_threads=1
+- progress=False
+- checkpoint.every=10000
+- env=halfcheetah
+- dataset=medium
+- algo=oscar
+- seed=0
