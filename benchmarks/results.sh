@@ -32,9 +32,10 @@
 #             each part is one process of one thread: run two side by side
 #   size-control
 #             CQL at OSCAR's weight 0.5 on the whole file, 3 seeds
-#             The size parts take ${seeds} (default 0,1,2): a study run over several sessions runs the
+#             The size parts take ${seeds} (default 0,1,2): a study run in parts runs the
 #             seeds it lacks, into a sweep dir named after the part and the seeds (size-oscar-50000-s12)
 #   size-report
+#             the study's report from the run files kept in benchmarks/runs/
 #   flip-data, flip-oscar, flip-whole, flip-report
 #             the bundled halfcheetah-medium less its one episode in which the cheetah turns over
 #             (benchmarks/halfcheetah_flips.py), into the data cache; OSCAR's preset on it, as
@@ -42,7 +43,6 @@
 #             flip-whole: the same on the whole bundled file, with this tree and torch (it repeats
 #             pairing-baselines' job 0 bit for bit, so the report leaves it out); the report
 #             beside pairing-baselines' halfcheetah-medium jobs (0-5: oscar, cql)
-#             the study's report from the run files kept in benchmarks/runs/
 # With no part: main, beta, then their report. Wall times are printed per part.
 set -euo pipefail
 cd "$(dirname "$0")/.."
