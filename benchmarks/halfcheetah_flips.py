@@ -22,16 +22,10 @@ from pathlib import Path
 
 import torch
 
-from oscar_torchrl.data.episodes import episode_ends, first_episodes
+from oscar_torchrl.data.episodes import episode_index, episode_returns, first_episodes
 from oscar_torchrl.data.hdf5 import file_sha256, load_d4rl_hdf5, load_d4rl_metadata, save_d4rl_hdf5
 
 PITCH = 1  # HalfCheetah-v5's observation 1 is the root's pitch (qpos[2]), in radians
-
-
-def episode_index(data) -> torch.Tensor:
-    """The index of each transition's episode."""
-    ends = episode_ends(data).long()
-    return torch.cumsum(ends, 0) - ends
 
 
 def flipped_episodes(data) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -40,9 +34,7 @@ def flipped_episodes(data) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     count = int(episode[-1]) + 1
     pitch = data.get("observation")[:, PITCH].abs()
     max_pitch = torch.zeros(count).scatter_reduce(0, episode, pitch, "amax")
-    reward = data.get(("next", "reward")).reshape(-1).double()
-    returns = torch.zeros(count, dtype=torch.float64).index_add_(0, episode, reward)
-    return episode, max_pitch > math.pi / 2, returns
+    return episode, max_pitch > math.pi / 2, episode_returns(data)
 
 
 def describe(path: Path, first: int | None) -> None:
@@ -64,12 +56,12 @@ def policy_rollouts(run_dir: Path, episodes: int) -> tuple[str, int, list[tuple[
     """(algorithm, checkpoint step, [(return, max |pitch|) per episode]) of a run dir's latest
     checkpoint, from the seed phases.evaluate used at that step."""
     from omegaconf import OmegaConf
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+    from oscar_torchrl.envs import deterministic_rollouts
     from oscar_torchrl.train import run_files
     from oscar_torchrl.train.algorithms import make_algorithm
     from oscar_torchrl.train.checkpoint import CheckpointDir
-    from oscar_torchrl.train.phases import load_dataset
+    from oscar_torchrl.train.phases import evaluation_seed, load_dataset
     from oscar_torchrl.train.preflight import make_checked_eval_env
 
     cfg = OmegaConf.load(run_dir / run_files.CONFIG)
@@ -80,17 +72,20 @@ def policy_rollouts(run_dir: Path, episodes: int) -> tuple[str, int, list[tuple[
     env = make_checked_eval_env(cfg, dataset)
     agent = make_algorithm(cfg).make_agent(dataset.data.get("observation").shape[-1], env.action_spec, "cpu")
     agent.loss.load_state_dict(checkpoint.loss)
-    env.set_seed(cfg.seed + checkpoint.step)  # phases.evaluate's seed at this step
-    lines = []
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        for _ in range(episodes):
-            rollout = env.rollout(cfg.env.max_episode_steps, agent.policy, break_when_any_done=True)
-            pitch = rollout.get("observation")[:, PITCH]
-            if dataset.state_std is not None:  # the env's observations are the normalized ones
-                pitch = pitch * dataset.state_std[PITCH] + dataset.state_mean[PITCH]
-            episode_return = rollout.get(("next", "reward")).sum().item()
-            lines.append((episode_return, pitch.abs().max().item()))
+    rollouts = deterministic_rollouts(
+        agent.policy,
+        env,
+        episodes,
+        max_steps=cfg.env.max_episode_steps,
+        seed=evaluation_seed(cfg, checkpoint.step),
+    )
     env.close()
+    lines = []
+    for rollout in rollouts:
+        pitch = rollout.get("observation")[:, PITCH]
+        if dataset.state_std is not None:  # the env's observations are the normalized ones
+            pitch = pitch * dataset.state_std[PITCH] + dataset.state_mean[PITCH]
+        lines.append((rollout.get(("next", "reward")).sum().item(), pitch.abs().max().item()))
     return cfg.algo.name, checkpoint.step, lines
 
 

@@ -63,6 +63,7 @@ size=(+experiment=quick num_threads=1 progress=false checkpoint.every=10000 env=
   "dataset.path=$size_file" "dataset.sha256=$size_sha256" "seed=${seeds:-0,1,2}")
 flip_file="${OSCAR_DATA_DIR:-$HOME/.cache/oscar_torchrl}/halfcheetah-medium-noflip-v5.hdf5"
 flip_sha256=e7eecc7f0f0f3e4ce8f991eacedbec56a4243cef1afc834d2086cafda2b33779
+flip=("${quick[@]}" checkpoint.every=10000 env=halfcheetah dataset=medium algo=oscar "seed=${seeds:-0,1,2}")
 # the sweep dir of a size or flip part: the part's name, and the seeds when they are not all three
 seed_sweep() { echo "$out/$part${seeds:+-s${seeds//,/}}"; }
 for part in "${parts[@]}"; do
@@ -121,12 +122,10 @@ for part in "${parts[@]}"; do
       python benchmarks/halfcheetah_flips.py oscar_torchrl/data/bundled/halfcheetah-medium-v5.hdf5 \
         --drop-into "$flip_file" ;;
     flip-oscar)
-      python train.py -m "${quick[@]}" checkpoint.every=10000 env=halfcheetah dataset=medium algo=oscar \
-        "dataset.path=$flip_file" "dataset.sha256=$flip_sha256" "seed=${seeds:-0,1,2}" \
+      python train.py -m "${flip[@]}" "dataset.path=$flip_file" "dataset.sha256=$flip_sha256" \
         hydra.sweep.dir="$(seed_sweep)" ;;
     flip-whole)
-      python train.py -m "${quick[@]}" checkpoint.every=10000 env=halfcheetah dataset=medium algo=oscar \
-        "seed=${seeds:-0,1,2}" hydra.sweep.dir="$(seed_sweep)" ;;
+      python train.py -m "${flip[@]}" hydra.sweep.dir="$(seed_sweep)" ;;
     flip-report)
       oscar-report benchmarks/runs/flip-oscar* benchmarks/runs/pairing-baselines/[0-5] --out benchmarks/results/flip
       python benchmarks/q_trajectories.py benchmarks/runs/flip-oscar* benchmarks/runs/pairing-baselines/[0-5] \

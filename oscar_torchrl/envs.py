@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, DoubleToFloat, EnvBase, GymEnv, ObservationNorm, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from oscar_torchrl.tasks import ENVIRONMENTS
 
-__all__ = ["gym_id", "make_env", "evaluate_policy"]
+__all__ = ["gym_id", "make_env", "deterministic_rollouts", "evaluate_policy"]
 
 
 def gym_id(env_name: str) -> str:
@@ -49,19 +50,26 @@ def make_env(
 
 
 @torch.no_grad()
-def evaluate_policy(
+def deterministic_rollouts(
     actor: TensorDictModuleBase, env: EnvBase, episodes: int, *, max_steps: int = 1000, seed: int = 0
-) -> list[float]:
-    """Undiscounted returns of ``episodes`` episodes of the deterministic policy.
+) -> list[TensorDictBase]:
+    """``episodes`` episodes of the deterministic policy, one rollout TensorDict each.
 
     Each episode runs to its own end (termination or the env's time limit), at
     most ``max_steps`` steps. The env is seeded with ``seed`` first, so the same
-    policy gives the same returns.
+    policy gives the same episodes.
     """
     env.set_seed(seed)
-    returns = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(episodes):
-            rollout = env.rollout(max_steps, actor, break_when_any_done=True, auto_cast_to_device=True)
-            returns.append(rollout.get(("next", "reward")).sum().item())
-    return returns
+        return [
+            env.rollout(max_steps, actor, break_when_any_done=True, auto_cast_to_device=True)
+            for _ in range(episodes)
+        ]
+
+
+def evaluate_policy(
+    actor: TensorDictModuleBase, env: EnvBase, episodes: int, *, max_steps: int = 1000, seed: int = 0
+) -> list[float]:
+    """Undiscounted returns of :func:`deterministic_rollouts`' episodes."""
+    rollouts = deterministic_rollouts(actor, env, episodes, max_steps=max_steps, seed=seed)
+    return [rollout.get(("next", "reward")).sum().item() for rollout in rollouts]

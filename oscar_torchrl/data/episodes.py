@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
-__all__ = ["episode_ends", "episode_returns", "first_episodes"]
+__all__ = ["episode_ends", "episode_index", "episode_returns", "first_episodes"]
 
 
 def episode_ends(data: TensorDict) -> torch.Tensor:
@@ -18,6 +18,16 @@ def episode_ends(data: TensorDict) -> torch.Tensor:
     return done
 
 
+def _index_from_ends(ends: torch.Tensor) -> torch.Tensor:
+    ends = ends.long()
+    return torch.cumsum(ends, 0) - ends
+
+
+def episode_index(data: TensorDict) -> torch.Tensor:
+    """The index of each transition's episode (0, 0, ..., 1, ...), as :func:`episode_ends` ends them."""
+    return _index_from_ends(episode_ends(data))
+
+
 def episode_returns(
     data: TensorDict, *, complete_only: bool = False, max_episode_steps: int = 1000
 ) -> torch.Tensor:
@@ -28,7 +38,7 @@ def episode_returns(
     """
     reward = data.get(("next", "reward")).reshape(-1).double()
     ends = episode_ends(data)
-    episode = torch.cumsum(ends.long(), 0) - ends.long()  # the index of each transition's episode
+    episode = _index_from_ends(ends)
     count = int(episode[-1]) + 1
     returns = torch.zeros(count, dtype=torch.float64).index_add_(0, episode, reward)
     if not complete_only:

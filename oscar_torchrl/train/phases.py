@@ -212,6 +212,12 @@ def build_ood(
 # ---- evaluation ------------------------------------------------------------------------------------
 
 
+def evaluation_seed(cfg: DictConfig, step: int) -> int:
+    """The env seed of the evaluation at ``step``: each evaluation sees other episodes, and a
+    checkpoint's policy replays its own."""
+    return cfg.seed + step
+
+
 def evaluate(cfg: DictConfig, agent, env, recorder: MetricsRecorder, state: RunState) -> None:
     """``eval.episodes`` episodes of the deterministic policy at ``state.step``: recorded, kept in
     ``state`` and printed."""
@@ -222,7 +228,7 @@ def evaluate(cfg: DictConfig, agent, env, recorder: MetricsRecorder, state: RunS
             env,
             cfg.eval.episodes,
             max_steps=cfg.env.max_episode_steps,
-            seed=cfg.seed + state.step,
+            seed=evaluation_seed(cfg, state.step),
         )
     )
     mean = returns.mean().item()
