@@ -43,6 +43,15 @@
 #             flip-whole: the same on the whole bundled file, with this tree and torch (it repeats
 #             pairing-baselines' job 0 bit for bit, so the report leaves it out); the report
 #             beside pairing-baselines' halfcheetah-medium jobs (0-5: oscar, cql)
+#   long-oscar-<task>, long-cql-<task>, long-control-<task>
+#             "The long run": OSCAR's preset (beta 0.5, the paper's draw, alpha 0.01), CQL at weight 5, and
+#             the control CQL(H) at OSCAR's weight 0.5, on halfcheetah-medium-replay or walker2d-medium-replay,
+#             the quick preset's sizes for 100k gradient steps, evaluated every 5k with 10 episodes; seeds
+#             ${seeds} (default 0-4; the control 0-2), into a sweep dir named after the part and the seeds
+#             (long-oscar-walker2d-medium-replay-s01); each part is one process of one thread: run two
+#             side by side
+#   long-report
+#             the study's report from the run files kept in benchmarks/runs/
 # With no part: main, beta, then their report. Wall times are printed per part.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -64,7 +73,9 @@ size=(+experiment=quick num_threads=1 progress=false checkpoint.every=10000 env=
 flip_file="${OSCAR_DATA_DIR:-$HOME/.cache/oscar_torchrl}/halfcheetah-medium-noflip-v5.hdf5"
 flip_sha256=e7eecc7f0f0f3e4ce8f991eacedbec56a4243cef1afc834d2086cafda2b33779
 flip=("${quick[@]}" checkpoint.every=10000 env=halfcheetah dataset=medium algo=oscar "seed=${seeds:-0,1,2}")
-# the sweep dir of a size or flip part: the part's name, and the seeds when they are not all three
+long=(+experiment=quick train.steps=100000 eval.every=5000 eval.episodes=10 num_threads=1 progress=false
+  checkpoint.every=10000)
+# the sweep dir of a size, flip or long part: the part's name, and the seeds when they are not all three
 seed_sweep() { echo "$out/$part${seeds:+-s${seeds//,/}}"; }
 for part in "${parts[@]}"; do
   date -u +"$part start %F %T"
@@ -138,6 +149,18 @@ for part in "${parts[@]}"; do
       sizes=1000000,200000,50000
       [ "$part" != "size-$algo" ] && sizes="${part#size-"$algo"-}"
       python train.py -m "${size[@]}" algo="$algo" dataset.max_transitions="$sizes" hydra.sweep.dir="$(seed_sweep)" ;;
+    long-oscar-* | long-cql-* | long-control-*)
+      algo="${part#long-}" && algo="${algo%%-*}" && long_task="${part#long-"$algo"-}"
+      case "$algo" in
+        oscar) algo_args=(algo=oscar) default_seeds=0,1,2,3,4 ;;
+        cql) algo_args=(algo=cql) default_seeds=0,1,2,3,4 ;;
+        control) algo_args=(algo=cql loss.beta=0.5) default_seeds=0,1,2 ;;
+      esac
+      python train.py -m "${long[@]}" +task="$long_task" "${algo_args[@]}" "seed=${seeds:-$default_seeds}" \
+        hydra.sweep.dir="$(seed_sweep)" ;;
+    long-report)
+      oscar-report benchmarks/runs/long-* --out benchmarks/results/long
+      python benchmarks/q_trajectories.py benchmarks/runs/long-* --plot benchmarks/results/long/q_data.png ;;
     *) echo "unknown part: $part" >&2; exit 2 ;;
   esac
   date -u +"$part done %F %T"
