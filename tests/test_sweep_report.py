@@ -13,6 +13,11 @@ from oscar_torchrl.report.statistics import aggregate, bootstrap_ci, iqm, probab
 from oscar_torchrl.report.tables import format_table
 
 
+def group_rows(table, task):
+    """The per-group table's rows of ``task`` (the table ends at the first blank line)."""
+    return [line for line in table.split("\n\n")[0].splitlines() if line.startswith(task)]
+
+
 def _mean(x, axis=-1):
     return np.mean(x, axis=axis)
 
@@ -197,8 +202,7 @@ def test_a_one_seed_rows_columns_line_up_with_the_others(tmp_path):
     for seed in range(3):
         write_job(tmp_path, f"oscar-{seed}", "oscar", "hopper-medium", seed, 10.0 + seed, best=20.0)
     write_job(tmp_path, "cql-0", "cql", "hopper-medium", 0, 5.0, best=20.0)
-    lines = format_table(collect_jobs(tmp_path)).splitlines()
-    rows = [line for line in lines if line.startswith("hopper-medium")]
+    rows = group_rows(format_table(collect_jobs(tmp_path)), "hopper-medium")
     assert len(rows) == 2 and "n/a" in rows[0]
     # the best score ends at the same column in both rows
     assert rows[0].index("20.0") == rows[1].index("20.0")
@@ -304,6 +308,93 @@ def test_another_file_of_the_same_task_is_its_own_row(tmp_path):
     ]
     table = format_table(jobs, resamples=200)
     assert "/somewhere" not in table
-    bundled, other = (line for line in table.splitlines() if line.startswith("halfcheetah-medium"))
+    bundled, other = group_rows(table, "halfcheetah-medium")
     assert "noflip" not in bundled and "6.0 [  5.0,   7.0]" in bundled
     assert "noflip" in other and "31.0 [ 30.0,  32.0]" in other
+
+
+def test_the_final_window_is_the_mean_of_the_last_three_evaluations(tmp_path):
+    curve = [(1000, 0.0), (2000, 10.0), (3000, 20.0), (4000, 60.0)]
+    write_job(tmp_path, "0", "oscar", "hopper-medium", 0, 60.0, curve=curve)
+    write_job(tmp_path, "1", "oscar", "hopper-medium", 1, 9.0, curve=[(1000, 3.0), (2000, 9.0)])
+    write_job(tmp_path, "2", "oscar", "hopper-medium", 2, 9.0)
+    first, short, none = sorted(collect_jobs(tmp_path), key=lambda job: job.seed)
+    assert first.final_window == pytest.approx(30.0)  # (10 + 20 + 60) / 3: the first evaluation is out
+    assert short.final_window == pytest.approx(6.0)  # fewer than three: all of them
+    assert np.isnan(none.final_window)
+    (row,) = group_rows(format_table([first, short]), "hopper-medium")
+    # the last score's mean (60 + 9) / 2 and the window's (30 + 6) / 2, each with the seeds' range
+    assert "34.5 [  9.0,  60.0]*" in row and "18.0 [  6.0,  30.0]*" in row
+
+
+def test_fewer_than_five_seeds_get_their_range_and_five_a_bootstrap_interval(tmp_path):
+    four, five = [1.0, 2.0, 3.0, 10.0], [1.0, 2.0, 3.0, 10.0, 4.0]
+    for seed, value in enumerate(four):
+        write_job(tmp_path, f"cql-{seed}", "cql", "hopper-medium", seed, value, curve=[(1, value)])
+    table = format_table(collect_jobs(tmp_path), resamples=2000)
+    (row,) = group_rows(table, "hopper-medium")
+    # the range, though a bootstrap of four seeds would be narrower (each extreme has p = 1/256)
+    assert bootstrap_ci([four], _mean, resamples=2000)[1] < 10.0
+    assert "4.0 [  1.0,  10.0]*" in row and "* fewer than 5 seeds: the interval is the seeds' range" in table
+    write_job(tmp_path, "cql-4", "cql", "hopper-medium", 4, five[-1], curve=[(1, five[-1])])
+    table = format_table(collect_jobs(tmp_path), resamples=2000)
+    (row,) = group_rows(table, "hopper-medium")
+    low, high = bootstrap_ci([five], _mean, resamples=2000)
+    assert f"4.0 [{low:5.1f}, {high:5.1f}] " in row and "*" not in row and "fewer than 5" not in table
+
+
+def test_each_seeds_scores_are_listed_for_groups_of_at_most_ten_seeds(tmp_path):
+    for seed in range(3):
+        write_job(tmp_path, f"o{seed}", "oscar", "hopper-medium", seed, 10.0 * seed, curve=[(1, 1.0 + seed)])
+    for seed in range(11):
+        write_job(tmp_path, f"c{seed}", "cql", "hopper-medium", seed, 5.0, curve=[(1, 5.0)])
+    per_seed = format_table(collect_jobs(tmp_path), resamples=200).split("per seed: ")[1].split("\n\n")[0]
+    (oscar,) = [line for line in per_seed.splitlines() if " oscar " in line]
+    assert oscar.split("oscar")[1].split() == "0: 0.0 / 1.0 1: 10.0 / 2.0 2: 20.0 / 3.0".split()
+    assert " cql " not in per_seed  # eleven seeds: too many to list
+
+
+def test_the_performance_profile_is_the_fraction_of_runs_above_each_score():
+    from oscar_torchrl.report.statistics import performance_profile, performance_profile_band
+
+    by_task = [[10.0, 20.0, 30.0], [40.0, 50.0, 60.0]]
+    taus = [0.0, 10.0, 25.0, 45.0, 60.0]
+    # strictly above: at 10, task one keeps 2 of 3; at 25, 1 of 3 and all of task two; averaged over tasks
+    assert performance_profile(by_task, taus) == pytest.approx(
+        [1.0, (2 / 3 + 1) / 2, (1 / 3 + 1) / 2, 1 / 3, 0.0]
+    )
+    # tasks weigh alike, whatever their number of runs
+    assert performance_profile([[0.0], [10.0, 10.0, 10.0]], [5.0]) == pytest.approx([0.5])
+    low, high = performance_profile_band(by_task, taus, resamples=2000)
+    point = performance_profile(by_task, taus)
+    assert np.all(low <= point + 1e-12) and np.all(point <= high + 1e-12)
+    # below every run or at the top, every resample agrees; in between the runs' resampling shows
+    assert low[0] == high[0] == 1.0 and low[-1] == high[-1] == 0.0 and low[2] < high[2]
+    # stratified: resampled within each task, task two's runs stay above 25, so at least half are
+    assert low[2] >= 0.5
+
+
+def test_learning_curves_draw_each_seed_and_the_mean_with_its_band(sweep, tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    from oscar_torchrl.report.plots import learning_curve, plot_report
+
+    jobs = collect_jobs(sweep)
+    hopper_oscar = [job for job in jobs if job.task == "hopper-medium" and job.algo == "oscar"]
+    lines, steps, means, lows, highs = learning_curve(hopper_oscar)
+    assert [scores for _, scores in lines] == [[25.0, 50.0], [30.0, 60.0], [35.0, 70.0]]
+    assert steps == [100, 200] and means == pytest.approx([30.0, 60.0])
+    assert (lows, highs) == ([25.0, 50.0], [35.0, 70.0])  # three seeds: their range
+
+    saved = {}
+    monkeypatch.setattr(
+        matplotlib.figure.Figure, "savefig", lambda fig, path, **_: saved.setdefault(path.name, fig)
+    )
+    plot_report(jobs, aggregate(jobs, resamples=200), tmp_path, resamples=200)
+    panel = next(ax for ax in saved["learning_curves.png"].axes if ax.get_title() == "hopper-medium")
+    drawn = [list(line.get_ydata()) for line in panel.get_lines()]
+    for _, scores in lines:
+        assert scores in drawn  # one thin line per seed
+    assert [30.0, 60.0] in drawn  # and the mean
+    profile = saved["performance_profile.png"].axes[0]
+    assert sorted(line.get_label() for line in profile.get_lines()) == ["cql", "oscar"]

@@ -4,20 +4,25 @@
     python -m oscar_torchrl.report ...
 
 Jobs are grouped by (env, dataset, algo, and any swept key such as ood.alpha or
-loss.beta). Per group it prints the **last** evaluation's normalized score (mean
-over seeds, 95% percentile-bootstrap CI), the best evaluation's score (mean
-over seeds; higher than the last, and not what the field reports as the
-result), the number of seeds, the failed jobs, and the jobs a signal
-interrupted that have not been resumed yet (listed apart: they are not failures). Then, per algorithm across
-all tasks, the interquartile mean (IQM) of the last scores with a 95%
-stratified-bootstrap CI, and the probability that OSCAR improves on each
-baseline, computed as rliable computes them (below).
+loss.beta). Per group it prints the **last** evaluation's normalized score (the headline:
+mean over seeds, 95% percentile-bootstrap CI), the final window's (each run's mean over
+its last 3 evaluations, a steadier reading of where it ended; mean over seeds and CI),
+the best evaluation's score (mean over seeds; higher than the last, and not what the
+field reports as the result), the number of seeds, the failed jobs, and the jobs a
+signal interrupted that have not been resumed yet (listed apart: they are not failures).
+A group with fewer than 5 seeds gets its seeds' range as the interval, marked ``*``; a
+group of at most 10 seeds has each seed's last score and final window listed. Then, per
+algorithm across all tasks, the interquartile mean (IQM) of the last scores with a 95%
+stratified-bootstrap CI, and the probability that OSCAR improves on each baseline,
+computed as rliable computes them (below).
 
 Where OSCAR's D_ood was built, its Table 2 statistics (l2 distance to D, the
 VAE's reconstruction error on D and D_ood) are printed too. The plots, as PNGs
 in ``--out`` (default: the first directory): learning_curves.png (one panel per
-task, one line per algorithm, a 95% CI band), aggregate_iqm.png (IQM per
-algorithm with its CI) and, when beta varies, score_vs_beta.png.
+task, a thin line per seed and the mean per algorithm with its band),
+aggregate_iqm.png (IQM per algorithm with its CI), performance_profile.png (the
+fraction of runs above each score, over the tasks compared, with a stratified
+bootstrap band) and, when beta varies, score_vs_beta.png.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""The report's plots: learning curves, the aggregate IQM, and the score against beta."""
+"""The report's plots: learning curves, the aggregate IQM, the performance profile, and the score
+against beta."""
 
 from __future__ import annotations
 
@@ -10,9 +11,41 @@ from pathlib import Path
 import numpy as np
 
 from oscar_torchrl.report.runs import Job, group_jobs
-from oscar_torchrl.report.statistics import DEFAULT_RESAMPLES, Aggregate, bootstrap_ci, compared_tasks, mean
+from oscar_torchrl.report.statistics import (
+    DEFAULT_RESAMPLES,
+    MIN_SEEDS,
+    Aggregate,
+    bootstrap_ci,
+    compared_scores,
+    compared_tasks,
+    mean,
+    performance_profile,
+    performance_profile_band,
+    seed_interval,
+)
 
-__all__ = ["aggregate_bar_labels", "plot_report"]
+__all__ = ["aggregate_bar_labels", "learning_curve", "plot_report", "profile_taus"]
+
+PROFILE_POINTS = 101  # the performance profile's taus
+
+
+def learning_curve(group: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0):
+    """A group's curves: (seed lines as (steps, scores) per run, the steps every run evaluated,
+    the mean over runs there, and its interval's low and high (:func:`seed_interval`))."""
+    curves = [dict(job.curve) for job in group if job.curve]
+    lines = [(sorted(c), [c[s] for s in sorted(c)]) for c in curves]
+    steps = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
+    values = [[c[s] for c in curves] for s in steps]
+    bands = [seed_interval(v, resamples=resamples, seed=seed) for v in values]
+    return lines, steps, [float(np.mean(v)) for v in values], [b[0] for b in bands], [b[1] for b in bands]
+
+
+def profile_taus(scores: dict[str, dict[str, list[float]]]) -> np.ndarray:
+    """The performance profile's scores: from 0 (or the lowest run, if below) to the highest run."""
+    values = np.concatenate(
+        [np.asarray(v, dtype=np.float64) for by_task in scores.values() for v in by_task.values()]
+    )
+    return np.linspace(min(0.0, values.min()), values.max(), PROFILE_POINTS)
 
 
 def aggregate_bar_labels(results: Sequence[Aggregate]) -> list[str]:
@@ -52,17 +85,16 @@ def plot_report(
     fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 3.2 * rows), squeeze=False)
     for ax, task in zip(axes.flat, tasks):
         for name in names:
-            curves = [dict(job.curve) for job in groups.get((task, name), []) if job.curve]
-            if not curves:
+            lines, steps, means, lows, highs = learning_curve(
+                groups.get((task, name), []), resamples=resamples, seed=seed
+            )
+            if not lines:
                 continue
-            steps = sorted(set.intersection(*(set(c) for c in curves)))
-            values = [[c[s] for c in curves] for s in steps]
-            bands = [bootstrap_ci([v], mean, resamples=resamples, seed=seed) for v in values]
-            ax.plot(steps, [np.mean(v) for v in values], marker=".", color=colors[name], label=name)
-            if len(curves) > 1:
-                ax.fill_between(
-                    steps, [b[0] for b in bands], [b[1] for b in bands], color=colors[name], alpha=0.2
-                )
+            for seed_steps, seed_scores in lines:
+                ax.plot(seed_steps, seed_scores, color=colors[name], linewidth=0.6, alpha=0.45)
+            ax.plot(steps, means, marker=".", color=colors[name], linewidth=1.8, label=name)
+            if len(lines) > 1:
+                ax.fill_between(steps, lows, highs, color=colors[name], alpha=0.2)
         ax.set_title(task, fontsize="medium")
         ax.set_xlabel("gradient step")
         ax.set_ylabel("normalized score")
@@ -77,7 +109,11 @@ def plot_report(
     # panels; the saved image's bounding box takes in the whole legend (bbox_inches="tight")
     per_column = 0.07 * max(len(label) for label in labels) + 0.6
     ncol = max(1, min(len(labels), int(fig.get_figwidth() // per_column)))
-    fig.suptitle("learning curves: mean over seeds, 95% bootstrap CI", fontsize="medium")
+    fig.suptitle(
+        "learning curves: each seed (thin), the mean over seeds with its 95% bootstrap CI\n"
+        f"(with fewer than {MIN_SEEDS} seeds the band is the seeds' range)",
+        fontsize="medium",
+    )
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol, fontsize="small")
     written.append(out_dir / "learning_curves.png")
@@ -100,6 +136,33 @@ def plot_report(
         ax.set_title(f"aggregate over {len(compared_tasks(results))} task(s)", fontsize="medium")
         fig.tight_layout()
         written.append(out_dir / "aggregate_iqm.png")
+        fig.savefig(written[-1], dpi=80, bbox_inches="tight")
+        plt.close(fig)
+
+    scores, own_tasks = compared_scores(jobs)
+    profiled = {name: by_task for name, by_task in scores.items() if name not in own_tasks}
+    if profiled:
+        taus = profile_taus(profiled)
+        fig, ax = plt.subplots(figsize=(6.5, 4))
+        for name, by_task in sorted(profiled.items()):
+            samples = list(by_task.values())
+            low, high = performance_profile_band(samples, taus, resamples=resamples, seed=seed)
+            ax.plot(taus, performance_profile(samples, taus), color=colors.get(name, "grey"), label=name)
+            ax.fill_between(taus, low, high, color=colors.get(name, "grey"), alpha=0.2)
+        shared = sorted({task for by_task in profiled.values() for task in by_task})
+        runs = ", ".join(
+            f"{name} {sum(map(len, by_task.values()))}" for name, by_task in sorted(profiled.items())
+        )
+        ax.set_xlabel("normalized score tau (last evaluation)")
+        ax.set_ylabel("fraction of runs with score > tau")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_title(
+            f"performance profile over {', '.join(shared)}\n(runs: {runs}; 95% stratified bootstrap band)",
+            fontsize="medium",
+        )
+        ax.legend(fontsize="small")
+        fig.tight_layout()
+        written.append(out_dir / "performance_profile.png")
         fig.savefig(written[-1], dpi=80, bbox_inches="tight")
         plt.close(fig)
 

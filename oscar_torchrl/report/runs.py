@@ -10,18 +10,21 @@ and any swept key (an override whose value differs between jobs).
 from __future__ import annotations
 
 import json
+import math
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 from omegaconf import OmegaConf
 
 from oscar_torchrl.train import run_files
 
-__all__ = ["Job", "collect_jobs", "swept_keys", "label", "group_jobs", "REFERENCE_ALGO"]
+__all__ = ["Job", "collect_jobs", "swept_keys", "label", "group_jobs", "FINAL_WINDOW", "REFERENCE_ALGO"]
 
 REFERENCE_ALGO = "oscar"
+FINAL_WINDOW = 3  # the evaluations a run's final window averages: its last three
 # overrides that name the task, the algorithm or the seed, or the device: never a "swept key"; nor
 # are run_files.STEERING_KEYS (a requeued job gets resume=auto; checkpoint.every may differ)
 _IDENTITY = ("seed", "algo", "env", "dataset", "task", "hydra", "device")
@@ -79,6 +82,13 @@ class Job:
     @property
     def last_score(self) -> float:
         return float(self.summary["final_normalized_score"])
+
+    @property
+    def final_window(self) -> float:
+        """The mean normalized score of the run's last :data:`FINAL_WINDOW` evaluations (of all
+        its evaluations where it has fewer); nan where metrics.csv holds none."""
+        scores = [score for _, score in sorted(dict(self.curve).items())[-FINAL_WINDOW:]]
+        return float(np.mean(scores)) if scores else math.nan
 
     @property
     def best_score(self) -> float:

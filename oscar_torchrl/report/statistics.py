@@ -5,7 +5,13 @@
   replacement within that task (``scipy.stats.bootstrap`` with one independent sample per
   task), 95% percentile intervals;
 - P(X > Y): per task, the share of run pairs (x, y) with x > y (ties count half),
-  averaged over the tasks both algorithms ran.
+  averaged over the tasks both algorithms ran;
+- the performance profile: at each score tau, the share of a task's runs that score above tau,
+  averaged over the tasks, with a stratified-bootstrap band at each tau.
+
+A group with fewer than 5 seeds gets the seeds' range as its interval, said as such: with 3
+seeds the 95% percentile interval of the mean is that range anyway (each extreme has
+probability 1/27 > 2.5%), and no claim rests on fewer than 5.
 """
 
 from __future__ import annotations
@@ -24,14 +30,20 @@ __all__ = [
     "Aggregate",
     "aggregate",
     "bootstrap_ci",
+    "compared_scores",
     "compared_tasks",
     "iqm",
     "mean",
+    "MIN_SEEDS",
+    "performance_profile",
+    "performance_profile_band",
     "probability_of_improvement",
+    "seed_interval",
 ]
 
 CONFIDENCE = 0.95
 DEFAULT_RESAMPLES = 10_000
+MIN_SEEDS = 5  # below it, a group's interval is the range of its seeds
 
 
 def iqm(scores, axis=-1):
@@ -74,6 +86,16 @@ def mean(*samples, axis=-1):
     return np.mean(samples[0], axis=axis)
 
 
+def seed_interval(values: Sequence[float], *, resamples=DEFAULT_RESAMPLES, seed=0) -> tuple[float, float]:
+    """The interval of a group's mean over seeds: the bootstrap's, or with fewer than
+    :data:`MIN_SEEDS` seeds the seeds' range (nan, nan for one seed)."""
+    if len(values) < 2:
+        return math.nan, math.nan
+    if len(values) < MIN_SEEDS:
+        return float(np.min(values)), float(np.max(values))
+    return bootstrap_ci([values], mean, resamples=resamples, seed=seed)
+
+
 def _pooled_iqm(*samples, axis=-1):
     return iqm(np.concatenate(samples, axis=axis), axis=axis)
 
@@ -97,6 +119,36 @@ def probability_of_improvement(
     return float(_probability_of_improvement(*interleaved))
 
 
+def performance_profile(scores_by_task: Sequence[Sequence[float]], taus) -> np.ndarray:
+    """The fraction of runs scoring above each tau (rliable's score distribution): per task the
+    share of its runs with score > tau, averaged over the tasks."""
+    taus = np.asarray(taus, dtype=np.float64)
+    return _profile(*[np.asarray(s, dtype=np.float64) for s in scores_by_task], taus=taus)
+
+
+def _profile(*samples, taus, axis=-1):
+    # (..., runs) per task -> (..., taus), the mean over tasks of the shares above each tau
+    shares = [(np.moveaxis(s, axis, -1)[..., None, :] > taus[:, None]).mean(-1) for s in samples]
+    return np.mean(shares, axis=0)
+
+
+def performance_profile_band(
+    scores_by_task: Sequence[Sequence[float]], taus, *, resamples=DEFAULT_RESAMPLES, seed=0
+) -> tuple[np.ndarray, np.ndarray]:
+    """The 95% stratified-bootstrap band (low, high) of :func:`performance_profile` at each tau."""
+    taus = np.asarray(taus, dtype=np.float64)
+    bands = [
+        bootstrap_ci(
+            scores_by_task,
+            lambda *s, axis=-1, tau=tau: _profile(*s, taus=np.array([tau]), axis=axis)[..., 0],
+            resamples=resamples,
+            seed=seed,
+        )
+        for tau in taus
+    ]
+    return np.array([low for low, _ in bands]), np.array([high for _, high in bands])
+
+
 @dataclass
 class Aggregate:
     label: str
@@ -114,15 +166,9 @@ def compared_tasks(results: Sequence[Aggregate]) -> list[str]:
     return next((r.tasks for r in results if not r.own_tasks), results[0].tasks)
 
 
-def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> list[Aggregate]:
-    """Per algorithm label: IQM of the last scores, and P(OSCAR > it), over the same tasks.
-
-    The algorithms (labels without a swept key) that ran more than one task are
-    compared over the tasks all of them ran: an aggregate over different task sets
-    compares nothing. An ablation (``oscar loss.beta=5``), or an algorithm that ran
-    one task only, is taken over the tasks it ran. Where no label is a bare
-    algorithm, every label that ran more than one task counts as one.
-    """
+def compared_scores(jobs: Sequence[Job]) -> tuple[dict[str, dict[str, list[float]]], set[str]]:
+    """label -> task -> last scores, over the tasks each label is compared on, and the labels
+    taken over their own tasks (see :func:`aggregate`)."""
     scores: dict[str, dict[str, list[float]]] = defaultdict(dict)
     bare: set[str] = set()
     for (task, name), group in group_jobs(jobs).items():
@@ -141,6 +187,19 @@ def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> li
             for name, by_task in scores.items()
         }
         scores = {name: by_task for name, by_task in scores.items() if by_task}
+    return dict(scores), own_tasks
+
+
+def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> list[Aggregate]:
+    """Per algorithm label: IQM of the last scores, and P(OSCAR > it), over the same tasks.
+
+    The algorithms (labels without a swept key) that ran more than one task are
+    compared over the tasks all of them ran: an aggregate over different task sets
+    compares nothing. An ablation (``oscar loss.beta=5``), or an algorithm that ran
+    one task only, is taken over the tasks it ran. Where no label is a bare
+    algorithm, every label that ran more than one task counts as one.
+    """
+    scores, own_tasks = compared_scores(jobs)
     results = []
     for name, by_task in scores.items():
         samples = list(by_task.values())

@@ -7,22 +7,31 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from oscar_torchrl.report.runs import REFERENCE_ALGO, Job, group_jobs, label
+from oscar_torchrl.report.runs import FINAL_WINDOW, REFERENCE_ALGO, Job, group_jobs, label
 from oscar_torchrl.report.statistics import (
     DEFAULT_RESAMPLES,
+    MIN_SEEDS,
     Aggregate,
     aggregate,
-    bootstrap_ci,
     compared_tasks,
-    mean,
+    seed_interval,
 )
 
-__all__ = ["format_table"]
+__all__ = ["format_table", "RANGE_MARK", "MAX_LISTED_SEEDS"]
+
+RANGE_MARK = "*"  # beside an interval that is the seeds' range (fewer than MIN_SEEDS seeds)
+MAX_LISTED_SEEDS = 10  # a group with at most this many seeds has each seed's scores listed
 
 
-def _interval(low: float, high: float) -> str:
+def _interval(low: float, high: float, mark: str = "") -> str:
     # as wide as a numeric interval, so a one-seed row's columns line up with the others'
-    return f"[{'n/a':^12}]" if math.isnan(low) else f"[{low:5.1f}, {high:5.1f}]"
+    return f"[{'n/a':^12}] " if math.isnan(low) else f"[{low:5.1f}, {high:5.1f}]{mark or ' '}"
+
+
+def _seed_cell(values: list[float], *, resamples: int, seed: int) -> str:
+    low, high = seed_interval(values, resamples=resamples, seed=seed)
+    mark = RANGE_MARK if 2 <= len(values) < MIN_SEEDS else ""
+    return f"{np.mean(values):6.1f} {_interval(low, high, mark)}"
 
 
 def format_table(
@@ -34,24 +43,48 @@ def format_table(
     width = max([len(name) for _, name in groups] + [4])
     task_width = max([len(task) for task, _ in groups] + [4])
     lines = [
-        f"{'task':<{task_width}}  {'algo':<{width}}  {'last score (mean [95% CI])':>27}  "
-        f"{'best score':>10}  {'seeds':>5}  failed  interrupted"
+        f"{'task':<{task_width}}  {'algo':<{width}}  {'last score (mean [95% CI])':>28}  "
+        f"{f'final window (last {FINAL_WINDOW})':>28}  {'best score':>10}  {'seeds':>5}  failed  interrupted"
     ]
+    ranged = False
     for (task, name), group in groups.items():
         done = [job for job in group if job.done]
         failed = sum(job.failed for job in group)
         interrupted = sum(job.interrupted is not None for job in group)
         if done:
-            last = [job.last_score for job in done]
-            low, high = bootstrap_ci([last], mean, resamples=resamples, seed=seed)
-            cell = f"{np.mean(last):6.1f} {_interval(low, high)}"
+            cell = _seed_cell([job.last_score for job in done], resamples=resamples, seed=seed)
+            window = _seed_cell([job.final_window for job in done], resamples=resamples, seed=seed)
             best = f"{np.mean([job.best_score for job in done]):10.1f}"
+            ranged |= 2 <= len(done) < MIN_SEEDS
         else:
-            cell, best = ("FAILED" if failed else "INTERRUPTED"), ""
+            cell, window, best = ("FAILED" if failed else "INTERRUPTED"), "", ""
         lines.append(
-            f"{task:<{task_width}}  {name:<{width}}  {cell:>27}  {best:>10}  {len(done):>5}  "
+            f"{task:<{task_width}}  {name:<{width}}  {cell:>28}  {window:>28}  {best:>10}  {len(done):>5}  "
             f"{failed or '':>6}  {interrupted or ''}".rstrip()
         )
+    lines.append(
+        f"final window: the mean of a run's last {FINAL_WINDOW} evaluations; intervals: 95% percentile bootstrap "
+        "over seeds"
+    )
+    if ranged:
+        lines.append(
+            f"{RANGE_MARK} fewer than {MIN_SEEDS} seeds: the interval is the seeds' range [lowest, highest], "
+            "not a confidence interval"
+        )
+
+    listed = [
+        (key, [job for job in group if job.done])
+        for key, group in groups.items()
+        if 0 < sum(job.done for job in group) <= MAX_LISTED_SEEDS
+    ]
+    if listed:
+        lines += ["", f"per seed: last score / final window (groups of at most {MAX_LISTED_SEEDS} seeds)"]
+        for (task, name), done in listed:
+            cells = "  ".join(
+                f"{job.seed}: {job.last_score:.1f} / {job.final_window:.1f}"
+                for job in sorted(done, key=lambda job: job.seed)
+            )
+            lines.append(f"{task:<{task_width}}  {name:<{width}}  {cells}")
 
     if results is None:
         results = aggregate(jobs, resamples=resamples, seed=seed)
