@@ -51,7 +51,8 @@
 #             (long-oscar-walker2d-medium-replay-s01); each part is one process of one thread: run two
 #             side by side
 #   long-report
-#             the study's report from the run files kept in benchmarks/runs/
+#             the study's report from the run files kept in benchmarks/runs/, and q_data against the
+#             data's discounted return
 # With no part: main, beta, then their report. Wall times are printed per part.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -160,7 +161,8 @@ for part in "${parts[@]}"; do
         hydra.sweep.dir="$(seed_sweep)" ;;
     long-report)
       oscar-report benchmarks/runs/long-* --out benchmarks/results/long
-      python benchmarks/q_trajectories.py benchmarks/runs/long-* --plot benchmarks/results/long/q_data.png ;;
+      python benchmarks/q_trajectories.py benchmarks/runs/long-* --steps 5000,25000,50000,75000,100000 \
+        --data-return --plot benchmarks/results/long/q_data.png ;;
     *) echo "unknown part: $part" >&2; exit 2 ;;
   esac
   date -u +"$part done %F %T"

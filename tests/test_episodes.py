@@ -5,7 +5,7 @@ import pytest
 import torch
 from conftest import make_ted
 
-from oscar_torchrl.data.episodes import episode_ends, episode_returns, first_episodes
+from oscar_torchrl.data.episodes import discounted_returns, episode_ends, episode_returns, first_episodes
 
 
 def contiguous(n, episode_len):
@@ -40,3 +40,16 @@ def test_complete_episodes_are_those_that_terminate_or_reach_the_time_limit():
     torch.testing.assert_close(
         episode_returns(data, complete_only=True, max_episode_steps=20), all_returns[:2]
     )
+
+
+def test_discounted_returns_run_to_each_episodes_end():
+    data = contiguous(5, 3)  # an episode of 3 steps, then a trailing segment of 2
+    data["next", "reward"] = torch.tensor([[1.0], [1.0], [1.0], [2.0], [4.0]])
+    returns = discounted_returns(data, gamma=0.5)
+    # 1 + 0.5 + 0.25, 1 + 0.5, 1; then 2 + 0.5 * 4, 4: the first episode's sum stops at its end
+    torch.testing.assert_close(returns, torch.tensor([1.75, 1.5, 1.0, 4.0, 4.0], dtype=torch.float64))
+    # against the sum written out, on episodes of 20 with random rewards
+    data = contiguous(60, 20)
+    reward = data["next", "reward"].reshape(-1).double()
+    slow = [sum(0.9**k * reward[t + k] for k in range(20 - t % 20)) for t in range(60)]
+    torch.testing.assert_close(discounted_returns(data, gamma=0.9), torch.stack(slow))

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
+from scipy.signal import lfilter
 from tensordict import TensorDict
 
-__all__ = ["episode_ends", "episode_index", "episode_returns", "first_episodes"]
+__all__ = ["discounted_returns", "episode_ends", "episode_index", "episode_returns", "first_episodes"]
 
 
 def episode_ends(data: TensorDict) -> torch.Tensor:
@@ -48,6 +50,22 @@ def episode_returns(
     last = ends.nonzero().squeeze(-1)
     terminated[episode[last]] = data.get(("next", "terminated")).reshape(-1)[last]
     return returns[terminated | (lengths >= max_episode_steps)]
+
+
+def discounted_returns(data: TensorDict, gamma: float) -> torch.Tensor:
+    """Each transition's discounted return to its episode's end, sum_k gamma^k r_(t+k) (float64):
+    the Monte-Carlo value of the behaviour policy at the dataset's (s, a) pairs, against which the
+    critics' Q on the data reads as over- or under-estimation. An episode that a time limit or the
+    recording cut is not continued past its last transition, so there it is a lower bound."""
+    reward = data.get(("next", "reward")).reshape(-1).double().numpy()
+    bounds = np.flatnonzero(episode_ends(data).numpy()) + 1
+    if bounds.size == 0 or bounds[-1] != reward.size:  # a trailing segment counts as an episode
+        bounds = np.append(bounds, reward.size)
+    returns = np.empty_like(reward)
+    for start, stop in zip(np.r_[0, bounds[:-1]], bounds):
+        # G_t = r_t + gamma G_(t+1), run backwards over the episode
+        returns[start:stop] = lfilter([1.0], [1.0, -gamma], reward[start:stop][::-1])[::-1]
+    return torch.from_numpy(returns)
 
 
 def first_episodes(data: TensorDict, max_transitions: int) -> TensorDict:
