@@ -53,6 +53,10 @@
 #   long-report
 #             the study's report from the run files kept in benchmarks/runs/, and q_data against the
 #             data's discounted return
+#   identity  the five algorithms for 300 steps (+experiment=quick, halfcheetah-medium-replay, seed 0, one
+#             thread, a train row every 50 steps, an evaluation of one episode every 150, OSCAR's VAE
+#             300 steps), into $out/identity/<algo>: benchmarks/same_metrics.py compares two trees'
+#             identity dirs cell for cell
 # With no part: main, beta, then their report. Wall times are printed per part.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -150,6 +154,12 @@ for part in "${parts[@]}"; do
       sizes=1000000,200000,50000
       [ "$part" != "size-$algo" ] && sizes="${part#size-"$algo"-}"
       python train.py -m "${size[@]}" algo="$algo" dataset.max_transitions="$sizes" hydra.sweep.dir="$(seed_sweep)" ;;
+    identity)
+      for algo in oscar cql sac-n td3bc iql; do  # one run each: vae.steps is OSCAR's node alone
+        extra=() && [ "$algo" = oscar ] && extra=(vae.steps=300)
+        python train.py "${quick[@]}" train.steps=300 train.log_every=50 eval.every=150 eval.episodes=1 \
+          "${extra[@]}" +task=halfcheetah-medium-replay algo="$algo" seed=0 hydra.run.dir="$out/identity/$algo"
+      done ;;
     long-oscar-* | long-cql-* | long-control-*)
       algo="${part#long-}" && algo="${algo%%-*}" && long_task="${part#long-"$algo"-}"
       case "$algo" in

@@ -1,0 +1,84 @@
+"""Whether two sweeps' runs give the same metrics, cell for cell: the check that two trees train alike.
+
+    python benchmarks/same_metrics.py <sweep dir A> <sweep dir B> [--rename OLD=NEW ...]
+
+Pairs the job dirs of A and B by name (Hydra's job number) and compares each pair's
+metrics.csv (every row, every column but steps/s) and summary.json (every key but the wall
+time and the peak GPU memory) as the files' text holds them: equal means bit for bit. A
+``--rename`` maps a column or key of A to B's name for it (a renamed diagnostic). Prints one
+line per job and exits 1 if any cell differs, or if a job is in one sweep only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+from oscar_torchrl.train import run_files
+
+IGNORED = {run_files.STEPS_PER_S, "wall_time_s", "peak_gpu_memory_mb"}  # timings, not results
+
+
+def _rows(path: Path, rename: dict[str, str]) -> list[dict[str, str]]:
+    with path.open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    # an empty cell and a column a tree does not write are the same thing: no value
+    return [{rename.get(k, k): v for k, v in row.items() if k not in IGNORED and v != ""} for row in rows]
+
+
+def _summary(path: Path, rename: dict[str, str]) -> dict:
+    return {rename.get(k, k): v for k, v in json.loads(path.read_text()).items() if k not in IGNORED}
+
+
+def differences(a: Path, b: Path, rename: dict[str, str]) -> list[str]:
+    """The cells in which job dir ``a`` and ``b`` differ (none: the same run)."""
+    found = []
+    rows_a, rows_b = _rows(a / run_files.METRICS, rename), _rows(b / run_files.METRICS, {})
+    if len(rows_a) != len(rows_b):
+        found.append(f"{len(rows_a)} metrics rows against {len(rows_b)}")
+    for row_a, row_b in zip(rows_a, rows_b):
+        for key in sorted(row_a.keys() | row_b.keys()):
+            if row_a.get(key) != row_b.get(key):
+                found.append(
+                    f"step {row_a.get('step')} {row_a.get('kind')} {key}: {row_a.get(key)} != {row_b.get(key)}"
+                )
+    summary_a, summary_b = _summary(a / run_files.SUMMARY, rename), _summary(b / run_files.SUMMARY, {})
+    for key in sorted(summary_a.keys() | summary_b.keys()):
+        if summary_a.get(key) != summary_b.get(key):
+            found.append(f"summary {key}: {summary_a.get(key)} != {summary_b.get(key)}")
+    return found
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("a", type=Path)
+    parser.add_argument("b", type=Path)
+    parser.add_argument("--rename", action="append", default=[], metavar="OLD=NEW")
+    args = parser.parse_args(argv)
+    rename = dict(item.split("=", 1) for item in args.rename)
+    jobs_a = {p.parent.name for p in args.a.glob(f"*/{run_files.SUMMARY}")}
+    jobs_b = {p.parent.name for p in args.b.glob(f"*/{run_files.SUMMARY}")}
+    if not jobs_a | jobs_b:
+        print(f"error: no finished job under {args.a} or {args.b}", file=sys.stderr)
+        return 2
+    same = True
+    for job in sorted(jobs_a | jobs_b, key=lambda name: (len(name), name)):
+        if job not in jobs_a or job not in jobs_b:
+            print(f"{job}: in {args.a if job in jobs_a else args.b} only")
+            same = False
+            continue
+        found = differences(args.a / job, args.b / job, rename)
+        cells = sum(map(len, _rows(args.a / job / run_files.METRICS, rename)))
+        print(
+            f"{job}: "
+            + ("identical" + f" ({cells} metrics cells)" if not found else f"{len(found)} differ: {found[0]}")
+        )
+        same &= not found
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

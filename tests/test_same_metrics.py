@@ -1,0 +1,43 @@
+"""benchmarks/same_metrics.py: two trees' runs compared cell for cell, timings aside."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+_SCRIPT = Path(__file__).parents[1] / "benchmarks" / "same_metrics.py"
+_spec = importlib.util.spec_from_file_location("same_metrics", _SCRIPT)
+same_metrics = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(same_metrics)
+
+
+def write_run(root, name, q_data="1.5", steps_per_s="30.1", column="q_data", wall=10.0):
+    job = root / name
+    job.mkdir(parents=True)
+    (job / "metrics.csv").write_text(
+        f"step,kind,{column},normalized_score,steps_per_s\n50,train,{q_data},,{steps_per_s}\n50,eval,,2.3,\n"
+    )
+    (job / "summary.json").write_text(json.dumps({"final_normalized_score": 2.3, "wall_time_s": wall}))
+
+
+def test_the_same_run_with_other_timings_is_identical_and_one_cell_is_not(tmp_path, capsys):
+    write_run(tmp_path / "a", "oscar")
+    write_run(tmp_path / "b", "oscar", steps_per_s="12.0", wall=99.0)
+    assert same_metrics.main([str(tmp_path / "a"), str(tmp_path / "b")]) == 0
+    assert "oscar: identical" in capsys.readouterr().out
+    write_run(tmp_path / "c", "oscar", q_data="1.5000001")
+    assert same_metrics.main([str(tmp_path / "a"), str(tmp_path / "c")]) == 1
+    assert "step 50 train q_data: 1.5 != 1.5000001" in capsys.readouterr().out
+
+
+def test_a_renamed_column_is_compared_under_its_new_name_and_a_missing_job_fails(tmp_path, capsys):
+    write_run(tmp_path / "a", "oscar", column="q_ood")
+    write_run(tmp_path / "b", "oscar", column="q_conservative")
+    assert same_metrics.main([str(tmp_path / "a"), str(tmp_path / "b")]) == 1
+    assert (
+        same_metrics.main([str(tmp_path / "a"), str(tmp_path / "b"), "--rename", "q_ood=q_conservative"]) == 0
+    )
+    write_run(tmp_path / "b", "cql")
+    assert (
+        same_metrics.main([str(tmp_path / "a"), str(tmp_path / "b"), "--rename", "q_ood=q_conservative"]) == 1
+    )
+    assert "cql: in " in capsys.readouterr().out
