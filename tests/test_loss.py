@@ -703,3 +703,19 @@ def test_actor_bc_loss_is_the_entropy_term_minus_the_datas_log_likelihood():
     assert all(
         p.grad is None for name, p in loss.named_parameters() if not name.startswith("actor_network_params")
     )
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"beta": math.inf}, "beta must be finite and >= 0, got inf"),
+        ({"beta": math.nan}, "beta must be finite and >= 0, got nan"),
+        ({"with_lagrange": True, "lagrange_thresh": math.nan}, "lagrange_thresh must be finite, got nan"),
+        ({"alpha_init": math.inf}, "alpha_init must be finite and > 0, got inf"),
+        ({"alpha_init": 0.0}, "alpha_init must be finite and > 0, got 0.0"),
+    ],
+)
+def test_non_finite_weights_are_refused_at_construction(kwargs, message):
+    with pytest.raises(ValueError, match=message) as err:
+        OSCARLoss(make_actor(OBS, SPEC, (8,)), make_critic(OBS, ACT, (8,)), **kwargs)
+    assert "\n" not in str(err.value)

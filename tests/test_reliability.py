@@ -107,13 +107,15 @@ CATALOGUE = {
         ["dataset.path={wide_actions}"],
         "actions must lie in [-1, 1], found values up to 2.5",
     ),
-    "alpha <= 0": (["ood.alpha=0"], "ood.alpha must be > 0"),
+    "alpha <= 0": (["ood.alpha=0"], "ood.alpha must be finite and > 0"),
     "unknown pairing": (
         ["ood.pairing=matched"],
         "ood.pairing must be one of independent, paired, got 'matched'",
     ),
     "another algorithm's node": (["algo=cql", "ood.pairing=paired"], "Could not override 'ood.pairing'"),
-    "beta < 0": (["loss.beta=-0.5"], "loss.beta must be >= 0"),
+    "beta < 0": (["loss.beta=-0.5"], "loss.beta must be finite and >= 0"),
+    "beta inf": (["loss.beta=inf"], "loss.beta must be finite and >= 0, got inf"),
+    "td3bc weight < 0": (["algo=td3bc", "td3bc.alpha=-1"], "td3bc.alpha must be finite and >= 0, got -1"),
     "num_random = 0": (["loss.num_random=0"], "loss.num_random must be >= 1"),
     "latent_dim >= state dim": (
         ["vae.latent_dim=11"],
@@ -297,3 +299,16 @@ def test_keeps_the_last_k_checkpoints(tmp_path, files):
         "step_000000090.pt",
         "step_000000120.pt",
     ]
+
+
+@pytest.mark.slow
+def test_a_sweep_over_algorithms_with_one_algorithms_key_stops_before_any_job(tmp_path, files):
+    sweep_dir = tmp_path / "sweep"
+    result = train(
+        "-m", *for_algo("cql", TINY), f"dataset.path={files['good']}", "algo=oscar,cql", "ood.alpha=0.1",
+        f"hydra.sweep.dir={sweep_dir}",
+    )  # fmt: skip
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and "ood.alpha is a setting of algo=oscar only (cql has no such key)" in errors[0]
+    assert not sweep_dir.exists()  # no job ran, nothing was written

@@ -50,14 +50,26 @@ def check_hyperparameters(
     beta: float | None = None,
     num_random: int | None = None,
     with_lagrange: bool = False,
+    lagrange_thresh: float | None = None,
+    alpha_init: float | None = None,
     reduction: str = "mean",
     scalar_output_mode: str | None = None,
 ) -> None:
     """Raises ValueError naming the first of the losses' hyperparameters that is out of range
-    (``beta`` and ``num_random`` only if given: the other critic losses have none)."""
+    (``beta``, ``num_random``, ``lagrange_thresh`` and ``alpha_init`` only if given: the other
+    critic losses have none). A weight that is inf or nan is refused here, not found later as
+    a NaN loss."""
     checks = (
         (num_qvalue_nets >= 1, f"num_qvalue_nets must be >= 1, got {num_qvalue_nets}"),
-        (beta is None or beta >= 0, f"beta must be >= 0, got {beta}"),
+        (beta is None or (math.isfinite(beta) and beta >= 0), f"beta must be finite and >= 0, got {beta}"),
+        (
+            lagrange_thresh is None or math.isfinite(lagrange_thresh),
+            f"lagrange_thresh must be finite, got {lagrange_thresh}",
+        ),
+        (
+            alpha_init is None or (math.isfinite(alpha_init) and alpha_init > 0),
+            f"alpha_init must be finite and > 0, got {alpha_init}",
+        ),
         (num_random is None or num_random >= 1, f"num_random must be >= 1, got {num_random}"),
         (
             loss_function in LOSS_FUNCTIONS,

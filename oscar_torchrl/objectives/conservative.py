@@ -105,7 +105,7 @@ class ConservativeLoss(SACNLoss):
         **kwargs,
     ) -> None:
         # read while SACNLoss builds its keys and checks its hyperparameters
-        self.beta, self.with_lagrange = beta, with_lagrange
+        self.beta, self.with_lagrange, self._lagrange_thresh = beta, with_lagrange, lagrange_thresh
         super().__init__(actor_network, qvalue_network, **kwargs)
         self.beta = float(beta)
         if with_lagrange:
@@ -117,7 +117,12 @@ class ConservativeLoss(SACNLoss):
         self.register_buffer("uniform_log_prob", -log_volume.to(self.action_low.device))
 
     def _check_hyperparameters(self, **hyperparameters) -> None:
-        checks.check_hyperparameters(beta=self.beta, with_lagrange=self.with_lagrange, **hyperparameters)
+        checks.check_hyperparameters(
+            beta=self.beta,
+            with_lagrange=self.with_lagrange,
+            lagrange_thresh=self._lagrange_thresh,
+            **hyperparameters,
+        )
 
     # ---- the states to be conservative at, and their samples ------------------------------
 

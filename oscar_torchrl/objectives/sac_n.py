@@ -145,6 +145,7 @@ class SACNLoss(LossModule):
         self._check_hyperparameters(
             num_qvalue_nets=num_qvalue_nets,
             num_random=num_random,
+            alpha_init=alpha_init,
             loss_function=loss_function,
             reduction=reduction,
             scalar_output_mode=scalar_output_mode,

@@ -10,6 +10,7 @@ anything runs. Values that are well-typed but out of range are caught by :func:`
 with a one-line :class:`ConfigError`.
 """
 
+import math
 from dataclasses import dataclass, field
 from typing import List, Optional
 
@@ -18,7 +19,7 @@ from omegaconf import MISSING, OmegaConf
 from oscar_torchrl.data.sources import D4RL_BASE_URL
 from oscar_torchrl.train import run_files
 
-__all__ = ["ConfigError", "LossConfig", "RunConfig", "check_config"]
+__all__ = ["ConfigError", "LossConfig", "RunConfig", "check_config", "check_rates", "finite_positive"]
 
 
 class ConfigError(ValueError):
@@ -129,6 +130,19 @@ def _register_resolvers() -> None:
 _register_resolvers()
 
 
+def finite_positive(value) -> bool:
+    """Whether ``value`` is a number above 0 and below inf (nan is not)."""
+    return math.isfinite(value) and value > 0
+
+
+def check_rates(node, prefix: str, *names: str) -> None:
+    """Refuses a learning rate (or any positive rate) that is not finite and > 0, in one line."""
+    for name in names:
+        value = node[name]
+        if not finite_positive(value):
+            raise ConfigError(f"{prefix}.{name} must be finite and > 0, got {value}")
+
+
 def check_config(cfg) -> None:
     """Out-of-range values in the nodes every run has, caught before any work starts (one line each).
     The algorithm's own nodes are checked by ``Algorithm.check``."""
@@ -166,6 +180,7 @@ def check_config(cfg) -> None:
     for ok, message in checks:
         if not ok:
             raise ConfigError(message)
+    check_rates(cfg.train, "train", "actor_lr", "critic_lr")
 
 
 RESUME_MODES = ("false", "true", "auto")

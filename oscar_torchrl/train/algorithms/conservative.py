@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from oscar_torchrl.train.algorithms.sac_n import SACN, SACNLossNode, SACNTrainNode
+from oscar_torchrl.train.config import check_rates
 
 __all__ = ["ConservativeLossNode", "ConservativeSAC", "ConservativeTrainNode"]
 
@@ -30,7 +31,16 @@ class ConservativeSAC(SACN):
 
     def loss_hyperparameters(self) -> dict:
         node = self.cfg.loss
-        return {**super().loss_hyperparameters(), "beta": node.beta, "with_lagrange": node.with_lagrange}
+        return {
+            **super().loss_hyperparameters(),
+            "beta": node.beta,
+            "with_lagrange": node.with_lagrange,
+            "lagrange_thresh": node.lagrange_thresh,
+        }
+
+    def check(self) -> None:
+        check_rates(self.cfg.train, "train", "alpha_prime_lr")
+        super().check()
 
     def loss_kwargs(self) -> dict:
         node = self.cfg.loss

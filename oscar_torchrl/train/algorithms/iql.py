@@ -12,7 +12,14 @@ from torchrl.objectives import IQLLoss
 from oscar_torchrl.data.episodes import episode_returns
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.train.algorithms.base import Agent, Algorithm, parameters
-from oscar_torchrl.train.config import AlgoConfig, ConfigError, LossConfig, RunConfig
+from oscar_torchrl.train.config import (
+    AlgoConfig,
+    ConfigError,
+    LossConfig,
+    RunConfig,
+    check_rates,
+    finite_positive,
+)
 
 __all__ = ["IQL", "IQLConfig", "IQLRunConfig"]
 
@@ -45,8 +52,9 @@ class IQL(Algorithm):
         node = self.cfg.iql
         if not 0 < node.expectile < 1:
             raise ConfigError(f"iql.expectile must be in (0, 1), got {node.expectile}")
-        if node.temperature <= 0:
-            raise ConfigError(f"iql.temperature must be > 0, got {node.temperature}")
+        if not finite_positive(node.temperature):  # AWR's weight exp(temperature * advantage)
+            raise ConfigError(f"iql.temperature must be finite and > 0, got {node.temperature}")
+        check_rates(node, "iql", "value_lr")
         super().check()
 
     def prepare_dataset(self, data: TensorDict) -> str | None:

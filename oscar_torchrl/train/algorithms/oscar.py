@@ -15,7 +15,7 @@ from oscar_torchrl.train.algorithms.conservative import (
     ConservativeSAC,
     ConservativeTrainNode,
 )
-from oscar_torchrl.train.config import AlgoConfig, ConfigError, RunConfig
+from oscar_torchrl.train.config import AlgoConfig, ConfigError, RunConfig, check_rates, finite_positive
 
 __all__ = ["APPENDIX_B", "OSCAR", "OSCARLossNode", "OSCARRunConfig", "OODConfig", "VAEConfig", "appendix_b"]
 
@@ -77,7 +77,7 @@ class OSCAR(ConservativeSAC):
     def check(self) -> None:
         cfg = self.cfg
         checks = (
-            (cfg.ood.alpha > 0, f"ood.alpha must be > 0, got {cfg.ood.alpha}"),
+            (finite_positive(cfg.ood.alpha), f"ood.alpha must be finite and > 0, got {cfg.ood.alpha}"),
             (
                 cfg.ood.pairing in OOD_PAIRINGS,
                 f"ood.pairing must be one of {', '.join(OOD_PAIRINGS)}, got {cfg.ood.pairing!r}",
@@ -92,6 +92,7 @@ class OSCAR(ConservativeSAC):
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)
+        check_rates(cfg.vae, "vae", "lr")
         super().check()
 
     def check_against_data(self, state_dim: int, num_transitions: int) -> None:

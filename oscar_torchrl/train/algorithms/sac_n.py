@@ -9,7 +9,14 @@ from oscar_torchrl.data.buffers import SAMPLERS
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.objectives import SACNLoss
 from oscar_torchrl.train.algorithms.base import Agent, Algorithm, UpdateStep
-from oscar_torchrl.train.config import AlgoConfig, ConfigError, LossConfig, RunConfig, TrainConfig
+from oscar_torchrl.train.config import (
+    AlgoConfig,
+    ConfigError,
+    LossConfig,
+    RunConfig,
+    TrainConfig,
+    check_rates,
+)
 
 __all__ = ["SACN", "SACNLossNode", "SACNRunConfig", "SACNTrainNode"]
 
@@ -79,6 +86,7 @@ class SACN(Algorithm):
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)
+        check_rates(train, "train", "alpha_lr")
         if self.cfg.cudagraphs:
             # the graph replays one captured step: neither a changing actor loss nor priorities fit
             for key, value, used in (
@@ -101,7 +109,12 @@ class SACN(Algorithm):
         return self.cfg.train.bc_steps
 
     def loss_hyperparameters(self) -> dict:
-        return {**super().loss_hyperparameters(), "num_random": self.cfg.loss.num_random}
+        node = self.cfg.loss
+        return {
+            **super().loss_hyperparameters(),
+            "num_random": node.num_random,
+            "alpha_init": node.alpha_init,
+        }
 
     def loss_kwargs(self) -> dict:
         """The loss's keyword arguments from the ``loss`` node."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from tensordict import TensorDict
@@ -61,8 +62,9 @@ class TD3BC(Algorithm):
         node = self.cfg.td3bc
         if node.policy_delay < 1:
             raise ConfigError(f"td3bc.policy_delay must be >= 1, got {node.policy_delay}")
-        if node.noise_clip < 0:
-            raise ConfigError(f"td3bc.noise_clip must be >= 0, got {node.noise_clip}")
+        for name in ("alpha", "policy_noise", "noise_clip"):  # the BC weight and TD3's smoothing noise
+            if not (math.isfinite(node[name]) and node[name] >= 0):
+                raise ConfigError(f"td3bc.{name} must be finite and >= 0, got {node[name]}")
         super().check()
 
     def make_agent(self, obs_dim: int, action_spec, device) -> Agent:
