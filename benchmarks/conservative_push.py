@@ -133,7 +133,7 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
 def plot(rows: list[dict], curves: dict[tuple, list[list[dict]]], curve_task: str, out: Path) -> None:
     """Left: the conservative push's noise on V relative to the TD push's, for paired and independent
     draws on the same critics, per task and beta (mean over the runs and their pairings). Right:
-    q_data and q_ood over training on ``curve_task``, mean over the seeds of each (pairing, beta)."""
+    q_data and q_conservative over training on ``curve_task``, mean over the seeds of each (pairing, beta)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -162,14 +162,20 @@ def plot(rows: list[dict], curves: dict[tuple, list[list[dict]]], curve_task: st
     for (pairing, beta), runs in sorted(curves.items()):
         style = "--" if pairing == "paired" else "-"
         steps = [int(r["step"]) for r in runs[0]]
-        for key, colour in (("q_data", "C0" if beta < 1 else "C2"), ("q_ood", "C3" if beta < 1 else "C1")):
+        for key, colour in (
+            ("q_data", "C0" if beta < 1 else "C2"),
+            ("q_conservative", "C3" if beta < 1 else "C1"),
+        ):
             mean = [sum(float(run[i][key]) for run in runs) / len(runs) for i in range(len(steps))]
             right.plot(
                 steps, mean, style, color=colour, label=f"{key}, {pairing}, beta={beta:g} ({len(runs)} seeds)"
             )
     right.set_xlabel("gradient step")
     right.set_ylabel("Q (mean over the log interval and the seeds)")
-    right.set_title(f"{curve_task}: Q on D's pairs (q_data) and at D_ood (q_ood)", fontsize="medium")
+    right.set_title(
+        f"{curve_task}: Q on D's pairs (q_data) and at D_ood with the policy's actions (q_conservative)",
+        fontsize="medium",
+    )
     right.legend(fontsize=7)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)

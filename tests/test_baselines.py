@@ -80,7 +80,7 @@ def test_cql_conservative_term_matches_a_slow_reference_on_the_datasets_states(n
     # replay the forward's draws: the TD target's next actions, Eq. 8's samples at s, then those at s'
     torch.manual_seed(11)
     loss.td_target(data.clone())
-    samples = loss.sample_ood_actions(loss.conservative_inputs(data))
+    samples = loss.uniform_and_policy_actions(loss.conservative_inputs(data))
     extra = ()
     if next_state_actions:
         with torch.no_grad():

@@ -65,7 +65,7 @@ def train(data, d_ood, beta, steps=1500, seed=0):
         updater.step()
     with torch.no_grad():
         evaluation = loss(sampler.sample(2000))
-    return evaluation["q_data"].item(), evaluation["q_ood"].item()
+    return evaluation["q_data"].item(), evaluation["q_conservative"].item()
 
 
 @pytest.fixture(scope="module")

@@ -125,7 +125,7 @@ def test_beta_zero_is_exactly_sac_with_three_critics(name):
     if name == "oscar":
         assert out["loss_conservative"] == 0
     else:
-        assert not any(k in out.keys() for k in ("loss_conservative", "q_ood", "conservative_gap"))
+        assert not any(k in out.keys() for k in ("loss_conservative", "q_conservative", "q_gap"))
     for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy", "alpha"):
         torch.testing.assert_close(out[key], ref[key], msg=key)
 
@@ -145,18 +145,18 @@ def test_conservative_term_matches_a_slow_reference_of_eq8():
     # replay the forward's random draws: the TD target's next actions, then Eq. 8's samples
     torch.manual_seed(11)
     loss.td_target(data.clone())
-    samples = loss.sample_ood_actions(loss.conservative_inputs(data))
+    samples = loss.uniform_and_policy_actions(loss.conservative_inputs(data))
     reference = slow_eq8(loss, data, *samples)
     torch.testing.assert_close(out["loss_conservative"].double(), 0.7 * reference.sum(), rtol=1e-5, atol=1e-5)
     # the sub-loss on its own, on its own draws, takes the same path
     torch.manual_seed(12)
     conservative, _ = loss.conservative_loss(data.clone())
     torch.manual_seed(12)
-    alone = slow_eq8(loss, data, *loss.sample_ood_actions(loss.conservative_inputs(data)))
+    alone = slow_eq8(loss, data, *loss.uniform_and_policy_actions(loss.conservative_inputs(data)))
     torch.testing.assert_close(conservative.double(), 0.7 * alone.sum(), rtol=1e-5, atol=1e-5)
 
 
-def test_q_ood_is_q_at_the_ood_states_with_the_policy_samples():
+def test_q_conservative_is_q_at_the_ood_states_with_the_policy_samples():
     loss = make_loss(beta=0.7)
     data = make_batch(seed=3)
     torch.manual_seed(11)
@@ -164,17 +164,17 @@ def test_q_ood_is_q_at_the_ood_states_with_the_policy_samples():
     torch.manual_seed(11)  # replay: the TD target's draws, then Eq. 8's
     loss.td_target(data.clone())
     inputs = loss.conservative_inputs(data)
-    _, policy_action, _ = loss.sample_ood_actions(inputs)
+    _, policy_action, _ = loss.uniform_and_policy_actions(inputs)
     q = loss.critic_values(inputs, policy_action)  # (K, N, B)
     assert q.shape == (3, N, B)
-    torch.testing.assert_close(out["q_ood"], q.mean().detach())
-    torch.testing.assert_close(out["conservative_gap"], out["q_data"] - out["q_ood"])
+    torch.testing.assert_close(out["q_conservative"], q.mean().detach())
+    torch.testing.assert_close(out["q_gap"], out["q_data"] - out["q_conservative"])
 
 
 def test_uniform_samples_cover_the_action_box_and_policy_samples_are_the_actors():
     loss = make_loss(action_spec=Bounded(torch.tensor([-2.0, 0.0]), torch.tensor([2.0, 0.5]), (ACT,)))
     torch.manual_seed(0)
-    uniform, policy, log_prob = loss.sample_ood_actions(
+    uniform, policy, log_prob = loss.uniform_and_policy_actions(
         TensorDict({"observation": torch.randn(500, OBS)}, [500])
     )
     assert uniform.shape == policy.shape == (N, 500, ACT) and log_prob.shape == (N, 500)
@@ -244,9 +244,9 @@ def test_keyword_dispatch():
 
 def test_diagnostics_are_detached():
     out = make_loss()(make_batch())
-    for key in ("alpha", "entropy", "q_data", "q_ood", "conservative_gap", "conservative_term", "td_error"):
+    for key in ("alpha", "entropy", "q_data", "q_conservative", "q_gap", "conservative_term", "td_error"):
         assert not out[key].requires_grad, key
-    torch.testing.assert_close(out["conservative_gap"], out["q_data"] - out["q_ood"])
+    torch.testing.assert_close(out["q_gap"], out["q_data"] - out["q_conservative"])
 
 
 @pytest.mark.parametrize("batch_shape", [(B,), (3, 4)])
@@ -275,7 +275,7 @@ def test_reduction_none_row_i_is_eq8_at_the_ith_ood_state_and_the_ith_pair():
     torch.manual_seed(5)
     rows, _ = loss.conservative_loss(data)
     torch.manual_seed(5)
-    uniform, policy, policy_log_prob = loss.sample_ood_actions(loss.conservative_inputs(data))
+    uniform, policy, policy_log_prob = loss.uniform_and_policy_actions(loss.conservative_inputs(data))
     for i in (0, 5, B - 1):
         column = slice(i, i + 1)
         eq8 = slow_eq8(loss, data[column], uniform[:, column], policy[:, column], policy_log_prob[:, column])
@@ -298,13 +298,13 @@ def test_beta_positive_without_ood_states_is_a_clear_error():
         loss(data)
 
 
-def test_beta_zero_runs_on_plain_sac_data_and_still_reports_q_ood():
+def test_beta_zero_runs_on_plain_sac_data_and_still_reports_q_conservative():
     loss = make_loss(beta=0.0)
     out = loss(make_batch())
-    assert "q_ood" in out.keys()
+    assert "q_conservative" in out.keys()
     data = make_batch()
     del data["ood"]
-    assert "q_ood" not in loss(data).keys()
+    assert "q_conservative" not in loss(data).keys()
 
 
 @pytest.mark.parametrize(
@@ -513,11 +513,11 @@ def test_sub_losses_return_loss_and_metadata_and_forward_is_their_assembly():
     torch.testing.assert_close(loss_qvalue + loss_conservative + loss_actor + loss_alpha, total(out))
     assert (
         set(q_meta) >= {"td_error", "q_data"}
-        and "q_ood" in c_meta
+        and "q_conservative" in c_meta
         and "entropy" in a_meta
         and alpha_meta == {}
     )
-    torch.testing.assert_close(c_meta["q_ood"], out["q_ood"])
+    torch.testing.assert_close(c_meta["q_conservative"], out["q_conservative"])
     # the actor alone: a delayed policy update touches only the actor's parameters
     loss.zero_grad(set_to_none=True)
     loss.actor_loss(data)[0].backward()

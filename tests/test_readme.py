@@ -26,7 +26,7 @@ def test_snippet_trains_on_a_d4rl_file(tmp_path, capsys):
     namespace = {}
     exec(compile(readme_snippet(), "README.md", "exec"), namespace)
     actor = namespace["train_oscar"](str(path), vae_steps=20, steps=3)
-    assert "q_ood" in capsys.readouterr().out
+    assert "q_conservative" in capsys.readouterr().out
     import torch
     from tensordict import TensorDict
 

@@ -91,3 +91,38 @@ def test_metrics_columns_are_read_by_name(tmp_path):
     (evaluation,) = run_files.read_metrics(recorder.path, kinds=(run_files.EVAL,))
     assert (evaluation["step"], evaluation["normalized_score"]) == ("20", "2")
     assert run_files.read_metrics(tmp_path / "missing.csv") == []
+
+
+def test_a_run_dir_written_under_the_old_diagnostic_names_reads_under_the_new(tmp_path):
+    """q_ood and conservative_gap (before the rename) read as q_conservative and q_gap: in the report's
+    and the benchmarks' reads, and in a resumed run's interval sums and its rewritten metrics.csv."""
+    old = tmp_path / "metrics.csv"
+    old.write_text(
+        "step,kind,q_data,q_ood,conservative_gap,normalized_score\n50,train,2.0,1.5,0.5,\n60,eval,,,,3.0\n"
+    )
+    (row,) = run_files.read_metrics(old, kinds=(run_files.TRAIN,))
+    assert row["q_conservative"] == "1.5" and row["q_gap"] == "0.5" and "q_ood" not in row
+    payload = record(sums={"q_ood": 3.0, "q_data": 4.0}, counts={"q_ood": 2, "q_data": 2}).to_payload()
+    resumed = run_files.Checkpoint.from_payload(payload)
+    assert resumed.sums == {"q_conservative": 3.0, "q_data": 4.0} and resumed.counts["q_conservative"] == 2
+    recorder = MetricsRecorder(old)
+    recorder.truncate_after(50)  # what a resume does: the old file rewritten under today's header
+    header = old.read_text().splitlines()[0].split(",")
+    assert header == METRIC_FIELDS and "q_ood" not in header
+    assert recorder.rows()[0]["q_conservative"] == "1.5"
+    for old_name, new_name in run_files.RENAMED_METRICS.items():
+        assert new_name in METRIC_FIELDS and old_name not in METRIC_FIELDS
+
+
+def test_another_files_checksum_is_its_own_error_naming_both_digests(tmp_path):
+    from oscar_torchrl.data import ChecksumMismatch, D4RLFormatError
+    from oscar_torchrl.data.hdf5 import check_sha256, file_sha256
+
+    path = tmp_path / "d.hdf5"
+    path.write_bytes(b"not the file")
+    check_sha256(path, file_sha256(path).upper())  # the right one, in any case
+    with pytest.raises(
+        ChecksumMismatch, match=f"its sha256 is {file_sha256(path)}, not dataset.sha256=00"
+    ) as err:
+        check_sha256(path, "00" * 32)
+    assert not isinstance(err.value, D4RLFormatError)  # the file may be a valid D4RL file: it is another one

@@ -645,7 +645,7 @@ def test_keyword_calls_at_beta_zero(name):
     data = make_data()
     kwargs = {"_".join(k) if isinstance(k, tuple) else k: data.get(k) for k in loss.in_keys}
     values = loss(**kwargs)
-    assert len(values) == len(loss.out_keys) and "q_ood" not in loss.out_keys
+    assert len(values) == len(loss.out_keys) and "q_conservative" not in loss.out_keys
 
 
 @pytest.mark.parametrize("name", CONSERVATIVE)

@@ -71,8 +71,8 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
         "loss_actor",
         "loss_alpha",
         "q_data",
-        "q_ood",
-        "conservative_gap",
+        "q_conservative",
+        "q_gap",
         "alpha",
         "steps_per_s",
     ):
@@ -307,7 +307,7 @@ def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file, opt
 
     def losses(d):
         return [
-            (r["step"], r["loss_qvalue"], r["q_ood"], r["alpha_prime"])
+            (r["step"], r["loss_qvalue"], r["q_conservative"], r["alpha_prime"])
             for r in read_csv(d / "metrics.csv")
             if r["kind"] == "train"
         ]

@@ -7,10 +7,17 @@ from oscar_torchrl.data.buffers import (
     make_dataset_buffer,
     make_ood_buffer,
 )
-from oscar_torchrl.data.hdf5 import D4RLFormatError, load_d4rl_hdf5, load_d4rl_metadata, save_d4rl_hdf5
+from oscar_torchrl.data.hdf5 import (
+    ChecksumMismatch,
+    D4RLFormatError,
+    load_d4rl_hdf5,
+    load_d4rl_metadata,
+    save_d4rl_hdf5,
+)
 from oscar_torchrl.data.scores import D4RL_REF_SCORES, env_family, normalized_score
 
 __all__ = [
+    "ChecksumMismatch",
     "D4RLFormatError",
     "D4RL_REF_SCORES",
     "OOD_PAIRINGS",

@@ -24,7 +24,15 @@ from tensordict import TensorDict, TensorDictBase
 
 from oscar_torchrl.atomic import atomic_path
 
-__all__ = ["D4RLFormatError", "load_d4rl_hdf5", "save_d4rl_hdf5", "load_d4rl_metadata"]
+__all__ = [
+    "ChecksumMismatch",
+    "D4RLFormatError",
+    "check_sha256",
+    "file_sha256",
+    "load_d4rl_hdf5",
+    "save_d4rl_hdf5",
+    "load_d4rl_metadata",
+]
 
 REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts")
 
@@ -36,6 +44,24 @@ def file_sha256(path: str | os.PathLike) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+class ChecksumMismatch(ValueError):
+    """A file whose sha256 is not the one asked for: another file than the run names."""
+
+    def __init__(self, path: str | os.PathLike, digest: str, expected: str) -> None:
+        self.path, self.digest, self.expected = str(path), digest, expected
+        super().__init__(
+            f"{path}: its sha256 is {digest}, not dataset.sha256={expected}: it is not the file the run "
+            "names (rebuild it with the command in its metadata, or drop dataset.sha256)"
+        )
+
+
+def check_sha256(path: str | os.PathLike, expected: str) -> None:
+    """Raises :class:`ChecksumMismatch` unless the file's sha256 is ``expected`` (any case)."""
+    digest = file_sha256(path)
+    if digest != expected.lower():
+        raise ChecksumMismatch(path, digest, expected)
 
 
 class D4RLFormatError(ValueError):

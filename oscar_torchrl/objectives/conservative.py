@@ -35,14 +35,14 @@ class ConservativeLoss(SACNLoss):
     (:math:`w = \pi(a|s)`, log-probs detached), as in reference CQL; the logsumexp runs over
     all 2N samples of each state (TorchRL's ``CQLLoss`` takes it over an axis of 3). The TD and
     conservative terms come from one evaluation of the critic ensemble. Diagnostics, detached:
-    ``q_ood`` (Q at the conservative states with policy actions), ``conservative_gap``
-    (``q_data - q_ood``), ``conservative_term`` (Eq. 8, averaged over critics, without beta).
-    At beta = 0 this is SACNLoss, with ``loss_conservative`` = 0 and ``q_ood`` still reported
+    ``q_conservative`` (Q at the conservative states with policy actions), ``q_gap``
+    (``q_data - q_conservative``), ``conservative_term`` (Eq. 8, averaged over critics, without beta).
+    At beta = 0 this is SACNLoss, with ``loss_conservative`` = 0 and ``q_conservative`` still reported
     when the batch has conservative states.
 
     A leaf implements :meth:`conservative_inputs`, the one abstract method (and, where those
     states come from keys of their own, :attr:`conservative_state_keys`); it may add samples by
-    overriding :meth:`conservative_samples`.
+    overriding :meth:`penalty_samples`.
 
     Keyword Args:
         beta: the conservative weight (0.5; 5 for medium-expert and expert).
@@ -86,8 +86,8 @@ class ConservativeLoss(SACNLoss):
         "alpha",
         "entropy",
         "q_data",
-        "q_ood",
-        "conservative_gap",
+        "q_conservative",
+        "q_gap",
         "conservative_term",
         "alpha_prime",
         "td_error",
@@ -154,7 +154,7 @@ class ConservativeLoss(SACNLoss):
         inputs.set(self.tensor_keys.observation, observation)
         return inputs
 
-    def sample_ood_actions(self, ood_inputs: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
+    def uniform_and_policy_actions(self, ood_inputs: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
         """Eq. 8's 2N action samples per conservative state, at the actor's ``ood_inputs`` (B rows):
         N uniform actions (N, B, A), N current-policy actions (N, B, A) and their log pi(a|s) (N, B),
         all without gradient."""
@@ -166,18 +166,18 @@ class ConservativeLoss(SACNLoss):
         )
         return uniform_action, policy_action, policy_log_prob
 
-    def conservative_action_samples(self, inputs: TensorDictBase) -> tuple[Tensor, Tensor]:
+    def importance_weighted_actions(self, inputs: TensorDictBase) -> tuple[Tensor, Tensor]:
         """Eq. 8's importance-weighted samples at ``inputs``: actions (M, B, A) and log w (M, B), the
         first N rows the uniform actions (w = U(a)), the next N the policy's (w = pi(a|s), detached)."""
-        uniform_action, policy_action, policy_log_prob = self.sample_ood_actions(inputs)
+        uniform_action, policy_action, policy_log_prob = self.uniform_and_policy_actions(inputs)
         log_weight = torch.cat([self.uniform_log_prob.expand_as(policy_log_prob), policy_log_prob.detach()])
         return torch.cat([uniform_action, policy_action]), log_weight
 
-    def conservative_samples(self, batch: TensorDictBase) -> tuple[TensorDictBase, Tensor, Tensor]:
+    def penalty_samples(self, batch: TensorDictBase) -> tuple[TensorDictBase, Tensor, Tensor]:
         """The flattened ``batch``'s conservative inputs (B_s rows) and their samples (M, B_s, A) with
-        log w (M, B_s): :meth:`conservative_inputs` and :meth:`conservative_action_samples`."""
+        log w (M, B_s): :meth:`conservative_inputs` and :meth:`importance_weighted_actions`."""
         inputs = self.conservative_inputs(batch)
-        actions, log_weight = self.conservative_action_samples(inputs)
+        actions, log_weight = self.importance_weighted_actions(inputs)
         return inputs, actions, log_weight
 
     # ---- Eq. 8 ------------------------------------------------------------------------------
@@ -276,14 +276,16 @@ class ConservativeLoss(SACNLoss):
                     tensordict.shape if self.reduction == "none" else ()
                 )
             return q_data, out
-        inputs, sample_actions, log_weight = self.conservative_samples(batch)
+        inputs, sample_actions, log_weight = self.penalty_samples(batch)
         q_data, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
         out = self._conservative_terms(tensordict, q_data, q_samples, log_weight)
-        out["q_ood"] = q_samples[:, self.num_random : 2 * self.num_random].detach().mean()  # the policy's
+        out["q_conservative"] = (
+            q_samples[:, self.num_random : 2 * self.num_random].detach().mean()
+        )  # the policy's
         return q_data, out
 
     def conservative_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
-        """beta times Eq. 8, summed over critics; metadata: ``q_data``, ``q_ood``, ``conservative_term``
+        """beta times Eq. 8, summed over critics; metadata: ``q_data``, ``q_conservative``, ``conservative_term``
         and, with ``with_lagrange``, ``loss_alpha_prime`` and ``alpha_prime``."""
         keys = self.tensor_keys
         needed = [keys.observation, keys.action, *self.context_keys, *self.conservative_state_keys]
@@ -308,7 +310,7 @@ class ConservativeLoss(SACNLoss):
         diagnostics = [k for k in self.diagnostic_keys if k != "alpha_prime" or self.with_lagrange]
         if self.beta == 0:  # no conservative term: the OOD diagnostics only with OOD states in the batch
             diagnostics = [
-                k for k in diagnostics if k not in ("q_ood", "conservative_gap", "conservative_term")
+                k for k in diagnostics if k not in ("q_conservative", "q_gap", "conservative_term")
             ]
         return losses, diagnostics
 
@@ -316,15 +318,15 @@ class ConservativeLoss(SACNLoss):
         losses["loss_conservative"] = out["loss_conservative"]
         if self.with_lagrange:  # beta > 0 then, so the conservative terms wrote it
             losses["loss_alpha_prime"] = out["loss_alpha_prime"]
-        if "q_ood" not in out and self.beta == 0:
+        if "q_conservative" not in out and self.beta == 0:
             inputs = self.conservative_inputs(self._flat(tensordict))
             if inputs is not None:  # Q at the conservative states with one policy action each
                 with torch.no_grad():
                     action, _ = self.policy_sample(inputs)
-                    out["q_ood"] = self.critic_values(inputs, action).mean()
-        if "q_ood" in out:
-            diagnostics["q_ood"] = out["q_ood"]
-            diagnostics["conservative_gap"] = diagnostics["q_data"] - diagnostics["q_ood"]
+                    out["q_conservative"] = self.critic_values(inputs, action).mean()
+        if "q_conservative" in out:
+            diagnostics["q_conservative"] = out["q_conservative"]
+            diagnostics["q_gap"] = diagnostics["q_data"] - diagnostics["q_conservative"]
         for key in ("conservative_term", "alpha_prime"):
             if key in out:
                 diagnostics[key] = out[key]

@@ -30,7 +30,7 @@ class CQLHLoss(ConservativeLoss):
     With ``next_state_actions=True`` the logsumexp also runs over N current-policy actions drawn
     at the next state s', evaluated at s and weighted by pi(a'|s') (detached), as in reference
     CQL, d3rlpy and CORL; M is then 3N. Those implementations leave out the constant log M, which
-    changes the reported value but no gradient. ``q_ood`` reports Q at the dataset's states with
+    changes the reported value but no gradient. ``q_conservative`` reports Q at the dataset's states with
     current-policy actions (there are no OOD states).
 
     Keyword Args:
@@ -50,7 +50,7 @@ class CQLHLoss(ConservativeLoss):
         ...     ("next", "observation"): torch.randn(8, 3), ("next", "reward"): torch.randn(8, 1),
         ...     ("next", "done"): torch.zeros(8, 1, dtype=torch.bool),
         ...     ("next", "terminated"): torch.zeros(8, 1, dtype=torch.bool)}, [8])
-        >>> inputs, actions, log_weight = loss.conservative_samples(data)  # M = 3N = 30 samples a state
+        >>> inputs, actions, log_weight = loss.penalty_samples(data)  # M = 3N = 30 samples a state
         >>> actions.shape, log_weight.shape
         (torch.Size([30, 8, 2]), torch.Size([30, 8]))
         >>> bool(torch.isfinite(loss(data)["loss_conservative"]))
@@ -70,10 +70,10 @@ class CQLHLoss(ConservativeLoss):
         """The dataset's own states (in the batch's other inputs)."""
         return self.state_inputs(batch)
 
-    def conservative_samples(self, batch: TensorDictBase) -> tuple[TensorDictBase, Tensor, Tensor]:
+    def penalty_samples(self, batch: TensorDictBase) -> tuple[TensorDictBase, Tensor, Tensor]:
         """ConservativeLoss's samples, then with ``next_state_actions`` N policy actions drawn at s'
         (weighted by pi(a'|s'), detached)."""
-        inputs, actions, log_weight = super().conservative_samples(batch)
+        inputs, actions, log_weight = super().penalty_samples(batch)
         if not self.next_state_actions:
             return inputs, actions, log_weight
         with torch.no_grad():

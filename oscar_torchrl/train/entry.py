@@ -19,7 +19,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from oscar_torchrl.atomic import WRITE_ERRORS, atomic_write_text
-from oscar_torchrl.data import D4RLFormatError
+from oscar_torchrl.data import ChecksumMismatch, D4RLFormatError
 from oscar_torchrl.data.sources import DatasetNotFound
 from oscar_torchrl.train import run_files, run_lock
 from oscar_torchrl.train.checkpoint import CheckpointDir, IncompatibleCheckpoint, UnsafeCheckpoint
@@ -46,6 +46,7 @@ EXIT_WRITE_FAILED = 74
 #: the errors a user can fix, reported as their message's first line
 USER_ERRORS = (
     ConfigError,
+    ChecksumMismatch,
     D4RLFormatError,
     DatasetNotFound,
     UnsafeCheckpoint,

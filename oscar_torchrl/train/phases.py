@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 
 from oscar_torchrl.data import D4RLFormatError, make_ood_buffer
 from oscar_torchrl.data.episodes import first_episodes
-from oscar_torchrl.data.hdf5 import file_sha256
+from oscar_torchrl.data.hdf5 import check_sha256
 from oscar_torchrl.data.scores import normalize_return
 from oscar_torchrl.data.sources import OfflineDataset, resolve_dataset
 from oscar_torchrl.envs import evaluate_policy
@@ -44,19 +44,13 @@ def load_dataset(dataset: DictConfig, env_name: str, progress: bool = False) -> 
     """D for ``env_name`` from the ``dataset`` node's source (a path, D4RL's cache or URL, Minari,
     or the bundled files), checked and optionally standardized.
 
-    Raises D4RLFormatError for actions outside [-1, 1] (refused, not rescaled) and for a file
-    whose sha256 is not ``dataset.sha256``; ``dataset.max_transitions`` keeps the first episodes.
+    Raises D4RLFormatError for actions outside [-1, 1] (refused, not rescaled), ChecksumMismatch for
+    a file whose sha256 is not ``dataset.sha256``; ``dataset.max_transitions`` keeps the first episodes.
     """
     # an older run's config.yaml (plot_ood, conservative_push) has neither key
     sha256, max_transitions = dataset.get("sha256"), dataset.get("max_transitions")
     if sha256 is not None:
-        digest = file_sha256(dataset.path)
-        if digest != sha256.lower():
-            raise D4RLFormatError(
-                dataset.path,
-                f"its sha256 is {digest}, not dataset.sha256={sha256}: it is not the file the run "
-                "names (rebuild it with the command in its metadata, or drop dataset.sha256)",
-            )
+        check_sha256(dataset.path, sha256)
     resolved = resolve_dataset(
         env_name,
         dataset.name,

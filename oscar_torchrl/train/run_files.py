@@ -52,6 +52,8 @@ __all__ = [
     "KINDS",
     "metric_columns",
     "read_metrics",
+    "current_metric_name",
+    "RENAMED_METRICS",
 ]
 
 CONFIG = "config.yaml"
@@ -181,8 +183,8 @@ class Checkpoint:
             last_score=scalars["last_score"],
             best_score=scalars["best_score"],
             last_log_step=scalars["last_log_step"],
-            sums=dict(payload["sums"]),
-            counts=dict(payload["counts"]),
+            sums={current_metric_name(k): v for k, v in payload["sums"].items()},
+            counts={current_metric_name(k): v for k, v in payload["counts"].items()},
             elapsed_s=payload["elapsed_s"],
         )
 
@@ -223,9 +225,25 @@ def metric_columns(train_metrics: Sequence[str]) -> list[str]:
     ]
 
 
+#: metrics.csv's columns as earlier versions named them, and their names now: a run dir written
+#: before the rename reads (report, resume) under the new names. CQL(H)'s conservative states are
+#: the dataset's own, so "ood" named them wrongly.
+RENAMED_METRICS = {"q_ood": "q_conservative", "conservative_gap": "q_gap"}
+
+
+def current_metric_name(name: str) -> str:
+    """A metric's name now, for one an earlier version wrote (:data:`RENAMED_METRICS`)."""
+    return RENAMED_METRICS.get(name, name)
+
+
 def read_metrics(path: Path, kinds: Sequence[str] = KINDS) -> list[dict[str, str]]:
-    """metrics.csv's rows of ``kinds``, by column name; [] if the file does not exist."""
+    """metrics.csv's rows of ``kinds``, by column name (renamed columns under their current names);
+    [] if the file does not exist."""
     if not path.exists():
         return []
     with path.open(newline="") as handle:
-        return [row for row in csv.DictReader(handle) if row["kind"] in kinds]
+        return [
+            {current_metric_name(key): value for key, value in row.items()}
+            for row in csv.DictReader(handle)
+            if row["kind"] in kinds
+        ]

@@ -122,7 +122,7 @@ class Algorithm:
         # needs its state on the GPU (capturable)
         return torch.optim.Adam(groups, fused=True, capturable=bool(self.cfg.cudagraphs))
 
-    def agent(self, loss: LossModule, *extra_groups: dict) -> Agent:
+    def agent_from_loss(self, loss: LossModule, *extra_groups: dict) -> Agent:
         """The loss's TD0 estimator, one fused Adam (actor at train.actor_lr, critics at train.critic_lr,
         then ``extra_groups``) and SoftUpdate at loss.tau."""
         cfg = self.cfg

@@ -85,4 +85,6 @@ class IQL(Algorithm):
             expectile=cfg.iql.expectile,
             loss_function=cfg.loss.loss_function,
         ).to(device)
-        return self.agent(loss, {"params": parameters(loss.value_network_params), "lr": cfg.iql.value_lr})
+        return self.agent_from_loss(
+            loss, {"params": parameters(loss.value_network_params), "lr": cfg.iql.value_lr}
+        )

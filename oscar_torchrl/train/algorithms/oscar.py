@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import List, Optional
 
-from omegaconf import OmegaConf
+from omegaconf import II, OmegaConf
 
 from oscar_torchrl.data.buffers import OOD_PAIRINGS
 from oscar_torchrl.manifold import default_latent_dim
@@ -45,7 +45,7 @@ class VAEConfig:
 
 @dataclass
 class OODConfig:
-    alpha: float = "${oscar_appendix_b:alpha,${dataset.name}}"  # the dataset's APPENDIX_B preset
+    alpha: float = II("oscar_appendix_b:alpha,${dataset.name}")  # the dataset's APPENDIX_B preset
     # independent: each step's OOD states are drawn apart from its transitions (Algorithm 1);
     # paired: each transition's OOD state is its own state's perturbation (data.buffers.JointBatchSource)
     pairing: str = "independent"
@@ -54,7 +54,7 @@ class OODConfig:
 
 @dataclass
 class OSCARLossNode(ConservativeLossNode):
-    beta: float = "${oscar_appendix_b:beta,${dataset.name}}"  # the dataset's APPENDIX_B preset
+    beta: float = II("oscar_appendix_b:beta,${dataset.name}")  # the dataset's APPENDIX_B preset
 
 
 @dataclass

@@ -147,7 +147,7 @@ class SACN(Algorithm):
             make_critic(obs_dim, action_spec.shape[-1], tuple(train.critic_hidden)),
             **self.loss_kwargs(),
         ).to(device)
-        return self.agent(loss, *self.optimizer_groups(loss))
+        return self.agent_from_loss(loss, *self.optimizer_groups(loss))
 
     def make_update_step(self, agent: Agent) -> UpdateStep:
         """The base step; with ``cudagraphs``, captured in a CUDA graph (tensordict's CudaGraphModule),

@@ -79,7 +79,7 @@ class TD3BC(Algorithm):
             alpha=cfg.td3bc.alpha,
             loss_function=cfg.loss.loss_function,
         ).to(device)
-        return self.agent(loss)
+        return self.agent_from_loss(loss)
 
     def make_update_step(self, agent: Agent) -> UpdateStep:
         loss, delay = agent.loss, self.cfg.td3bc.policy_delay
