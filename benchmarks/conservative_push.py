@@ -39,7 +39,7 @@ from oscar_torchrl.envs import make_env
 from oscar_torchrl.manifold import perturb_states
 from oscar_torchrl.train import run_files
 from oscar_torchrl.train.algorithms import make_algorithm
-from oscar_torchrl.train.checkpoint import CheckpointDir, load_checkpoint
+from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir, load_checkpoint
 from oscar_torchrl.train.phases import load_dataset
 
 FIELDS = (
@@ -85,7 +85,7 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
     )
     rows = []
     for path in CheckpointDir(run_dir / run_files.CHECKPOINTS).paths():
-        checkpoint = run_files.Checkpoint.from_payload(load_checkpoint(path, map_location="cpu"))
+        checkpoint = Checkpoint.from_payload(load_checkpoint(path, map_location="cpu"))
         if checkpoint.step == 0:
             continue
         loss.load_state_dict(checkpoint.loss)

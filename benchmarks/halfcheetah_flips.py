@@ -60,12 +60,12 @@ def policy_rollouts(run_dir: Path, episodes: int) -> tuple[str, int, list[tuple[
     from oscar_torchrl.envs import deterministic_rollouts
     from oscar_torchrl.train import run_files
     from oscar_torchrl.train.algorithms import make_algorithm
-    from oscar_torchrl.train.checkpoint import CheckpointDir
+    from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir
     from oscar_torchrl.train.phases import evaluation_seed, load_dataset
     from oscar_torchrl.train.preflight import make_checked_eval_env
 
     cfg = OmegaConf.load(run_dir / run_files.CONFIG)
-    checkpoint = run_files.Checkpoint.from_payload(
+    checkpoint = Checkpoint.from_payload(
         CheckpointDir(run_dir / run_files.CHECKPOINTS).load_latest(map_location="cpu")
     )
     dataset = load_dataset(cfg.dataset, cfg.env.name)

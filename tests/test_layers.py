@@ -95,3 +95,34 @@ def test_the_layers_are_read_as_they_are_meant():
     assert "oscar_torchrl.objectives" in imports("oscar_torchrl.train.algorithms.base")
     assert imports("oscar_torchrl.report.runs") == {"oscar_torchrl.train.run_files"}
     assert layer("oscar_torchrl.manifold") == "library" and layer("oscar_torchrl.train.trainer") == "train"
+
+
+def calls(name: str, attribute: str, of: str) -> int:
+    """How many calls of ``<of>.<attribute>(...)`` module ``name``'s code makes."""
+    return sum(
+        isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Attribute)
+        and node.func.attr == attribute
+        and isinstance(node.func.value, ast.Name)
+        and node.func.value.id == of
+        for node in ast.walk(ast.parse(MODULES[name].read_text()))
+    )
+
+
+def test_checkpoints_are_written_and_read_in_one_module():
+    where = {name for name in MODULES for verb in ("save", "load") if calls(name, verb, "torch")}
+    assert where == {"oscar_torchrl.train.checkpoint"}
+
+
+def test_the_run_dir_lock_is_taken_in_one_place_per_kind_of_run():
+    # a single run's in the CheckOutputDir callback, before Hydra writes into the dir; a multirun
+    # job's in entry.run_from_hydra; nowhere else
+    takes = {
+        name: sum(calls(name, verb, "run_lock") for verb in ("acquire", "holding"))
+        for name in MODULES
+        if any(calls(name, verb, "run_lock") for verb in ("acquire", "holding"))
+    }
+    assert takes == {"oscar_torchrl.train.hydra_callbacks": 1, "oscar_torchrl.train.entry": 1}
+    # the command line's edge runs the trainer, and the trainer knows nothing of it: no callback
+    assert "oscar_torchrl.train.trainer" in imports("oscar_torchrl.train.entry")
+    assert "oscar_torchrl.train.entry" not in imports("oscar_torchrl.train.trainer")

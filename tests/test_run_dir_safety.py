@@ -193,9 +193,10 @@ def test_a_failed_job_writes_its_error_line_while_it_still_holds_the_run_dir(tmp
     from hydra.types import RunMode
 
     from oscar_torchrl.atomic import partial_writes
-    from oscar_torchrl.train import run_files, run_lock, trainer
+    from oscar_torchrl.train import run_files, run_lock
     from oscar_torchrl.train.config import ConfigError
     from oscar_torchrl.train.config_groups import register_configs
+    from oscar_torchrl.train.entry import run_from_hydra
 
     register_configs()
     job_dir = tmp_path / "job"
@@ -229,12 +230,12 @@ def test_a_failed_job_writes_its_error_line_while_it_still_holds_the_run_dir(tmp
         # a sweep job: the error line is written before the lock goes, so no other process sees the dir
         # between the failure and its record
         with pytest.raises(ConfigError):
-            trainer.hydra_entry(cfg)
+            run_from_hydra(cfg)
         assert held_while_writing == [True]
         assert (job_dir / run_files.ERROR).read_text().startswith(refusal)
     else:
         with pytest.raises(SystemExit) as exited:
-            trainer.hydra_entry(cfg)
+            run_from_hydra(cfg)
         assert exited.value.code == 2 and held_while_writing == []
         assert not (job_dir / run_files.ERROR).exists()
     assert not lock_is_held(job_dir)

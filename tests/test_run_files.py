@@ -6,7 +6,7 @@ import torch
 from oscar_torchrl.atomic import atomic_path, partial_writes, remove_partial_writes
 from oscar_torchrl.manifold import StateVAE
 from oscar_torchrl.train import run_files
-from oscar_torchrl.train.checkpoint import CheckpointDir, load_checkpoint
+from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir, load_checkpoint
 from oscar_torchrl.train.recording import METRIC_FIELDS, MetricsRecorder
 
 # the payload's keys as every checkpoint so far has them on disk: a resume reads older files
@@ -21,7 +21,7 @@ def record(vae=None, **changes):
         step=60,
         loss={"w": torch.ones(2)},
         optimizer={"state": {}, "param_groups": []},
-        **run_files.Checkpoint.vae_fields(vae),
+        **Checkpoint.vae_fields(vae),
         ood_seed=10_007,
         sampler=None,
         rng_torch=torch.get_rng_state(),
@@ -34,7 +34,7 @@ def record(vae=None, **changes):
         counts={"loss_actor": 3},
         elapsed_s=7.0,
     )
-    return run_files.Checkpoint(**{**fields, **changes})
+    return Checkpoint(**{**fields, **changes})
 
 
 def test_a_checkpoint_round_trips_through_disk_with_the_keys_it_always_had(tmp_path):
@@ -44,7 +44,7 @@ def test_a_checkpoint_round_trips_through_disk_with_the_keys_it_always_had(tmp_p
     assert set(written.to_payload()) == PAYLOAD_KEYS
     path = CheckpointDir(tmp_path).save(written.to_payload(), written.step)
     assert path.name == run_files.checkpoint_name(60) == "step_000000060.pt"
-    read = run_files.Checkpoint.from_payload(load_checkpoint(path))
+    read = Checkpoint.from_payload(load_checkpoint(path))
     assert (read.step, read.ood_seed, read.last_log_step, read.sums, read.counts) == (
         60,
         10_007,
@@ -61,7 +61,7 @@ def test_a_checkpoint_round_trips_through_disk_with_the_keys_it_always_had(tmp_p
 def test_a_checkpoint_written_before_the_prioritized_sampler_still_reads():
     payload = record().to_payload()
     del payload["sampler"]
-    read = run_files.Checkpoint.from_payload(payload)
+    read = Checkpoint.from_payload(payload)
     assert read.sampler is None and read.vae is None and read.rebuild_vae("cpu") is None
 
 
@@ -103,7 +103,7 @@ def test_a_run_dir_written_under_the_old_diagnostic_names_reads_under_the_new(tm
     (row,) = run_files.read_metrics(old, kinds=(run_files.TRAIN,))
     assert row["q_conservative"] == "1.5" and row["q_gap"] == "0.5" and "q_ood" not in row
     payload = record(sums={"q_ood": 3.0, "q_data": 4.0}, counts={"q_ood": 2, "q_data": 2}).to_payload()
-    resumed = run_files.Checkpoint.from_payload(payload)
+    resumed = Checkpoint.from_payload(payload)
     assert resumed.sums == {"q_conservative": 3.0, "q_data": 4.0} and resumed.counts["q_conservative"] == 2
     recorder = MetricsRecorder(old)
     recorder.truncate_after(50)  # what a resume does: the old file rewritten under today's header

@@ -39,7 +39,7 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     """
     from oscar_torchrl.manifold import reconstruction_error
     from oscar_torchrl.train import run_files
-    from oscar_torchrl.train.checkpoint import CheckpointDir
+    from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir
     from oscar_torchrl.train.config import ConfigError
     from oscar_torchrl.train.phases import draw_ood_states, load_dataset
     from oscar_torchrl.train.preflight import resolve_device
@@ -53,7 +53,7 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     payload = CheckpointDir(run_dir / run_files.CHECKPOINTS).load_latest(map_location="cpu")
     if payload is None:
         raise ConfigError(f"{run_dir} holds no readable checkpoint")
-    checkpoint = run_files.Checkpoint.from_payload(payload)
+    checkpoint = Checkpoint.from_payload(payload)
     if checkpoint.vae is None:
         raise ConfigError(f"{run_dir} was trained with algo={cfg.algo.name}, which builds no VAE or D_ood")
     # the run's device: D_ood's directions were drawn from a generator there

@@ -8,14 +8,14 @@ oscar-train --config-dir my_conf algo=my_algo    # a user's own algo/, dataset/,
 import hydra
 
 from oscar_torchrl.train.config_groups import register_configs
-from oscar_torchrl.train.trainer import hydra_entry
+from oscar_torchrl.train.entry import run_from_hydra
 
 register_configs()
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg) -> float:
-    return hydra_entry(cfg)
+    return run_from_hydra(cfg)
 
 
 if __name__ == "__main__":

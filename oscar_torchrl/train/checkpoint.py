@@ -1,4 +1,9 @@
-"""Atomic checkpoints that cannot run code: written to a temporary file, fsynced, renamed into
+"""A run's checkpoints, all of them here: the record (:class:`Checkpoint`), the round trip of a
+run's state through it (:func:`capture`, :func:`restore`), the directory (:class:`CheckpointDir`),
+the write guard (:func:`save_checkpoint`: a NaN never replaces a good checkpoint) and the choice
+of the checkpoint a run resumes from (:func:`open_checkpoints`).
+
+Checkpoints are atomic and cannot run code: written to a temporary file, fsynced, renamed into
 place, the last K kept; loaded with ``torch.load(weights_only=True)`` only.
 
 A checkpoint holds tensors, numbers, strings, None, and lists, tuples and dicts of them, which
@@ -13,19 +18,31 @@ from __future__ import annotations
 import io
 import logging
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 
 from oscar_torchrl.atomic import atomic_path, remove_partial_writes
+from oscar_torchrl.manifold import StateVAE
 from oscar_torchrl.train import hooks, run_files
+from oscar_torchrl.train.config import ConfigError, check_resumable, resume_mode
+from oscar_torchrl.train.run_state import RunState
 
 __all__ = [
+    "Checkpoint",
     "CheckpointDir",
     "IncompatibleCheckpoint",
+    "TrainingDiverged",
     "UnsafeCheckpoint",
+    "capture",
     "check_safe_payload",
     "load_checkpoint",
+    "open_checkpoints",
+    "restore",
+    "save_checkpoint",
+    "start_state",
 ]
 
 log = logging.getLogger(__name__)
@@ -38,6 +55,10 @@ class UnsafeCheckpoint(Exception):
 
 class IncompatibleCheckpoint(Exception):
     """A checkpoint whose loss or optimiser does not fit the run's (another version's, or another run's)."""
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss became NaN or inf."""
 
 
 def check_safe_payload(value, where: str = "checkpoint") -> None:
@@ -143,3 +164,204 @@ class CheckpointDir:
                 f"choose another hydra.run.dir"
             )
         return None
+
+
+# ---- the record ----------------------------------------------------------------------------------
+
+
+@dataclass
+class Checkpoint:
+    """A checkpoint's payload: everything a resume needs, written and read by this class only.
+
+    On disk it is the plain dict of :meth:`to_payload` (tensors, numbers, strings: what
+    ``torch.load(weights_only=True)`` restores), with the keys of every earlier version, so
+    that older checkpoints still resume. D_ood is not stored: it is rebuilt bit for bit from
+    the VAE and ``ood_seed``.
+    """
+
+    step: int
+    loss: dict  # the loss module's state_dict: actor, critics, targets, temperature (and multiplier)
+    optimizer: dict  # the optimiser's state_dict
+    vae: dict | None  # the state VAE's state_dict; None for the algorithms that build no D_ood
+    vae_config: dict | None  # StateVAE's arguments: state_dim, latent_dim, hidden
+    ood_seed: int  # D_ood's generator seed
+    sampler: dict | None  # a prioritized sampler's priorities and generator (None: uniform)
+    rng_torch: torch.Tensor  # torch's CPU RNG state
+    rng_cuda: list[torch.Tensor] | None  # every CUDA device's RNG state (None without CUDA)
+    last_return: float  # the last evaluation's mean return
+    last_score: float  # and its normalized score
+    best_score: float  # the best normalized score so far
+    last_log_step: int  # the step of the last metrics.csv train row
+    sums: dict[str, float]  # the log interval in progress: the metric sums
+    counts: dict[str, int]  # and how many steps computed each
+    elapsed_s: float  # the wall time of the attempts so far
+
+    @staticmethod
+    def vae_fields(vae: StateVAE | None) -> dict:
+        """The ``vae`` and ``vae_config`` fields that hold ``vae``."""
+        if vae is None:
+            return {"vae": None, "vae_config": None}
+        config = {"state_dim": vae.state_dim, "latent_dim": vae.latent_dim, "hidden": list(vae.hidden)}
+        return {"vae": vae.state_dict(), "vae_config": config}
+
+    def rebuild_vae(self, device) -> StateVAE | None:
+        """The checkpoint's VAE on ``device``, in eval mode (None if it holds none)."""
+        if self.vae is None:
+            return None
+        vae = StateVAE(**self.vae_config).to(device)
+        vae.load_state_dict(self.vae)
+        return vae.eval()
+
+    def to_payload(self) -> dict:
+        """The dict that is written to disk."""
+        return {
+            "step": self.step,
+            "loss": self.loss,
+            "optimizer": self.optimizer,
+            "vae": self.vae,
+            "vae_config": self.vae_config,
+            "ood_seed": self.ood_seed,
+            "sampler": self.sampler,
+            "rng_torch": self.rng_torch,
+            "rng_cuda": self.rng_cuda,
+            "scalars": {
+                "last_return": self.last_return,
+                "last_score": self.last_score,
+                "best_score": self.best_score,
+                "last_log_step": self.last_log_step,
+            },
+            "sums": self.sums,
+            "counts": self.counts,
+            "elapsed_s": self.elapsed_s,
+        }
+
+    @classmethod
+    def from_payload(cls, payload: dict) -> Checkpoint:
+        """The record of a dict read from disk (a checkpoint written before the prioritized sampler
+        holds no ``sampler``)."""
+        scalars = payload["scalars"]
+        return cls(
+            step=payload["step"],
+            loss=payload["loss"],
+            optimizer=payload["optimizer"],
+            vae=payload.get("vae"),
+            vae_config=payload.get("vae_config"),
+            ood_seed=payload["ood_seed"],
+            sampler=payload.get("sampler"),
+            rng_torch=payload["rng_torch"],
+            rng_cuda=payload["rng_cuda"],
+            last_return=scalars["last_return"],
+            last_score=scalars["last_score"],
+            best_score=scalars["best_score"],
+            last_log_step=scalars["last_log_step"],
+            sums={run_files.current_metric_name(k): v for k, v in payload["sums"].items()},
+            counts={run_files.current_metric_name(k): v for k, v in payload["counts"].items()},
+            elapsed_s=payload["elapsed_s"],
+        )
+
+
+# ---- a run's state through a checkpoint ----------------------------------------------------------
+
+
+def start_state(ref_scores, start_time: float, ood_seed: int, resumed: Checkpoint | None, device) -> RunState:
+    """A fresh run's state, or a resumed one's with its VAE and D_ood seed (its other fields come
+    with :func:`restore`, once the agent exists)."""
+    if resumed is None:
+        return RunState(ref_scores, start_time, ood_seed=ood_seed)
+    return RunState(ref_scores, start_time, vae=resumed.rebuild_vae(device), ood_seed=resumed.ood_seed)
+
+
+def capture(state: RunState, agent, batches) -> Checkpoint:
+    """The checkpoint of ``agent``, the batch source ``batches`` and the run's ``state``."""
+    return Checkpoint(
+        step=state.step,
+        loss=agent.loss.state_dict(),
+        optimizer=agent.optimizer.state_dict(),
+        **Checkpoint.vae_fields(state.vae),
+        ood_seed=state.ood_seed,
+        sampler=batches.sampler_state(),
+        rng_torch=torch.get_rng_state(),
+        rng_cuda=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+        last_return=state.last_return,
+        last_score=state.last_score,
+        best_score=state.best_score,
+        last_log_step=state.last_log_step,
+        sums={key: float(value) for key, value in state.sums.items()},
+        counts=dict(state.counts),
+        elapsed_s=state.wall_time(),
+    )
+
+
+def restore(checkpoint: Checkpoint, state: RunState, agent, batches) -> None:
+    """Loads ``agent``, the sampler's priorities, the RNG states and ``state``'s fields from
+    ``checkpoint``; one that does not fit the agent raises IncompatibleCheckpoint."""
+    try:
+        agent.loss.load_state_dict(checkpoint.loss)
+        agent.optimizer.load_state_dict(checkpoint.optimizer)
+    except (RuntimeError, ValueError, KeyError) as err:
+        details = [line.strip() for line in str(err).splitlines() if line.strip()]
+        raise IncompatibleCheckpoint(
+            f"the step-{checkpoint.step} checkpoint does not fit this run's {type(agent.loss).__name__} "
+            f"({details[-1] if details else type(err).__name__}): it was written by another version or "
+            "another run; move the checkpoints away to start again, or choose another hydra.run.dir"
+        ) from None
+    batches.load_sampler_state(checkpoint.sampler)
+    # map_location moved the RNG states to the device; the setters take CPU byte tensors
+    torch.set_rng_state(checkpoint.rng_torch.cpu())
+    if checkpoint.rng_cuda is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all([rng.cpu() for rng in checkpoint.rng_cuda])
+    state.step = checkpoint.step
+    state.last_return = checkpoint.last_return
+    state.last_score = checkpoint.last_score
+    state.best_score = checkpoint.best_score
+    state.last_log_step = checkpoint.last_log_step
+    state.sums = dict(checkpoint.sums)
+    state.counts = dict(checkpoint.counts)
+    state.wall_time_base = checkpoint.elapsed_s
+
+
+# ---- the write guard and the resume ---------------------------------------------------------------
+
+
+def save_checkpoint(checkpoints: CheckpointDir, agent, state: RunState, batches) -> None:
+    """Writes a checkpoint, unless a parameter is NaN or inf: a non-finite one never replaces a good one."""
+    for name, tensor in agent.loss.state_dict().items():
+        if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+            raise TrainingDiverged(
+                f"{name} is NaN or inf at step {state.step}; stopped, the last good checkpoint is kept"
+            )
+    checkpoints.save(capture(state, agent, batches).to_payload(), state.step)
+
+
+def open_checkpoints(
+    cfg: DictConfig, run_dir: Path, algorithm, device
+) -> tuple[CheckpointDir, Checkpoint | None]:
+    """The run dir's checkpoints, and the newest good one under ``resume`` (None: start)."""
+    checkpoints = CheckpointDir(run_dir / run_files.CHECKPOINTS, keep=cfg.checkpoint.keep)
+    mode = resume_mode(cfg)
+    if checkpoints.paths() and mode == "false":
+        raise ConfigError(
+            f"{run_dir} already holds checkpoints: pass resume=auto (or true) to continue it, "
+            f"or choose another hydra.run.dir"
+        )
+    if checkpoints.paths() and (run_dir / run_files.CONFIG).exists():
+        check_resumable(OmegaConf.load(run_dir / run_files.CONFIG), cfg, run_dir)
+    checkpoints.remove_partial_writes()
+    if mode == "false":
+        return checkpoints, None
+    payload = checkpoints.load_latest(map_location=device)
+    if payload is None:
+        log.info(
+            "resume=%s: %s holds no usable checkpoint, starting from the beginning",
+            mode,
+            checkpoints.directory,
+        )
+        return checkpoints, None
+    resumed = Checkpoint.from_payload(payload)
+    log.info("resuming from step %d (%s)", resumed.step, checkpoints.path(resumed.step).name)
+    if algorithm.uses_ood_states and resumed.vae is None:
+        raise UnsafeCheckpoint(
+            f"{checkpoints.path(resumed.step)} holds no VAE, which algo={algorithm.name} needs: it is "
+            f"not a checkpoint of this run; move it away, or choose another hydra.run.dir"
+        )
+    return checkpoints, resumed

@@ -13,7 +13,6 @@ import contextlib
 import errno
 import logging
 import sys
-from collections.abc import Callable
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -22,11 +21,16 @@ from oscar_torchrl.atomic import WRITE_ERRORS, atomic_write_text
 from oscar_torchrl.data import ChecksumMismatch, D4RLFormatError
 from oscar_torchrl.data.sources import DatasetNotFound
 from oscar_torchrl.train import run_files, run_lock
-from oscar_torchrl.train.checkpoint import CheckpointDir, IncompatibleCheckpoint, UnsafeCheckpoint
+from oscar_torchrl.train.checkpoint import (
+    CheckpointDir,
+    IncompatibleCheckpoint,
+    TrainingDiverged,
+    UnsafeCheckpoint,
+)
 from oscar_torchrl.train.config import ConfigError, lock_wait_seconds
-from oscar_torchrl.train.loop import TrainingDiverged
 from oscar_torchrl.train.preemption import EXIT_INTERRUPTED, RunInterrupted, StopSignals
 from oscar_torchrl.train.preflight import check_inputs
+from oscar_torchrl.train.trainer import run_algorithm
 
 __all__ = [
     "EXIT_USER_ERROR",
@@ -85,13 +89,16 @@ def write_error_message(err: OSError, run_dir: Path) -> str:
     return f"cannot write {err.filename}: {WRITE_ERRORS[err.errno]} ({name}); kept {kept_outputs(run_dir)}"
 
 
-def run_from_hydra(cfg: DictConfig, run_checked: Callable[..., dict]) -> float:
-    """``run_checked(algorithm, run_dir, stop)`` in Hydra's output dir, once the inputs are checked and
-    under the run dir's lock; returns the final normalized score.
+def run_from_hydra(cfg: DictConfig) -> float:
+    """train.py's body: :func:`~oscar_torchrl.train.trainer.run_algorithm` in Hydra's output dir, once
+    the inputs are checked and under the run dir's lock; returns the final normalized score.
 
-    A user error or a write error is one line on stderr and an exit code (a multirun job writes
-    the line to error.txt and raises, so that the other jobs go on); a stop signal writes the
-    resume command to interrupted.txt and exits with EXIT_INTERRUPTED.
+    The lock is taken once per kind of run: a single run's by the CheckOutputDir callback, before
+    Hydra writes into the dir; a multirun job's here, for the whole job, its error line included
+    (an exit from a job's callback would end the whole sweep). A user error or a write error is
+    one line on stderr and an exit code (a multirun job writes the line to error.txt and raises,
+    so that the other jobs go on); a stop signal writes the resume command to interrupted.txt
+    and exits with EXIT_INTERRUPTED.
     """
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
@@ -101,12 +108,14 @@ def run_from_hydra(cfg: DictConfig, run_checked: Callable[..., dict]) -> float:
     multirun = hydra_cfg.mode == RunMode.MULTIRUN
     # a log line that cannot be written (a full disk) must not print a traceback of its own
     logging.raiseExceptions = False
-    # the lock is held until this attempt's outcome (interrupted.txt, error.txt) is written
-    with StopSignals() as stop, contextlib.ExitStack() as lock:
+    # a multirun job holds its lock until its outcome (interrupted.txt, error.txt) is written
+    with (
+        StopSignals() as stop,
+        run_lock.holding(run_dir, lock_wait_seconds(cfg)) if multirun else contextlib.nullcontext(),
+    ):
         try:
             algorithm = check_inputs(cfg, run_dir)
-            lock.enter_context(run_lock.holding(run_dir, lock_wait_seconds(cfg)))
-            return run_checked(algorithm, run_dir, stop)["final_normalized_score"]
+            return run_algorithm(algorithm, run_dir, stop)["final_normalized_score"]
         except RunInterrupted as err:
             message = f"{err}, resume with {resume_command(run_dir, list(hydra_cfg.overrides.task))}"
             atomic_write_text(run_dir / run_files.INTERRUPTED, message + "\n")  # the sweep report reads it
@@ -123,12 +132,10 @@ def run_from_hydra(cfg: DictConfig, run_checked: Callable[..., dict]) -> float:
             else:
                 message = f"{type(err).__name__}: {err}".splitlines()[0]
             if multirun:
-                # the other jobs go on; the sweep report reads this line (not in a dir another process holds)
-                if not isinstance(err, run_lock.RunDirLocked):
-                    # under the lock (already held, or taken now if free): never in a dir another holds
-                    with contextlib.suppress(OSError, run_lock.RunDirLocked), run_lock.holding(run_dir):
-                        atomic_write_text(run_dir / run_files.ERROR, message + "\n")
-                        (run_dir / run_files.INTERRUPTED).unlink(missing_ok=True)
+                # the other jobs go on; the sweep report reads this line, written under the job's lock
+                with contextlib.suppress(OSError):
+                    atomic_write_text(run_dir / run_files.ERROR, message + "\n")
+                    (run_dir / run_files.INTERRUPTED).unlink(missing_ok=True)
                 raise
             if not (user_error or write_error):
                 raise

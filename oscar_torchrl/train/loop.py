@@ -1,4 +1,5 @@
-"""The training loop (Alg. 1, lines 7-12), with its evaluations, checkpoints and NaN guard."""
+"""The training loop (Alg. 1, lines 7-12), with its evaluations, checkpoints and the check that
+each log interval's losses are finite."""
 
 from __future__ import annotations
 
@@ -6,24 +7,19 @@ import json
 import math
 import time
 
-import torch
 from tqdm.auto import tqdm
 
 from oscar_torchrl.atomic import atomic_write_text
 from oscar_torchrl.data import JointBatchSource
 from oscar_torchrl.train import hooks, run_files
 from oscar_torchrl.train.algorithms import Agent, Algorithm
-from oscar_torchrl.train.checkpoint import CheckpointDir
+from oscar_torchrl.train.checkpoint import CheckpointDir, TrainingDiverged, save_checkpoint
 from oscar_torchrl.train.phases import evaluate
 from oscar_torchrl.train.preemption import RunInterrupted, StopSignals
 from oscar_torchrl.train.recording import MetricsRecorder
 from oscar_torchrl.train.run_state import RunState
 
-__all__ = ["TrainingDiverged", "train", "save_checkpoint"]
-
-
-class TrainingDiverged(RuntimeError):
-    """A loss became NaN or inf."""
+__all__ = ["check_finite", "train"]
 
 
 def train(
@@ -107,15 +103,3 @@ def check_finite(
             f"{bad[0]} became {means[bad[0]]} between steps {last_log_step + 1} and {step}; "
             f"stopped (diagnostics in {diagnostics}; the last good checkpoint is kept)"
         )
-
-
-def save_checkpoint(
-    checkpoints: CheckpointDir, agent: Agent, state: RunState, batches: JointBatchSource
-) -> None:
-    """Writes a checkpoint, unless a parameter is NaN or inf: a non-finite one never replaces a good one."""
-    for name, tensor in agent.loss.state_dict().items():
-        if tensor.is_floating_point() and not torch.isfinite(tensor).all():
-            raise TrainingDiverged(
-                f"{name} is NaN or inf at step {state.step}; stopped, the last good checkpoint is kept"
-            )
-    checkpoints.save(state.checkpoint(agent, batches).to_payload(), state.step)

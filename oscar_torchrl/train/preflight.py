@@ -1,5 +1,5 @@
-"""What a run checks and opens before its first phase: the inputs, the device, the checkpoints to
-resume from, the evaluation env and the outputs."""
+"""What a run checks and opens before its first phase: the inputs, the device, the evaluation env
+and the outputs (the checkpoint to resume from: checkpoint.open_checkpoints)."""
 
 from __future__ import annotations
 
@@ -14,15 +14,14 @@ from oscar_torchrl.data.sources import OfflineDataset
 from oscar_torchrl.envs import make_env
 from oscar_torchrl.train import run_files
 from oscar_torchrl.train.algorithms import Algorithm, make_algorithm
-from oscar_torchrl.train.checkpoint import CheckpointDir, UnsafeCheckpoint
-from oscar_torchrl.train.config import ConfigError, check_config, check_resumable, resume_mode
+from oscar_torchrl.train.checkpoint import Checkpoint
+from oscar_torchrl.train.config import ConfigError, check_config
 from oscar_torchrl.train.recording import MetricsRecorder, make_torchrl_logger
 
 __all__ = [
     "resolve_device",
     "check_inputs",
     "set_up_device",
-    "open_checkpoints",
     "make_checked_eval_env",
     "open_outputs",
 ]
@@ -66,40 +65,6 @@ def set_up_device(cfg: DictConfig) -> torch.device:
     return device
 
 
-def open_checkpoints(
-    cfg: DictConfig, run_dir: Path, algorithm: Algorithm, device
-) -> tuple[CheckpointDir, run_files.Checkpoint | None]:
-    """The run dir's checkpoints, and the newest good one under ``resume`` (None: start)."""
-    checkpoints = CheckpointDir(run_dir / run_files.CHECKPOINTS, keep=cfg.checkpoint.keep)
-    mode = resume_mode(cfg)
-    if checkpoints.paths() and mode == "false":
-        raise ConfigError(
-            f"{run_dir} already holds checkpoints: pass resume=auto (or true) to continue it, "
-            f"or choose another hydra.run.dir"
-        )
-    if checkpoints.paths() and (run_dir / run_files.CONFIG).exists():
-        check_resumable(OmegaConf.load(run_dir / run_files.CONFIG), cfg, run_dir)
-    checkpoints.remove_partial_writes()
-    if mode == "false":
-        return checkpoints, None
-    payload = checkpoints.load_latest(map_location=device)
-    if payload is None:
-        log.info(
-            "resume=%s: %s holds no usable checkpoint, starting from the beginning",
-            mode,
-            checkpoints.directory,
-        )
-        return checkpoints, None
-    resumed = run_files.Checkpoint.from_payload(payload)
-    log.info("resuming from step %d (%s)", resumed.step, checkpoints.path(resumed.step).name)
-    if algorithm.uses_ood_states and resumed.vae is None:
-        raise UnsafeCheckpoint(
-            f"{checkpoints.path(resumed.step)} holds no VAE, which algo={algorithm.name} needs: it is "
-            f"not a checkpoint of this run; move it away, or choose another hydra.run.dir"
-        )
-    return checkpoints, resumed
-
-
 def make_checked_eval_env(cfg: DictConfig, dataset: OfflineDataset):
     """The evaluation env, refused if its state or action size is not the dataset's."""
     states, actions = dataset.data.get("observation"), dataset.data.get("action")
@@ -113,7 +78,7 @@ def make_checked_eval_env(cfg: DictConfig, dataset: OfflineDataset):
     return env
 
 
-def open_outputs(cfg: DictConfig, run_dir: Path, resumed: run_files.Checkpoint | None) -> MetricsRecorder:
+def open_outputs(cfg: DictConfig, run_dir: Path, resumed: Checkpoint | None) -> MetricsRecorder:
     """Every input is checked: the resolved config, and metrics.csv cut back to the checkpoint resumed."""
     logger = make_torchrl_logger(cfg.logger, run_dir, f"{cfg.algo.name}-{cfg.env.name}-{cfg.dataset.name}")
     atomic_write_text(run_dir / run_files.CONFIG, OmegaConf.to_yaml(cfg, resolve=True))

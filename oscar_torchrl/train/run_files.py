@@ -1,4 +1,4 @@
-"""A run dir's schema: the name of every file in it, the checkpoint payload and metrics.csv's columns.
+"""A run dir's schema: the name of every file in it and metrics.csv's columns.
 
 Every module that writes or reads a run dir (the trainer, the report, tools/plot_ood.py,
 benchmarks/) takes the names from here.
@@ -8,7 +8,7 @@ benchmarks/) takes the names from here.
                           back on resume: config.check_resumable)
 ``metrics.csv``           one row per log interval, evaluation and VAE log (:data:`KINDS`)
 ``summary.json``          written when the run finishes
-``checkpoints/``          ``step_<step, 9 digits>.pt``, each a :class:`Checkpoint`
+``checkpoints/``          ``step_<step, 9 digits>.pt``, each a :class:`~oscar_torchrl.train.checkpoint.Checkpoint`
 ``diverged.json``         the interval's mean metrics, when a loss became NaN or inf
 ``error.txt``             a failed multirun job's one-line error
 ``interrupted.txt``       the line of a run a signal stopped, until it is resumed
@@ -24,12 +24,7 @@ from __future__ import annotations
 import csv
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
-
-import torch
-
-from oscar_torchrl.manifold import StateVAE
 
 __all__ = [
     "CONFIG",
@@ -45,7 +40,6 @@ __all__ = [
     "HYDRA_CONFIG",
     "HYDRA_OVERRIDES",
     "STEERING_KEYS",
-    "Checkpoint",
     "checkpoint_name",
     "checkpoint_step",
     "CHECKPOINT_NAMES",
@@ -96,97 +90,6 @@ def checkpoint_step(name: str) -> int | None:
     """The step of a checkpoint's file name; None for a name that is not a checkpoint's."""
     match = _CHECKPOINT_NAME.match(name)
     return int(match.group(1)) if match else None
-
-
-@dataclass
-class Checkpoint:
-    """A checkpoint's payload: everything a resume needs, written and read by this class only.
-
-    On disk it is the plain dict of :meth:`to_payload` (tensors, numbers, strings: what
-    ``torch.load(weights_only=True)`` restores), with the keys of every earlier version, so
-    that older checkpoints still resume. D_ood is not stored: it is rebuilt bit for bit from
-    the VAE and ``ood_seed``.
-    """
-
-    step: int
-    loss: dict  # the loss module's state_dict: actor, critics, targets, temperature (and multiplier)
-    optimizer: dict  # the optimiser's state_dict
-    vae: dict | None  # the state VAE's state_dict; None for the algorithms that build no D_ood
-    vae_config: dict | None  # StateVAE's arguments: state_dim, latent_dim, hidden
-    ood_seed: int  # D_ood's generator seed
-    sampler: dict | None  # a prioritized sampler's priorities and generator (None: uniform)
-    rng_torch: torch.Tensor  # torch's CPU RNG state
-    rng_cuda: list[torch.Tensor] | None  # every CUDA device's RNG state (None without CUDA)
-    last_return: float  # the last evaluation's mean return
-    last_score: float  # and its normalized score
-    best_score: float  # the best normalized score so far
-    last_log_step: int  # the step of the last metrics.csv train row
-    sums: dict[str, float]  # the log interval in progress: the metric sums
-    counts: dict[str, int]  # and how many steps computed each
-    elapsed_s: float  # the wall time of the attempts so far
-
-    @staticmethod
-    def vae_fields(vae: StateVAE | None) -> dict:
-        """The ``vae`` and ``vae_config`` fields that hold ``vae``."""
-        if vae is None:
-            return {"vae": None, "vae_config": None}
-        config = {"state_dim": vae.state_dim, "latent_dim": vae.latent_dim, "hidden": list(vae.hidden)}
-        return {"vae": vae.state_dict(), "vae_config": config}
-
-    def rebuild_vae(self, device) -> StateVAE | None:
-        """The checkpoint's VAE on ``device``, in eval mode (None if it holds none)."""
-        if self.vae is None:
-            return None
-        vae = StateVAE(**self.vae_config).to(device)
-        vae.load_state_dict(self.vae)
-        return vae.eval()
-
-    def to_payload(self) -> dict:
-        """The dict that is written to disk."""
-        return {
-            "step": self.step,
-            "loss": self.loss,
-            "optimizer": self.optimizer,
-            "vae": self.vae,
-            "vae_config": self.vae_config,
-            "ood_seed": self.ood_seed,
-            "sampler": self.sampler,
-            "rng_torch": self.rng_torch,
-            "rng_cuda": self.rng_cuda,
-            "scalars": {
-                "last_return": self.last_return,
-                "last_score": self.last_score,
-                "best_score": self.best_score,
-                "last_log_step": self.last_log_step,
-            },
-            "sums": self.sums,
-            "counts": self.counts,
-            "elapsed_s": self.elapsed_s,
-        }
-
-    @classmethod
-    def from_payload(cls, payload: dict) -> Checkpoint:
-        """The record of a dict read from disk (a checkpoint written before the prioritized sampler
-        holds no ``sampler``)."""
-        scalars = payload["scalars"]
-        return cls(
-            step=payload["step"],
-            loss=payload["loss"],
-            optimizer=payload["optimizer"],
-            vae=payload.get("vae"),
-            vae_config=payload.get("vae_config"),
-            ood_seed=payload["ood_seed"],
-            sampler=payload.get("sampler"),
-            rng_torch=payload["rng_torch"],
-            rng_cuda=payload["rng_cuda"],
-            last_return=scalars["last_return"],
-            last_score=scalars["last_score"],
-            best_score=scalars["best_score"],
-            last_log_step=scalars["last_log_step"],
-            sums={current_metric_name(k): v for k, v in payload["sums"].items()},
-            counts={current_metric_name(k): v for k, v in payload["counts"].items()},
-            elapsed_s=payload["elapsed_s"],
-        )
 
 
 # ---- summary.json --------------------------------------------------------------------------------

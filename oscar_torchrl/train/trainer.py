@@ -1,4 +1,4 @@
-"""OSCAR's trainer: Algorithm 1 read top to bottom in :func:`run_checked`.
+"""OSCAR's trainer: Algorithm 1 read top to bottom in :func:`run_algorithm`.
 
 1. D           :func:`~oscar_torchrl.train.phases.load_dataset`, in TorchRL's TED layout
                (optionally standardized);
@@ -12,12 +12,13 @@
                ``checkpoint.every`` steps.
 
 Before phase 1 the run is checked and its outputs opened (:mod:`~oscar_torchrl.train.preflight`);
-:func:`hydra_entry` is the command line's edge (:mod:`~oscar_torchrl.train.entry`: one line and
-an exit code per error). ``algo=`` picks the algorithm (:mod:`oscar_torchrl.train.algorithms`):
-the baselines (cql, sac-n, td3bc, iql) build their own loss and update step in phase 4 and skip
-phases 2 and 3; the rest of the run is the same for all of them.
+the command line's edge, which checks the inputs, takes the run dir's lock and turns each error
+into one line and an exit code, is :mod:`~oscar_torchrl.train.entry`. ``algo=`` picks the
+algorithm (:mod:`oscar_torchrl.train.algorithms`): the baselines (cql, sac-n, td3bc, iql) build
+their own loss and update step in phase 4 and skip phases 2 and 3; the rest of the run is the
+same for all of them.
 
-Checkpoints hold everything a resume needs (:class:`~oscar_torchrl.train.run_files.Checkpoint`),
+Checkpoints hold everything a resume needs (:mod:`~oscar_torchrl.train.checkpoint`),
 so a resumed run on CPU ends with the same metrics as an uninterrupted one.
 """
 
@@ -25,7 +26,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from pathlib import Path
 
@@ -34,41 +34,29 @@ from omegaconf import DictConfig
 
 from oscar_torchrl.atomic import atomic_write_text
 from oscar_torchrl.data import JointBatchSource, make_dataset_buffer
-from oscar_torchrl.train import entry, run_files, run_lock
+from oscar_torchrl.train import run_files
 from oscar_torchrl.train.algorithms import Algorithm
-from oscar_torchrl.train.config import lock_wait_seconds
-from oscar_torchrl.train.loop import save_checkpoint, train
+from oscar_torchrl.train.checkpoint import open_checkpoints, restore, save_checkpoint, start_state
+from oscar_torchrl.train.loop import train
 from oscar_torchrl.train.phases import build_ood, fit_vae, load_dataset
 from oscar_torchrl.train.preemption import StopSignals
-from oscar_torchrl.train.preflight import (
-    check_inputs,
-    make_checked_eval_env,
-    open_checkpoints,
-    open_outputs,
-    set_up_device,
-)
+from oscar_torchrl.train.preflight import make_checked_eval_env, open_outputs, set_up_device
 from oscar_torchrl.train.run_state import RunState
 
-__all__ = ["run", "run_checked", "hydra_entry", "write_summary"]
+__all__ = ["run_algorithm", "write_summary"]
 
 log = logging.getLogger(__name__)
 
 
-def run(cfg: DictConfig, run_dir: str | os.PathLike, stop: StopSignals | None = None) -> dict:
-    """Algorithm 1, top to bottom. Returns the summary that is also written to summary.json.
+def run_algorithm(algorithm: Algorithm, run_dir: Path, stop: StopSignals | None = None) -> dict:
+    """Algorithm 1, top to bottom, for the algorithm :func:`~oscar_torchrl.train.preflight.check_inputs`
+    returned (holding the run's config), in ``run_dir`` whose lock is held. Returns the summary that
+    is also written to summary.json.
 
-    ``stop`` (entered by :func:`hydra_entry`) turns SIGTERM, SIGUSR2, SIGINT and SIGHUP into a
-    checkpoint at the next safe point and :class:`~oscar_torchrl.train.preemption.RunInterrupted`.
+    ``stop`` (entered by :func:`~oscar_torchrl.train.entry.run_from_hydra`) turns SIGTERM, SIGUSR2,
+    SIGINT and SIGHUP into a checkpoint at the next safe point and
+    :class:`~oscar_torchrl.train.preemption.RunInterrupted`.
     """
-    run_dir = Path(run_dir)
-    algorithm = check_inputs(cfg, run_dir)
-    with run_lock.holding(run_dir, lock_wait_seconds(cfg)):  # before the run writes anything
-        return run_checked(algorithm, run_dir, stop)
-
-
-def run_checked(algorithm: Algorithm, run_dir: Path, stop: StopSignals | None = None) -> dict:
-    """:func:`run` for the algorithm :func:`~oscar_torchrl.train.preflight.check_inputs` returned
-    (holding the run's config), once the run dir's lock is held."""
     start_time = time.time()
     stop = stop if stop is not None else StopSignals()  # not entered: never requested
     cfg = algorithm.cfg
@@ -85,7 +73,7 @@ def run_checked(algorithm: Algorithm, run_dir: Path, stop: StopSignals | None = 
     if note:
         log.info(note)
     torch.manual_seed(cfg.seed)
-    state = RunState.start(
+    state = start_state(
         (dataset.ref_min_score, dataset.ref_max_score), start_time, cfg.seed + 10_007, resumed, device
     )
 
@@ -120,7 +108,7 @@ def run_checked(algorithm: Algorithm, run_dir: Path, stop: StopSignals | None = 
     # 4. the agent
     agent = algorithm.make_agent(states.shape[-1], env.action_spec.to(device), device)
     if resumed is not None:
-        state.restore(agent, batches, resumed)
+        restore(resumed, state, agent, batches)
     else:
         save_checkpoint(checkpoints, agent, state, batches)
     stop.check(state.step)  # a signal while D_ood was built: the step-0 checkpoint holds the VAE
@@ -167,9 +155,3 @@ def write_summary(
         summary["best_normalized_score"],
     )
     return summary
-
-
-def hydra_entry(cfg: DictConfig) -> float:
-    """train.py's body: :func:`run_checked` in Hydra's output dir, each error one line and an exit
-    code (:func:`~oscar_torchrl.train.entry.run_from_hydra`)."""
-    return entry.run_from_hydra(cfg, run_checked)
