@@ -39,6 +39,7 @@ from oscar_torchrl.envs import make_env
 from oscar_torchrl.manifold import perturb_states
 from oscar_torchrl.train import run_files
 from oscar_torchrl.train.algorithms import make_algorithm
+from oscar_torchrl.train.algorithms.oscar import vae_from_checkpoint
 from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir, load_checkpoint
 from oscar_torchrl.train.phases import load_dataset
 
@@ -89,7 +90,7 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
         if checkpoint.step == 0:
             continue
         loss.load_state_dict(checkpoint.loss)
-        vae = checkpoint.rebuild_vae("cpu")
+        vae = vae_from_checkpoint(checkpoint.algorithm_state, "cpu")
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             probe_action = loss.actor_network(probe.clone()).get("action")
 

@@ -136,7 +136,7 @@ def test_a_users_leaf_at_the_dataset_states_is_cqlh():
 def test_sac_n_is_sacloss_with_n_critics():
     cfg = compose_cfg("algo=sac-n", "train.actor_hidden=[16,16]", "train.critic_hidden=[16,16]")
     algorithm = make_algorithm(cfg)
-    assert "beta" not in cfg.loss and cfg.loss.num_qvalue_nets == 3 and not algorithm.uses_ood_states
+    assert "beta" not in cfg.loss and cfg.loss.num_qvalue_nets == 3 and algorithm.checkpoint_keys == ()
     assert algorithm.summary_fields()["beta"] == 0.0  # SAC-N is the paper's beta = 0
     torch.manual_seed(0)
     agent = algorithm.make_agent(OBS, SPEC, "cpu")

@@ -126,3 +126,29 @@ def test_the_run_dir_lock_is_taken_in_one_place_per_kind_of_run():
     # the command line's edge runs the trainer, and the trainer knows nothing of it: no callback
     assert "oscar_torchrl.train.trainer" in imports("oscar_torchrl.train.entry")
     assert "oscar_torchrl.train.entry" not in imports("oscar_torchrl.train.trainer")
+
+
+def identifiers(name: str) -> set[str]:
+    """Every name module ``name``'s code uses: variables, attributes, arguments, functions, imports."""
+    found = set()
+    for node in ast.walk(ast.parse(MODULES[name].read_text())):
+        if isinstance(node, ast.Name):
+            found.add(node.id)
+        elif isinstance(node, ast.Attribute):
+            found.add(node.attr)
+        elif isinstance(node, ast.arg):
+            found.add(node.arg)
+        elif isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+            found.add(node.name)
+        elif isinstance(node, ast.alias):
+            found.add(node.asname or node.name.rsplit(".", 1)[-1])
+    return found
+
+
+def test_the_generic_trainer_knows_nothing_of_oscars_vae_and_d_ood():
+    # OSCAR's phases 2-3 are its algorithm's (build_states, batch_source, checkpoint_fields)
+    for module in ("trainer", "preflight", "run_state", "loop", "checkpoint", "entry"):
+        name = f"oscar_torchrl.train.{module}"
+        named = {i for i in identifiers(name) if "vae" in i.lower() or "ood" in i.lower()}
+        assert not named, f"{name} names {sorted(named)}"
+    assert {"fit_vae", "build_ood", "vae"} <= identifiers("oscar_torchrl.train.algorithms.oscar")

@@ -253,7 +253,10 @@ def test_resuming_an_oscar_run_from_a_checkpoint_without_a_vae_is_one_line_that_
     resumed = train(*base, "algo=oscar", "resume=auto")
     assert resumed.returncode == 2 and "Traceback" not in resumed.stderr, resumed.stderr[-2000:]
     errors = [line for line in resumed.stderr.splitlines() if line.startswith("error: ")]
-    assert len(errors) == 1 and "step_000000060.pt holds no VAE, which algo=oscar needs" in errors[0]
+    assert (
+        len(errors) == 1
+        and "step_000000060.pt holds no vae, vae_config, ood_seed, which algo=oscar needs" in errors[0]
+    )
     assert (run_dir / "metrics.csv").read_bytes() == before and not (run_dir / "config.yaml").exists()
 
 

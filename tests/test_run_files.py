@@ -6,6 +6,7 @@ import torch
 from oscar_torchrl.atomic import atomic_path, partial_writes, remove_partial_writes
 from oscar_torchrl.manifold import StateVAE
 from oscar_torchrl.train import run_files
+from oscar_torchrl.train.algorithms.oscar import vae_checkpoint_fields, vae_from_checkpoint
 from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir, load_checkpoint
 from oscar_torchrl.train.recording import METRIC_FIELDS, MetricsRecorder
 
@@ -17,12 +18,12 @@ PAYLOAD_KEYS = {
 
 
 def record(vae=None, **changes):
+    """A checkpoint record; with ``vae``, OSCAR's (its algorithm_state holds the VAE and D_ood's seed)."""
     fields = dict(
         step=60,
         loss={"w": torch.ones(2)},
         optimizer={"state": {}, "param_groups": []},
-        **Checkpoint.vae_fields(vae),
-        ood_seed=10_007,
+        algorithm_state={} if vae is None else {**vae_checkpoint_fields(vae), "ood_seed": 10_007},
         sampler=None,
         rng_torch=torch.get_rng_state(),
         rng_cuda=None,
@@ -41,18 +42,20 @@ def test_a_checkpoint_round_trips_through_disk_with_the_keys_it_always_had(tmp_p
     torch.manual_seed(0)
     vae = StateVAE(6, hidden=(8, 8)).eval()
     written = record(vae)
-    assert set(written.to_payload()) == PAYLOAD_KEYS
+    assert set(written.to_payload()) == PAYLOAD_KEYS  # OSCAR's: the keys every OSCAR checkpoint had
+    assert set(record().to_payload()) == PAYLOAD_KEYS - {"vae", "vae_config", "ood_seed"}  # a baseline's
     path = CheckpointDir(tmp_path).save(written.to_payload(), written.step)
     assert path.name == run_files.checkpoint_name(60) == "step_000000060.pt"
     read = Checkpoint.from_payload(load_checkpoint(path))
-    assert (read.step, read.ood_seed, read.last_log_step, read.sums, read.counts) == (
+    assert (read.step, read.algorithm_state["ood_seed"], read.last_log_step, read.sums, read.counts) == (
         60,
         10_007,
         30,
         {"loss_actor": 1.5},
         {"loss_actor": 3},
     )
-    rebuilt = read.rebuild_vae("cpu")
+    assert set(read.algorithm_state) == {"vae", "vae_config", "ood_seed"}
+    rebuilt = vae_from_checkpoint(read.algorithm_state, "cpu")
     states = torch.randn(4, 6)
     torch.testing.assert_close(rebuilt(states), vae(states), rtol=0, atol=0)
     assert not rebuilt.training
@@ -62,7 +65,10 @@ def test_a_checkpoint_written_before_the_prioritized_sampler_still_reads():
     payload = record().to_payload()
     del payload["sampler"]
     read = Checkpoint.from_payload(payload)
-    assert read.sampler is None and read.vae is None and read.rebuild_vae("cpu") is None
+    assert read.sampler is None and read.algorithm_state == {} and vae_from_checkpoint({}, "cpu") is None
+    # a baseline's checkpoint of the versions that stored vae = None for every algorithm
+    old = {**payload, "vae": None, "vae_config": None, "ood_seed": 10_007}
+    assert vae_from_checkpoint(Checkpoint.from_payload(old).algorithm_state, "cpu") is None
 
 
 def test_checkpoint_names_and_their_partial_writes_have_one_pattern(tmp_path):

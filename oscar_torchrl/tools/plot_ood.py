@@ -39,9 +39,10 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     """
     from oscar_torchrl.manifold import reconstruction_error
     from oscar_torchrl.train import run_files
+    from oscar_torchrl.train.algorithms.oscar import draw_ood_states, vae_from_checkpoint
     from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir
     from oscar_torchrl.train.config import ConfigError
-    from oscar_torchrl.train.phases import draw_ood_states, load_dataset
+    from oscar_torchrl.train.phases import load_dataset
     from oscar_torchrl.train.preflight import resolve_device
 
     if samples < 2 or (alpha is not None and alpha <= 0):
@@ -53,18 +54,16 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     payload = CheckpointDir(run_dir / run_files.CHECKPOINTS).load_latest(map_location="cpu")
     if payload is None:
         raise ConfigError(f"{run_dir} holds no readable checkpoint")
-    checkpoint = Checkpoint.from_payload(payload)
-    if checkpoint.vae is None:
+    fields = Checkpoint.from_payload(payload).algorithm_state
+    if fields.get("vae") is None:
         raise ConfigError(f"{run_dir} was trained with algo={cfg.algo.name}, which builds no VAE or D_ood")
     # the run's device: D_ood's directions were drawn from a generator there
     device = resolve_device(cfg.device)
-    vae = checkpoint.rebuild_vae(device)
+    vae = vae_from_checkpoint(fields, device)
     states = load_dataset(cfg.dataset, cfg.env.name, cfg.progress).data.get("observation").to(device)
     alpha = cfg.ood.alpha if alpha is None else alpha
     # the whole of D_ood from its seed, so that each drawn pair is the run's own (v scaled to alpha)
-    ood = draw_ood_states(
-        vae, states, alpha, checkpoint.ood_seed, device, chunk_size=cfg.ood.chunk_size
-    ).cpu()
+    ood = draw_ood_states(vae, states, alpha, fields["ood_seed"], device, chunk_size=cfg.ood.chunk_size).cpu()
     states, vae = states.cpu(), vae.cpu()
     pick = torch.randperm(states.shape[0], generator=torch.Generator().manual_seed(seed))[
         : min(samples, states.shape[0])

@@ -25,7 +25,6 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from oscar_torchrl.atomic import atomic_path, remove_partial_writes
-from oscar_torchrl.manifold import StateVAE
 from oscar_torchrl.train import hooks, run_files
 from oscar_torchrl.train.config import ConfigError, check_resumable, resume_mode
 from oscar_torchrl.train.run_state import RunState
@@ -42,7 +41,6 @@ __all__ = [
     "open_checkpoints",
     "restore",
     "save_checkpoint",
-    "start_state",
 ]
 
 log = logging.getLogger(__name__)
@@ -168,6 +166,20 @@ class CheckpointDir:
 
 # ---- the record ----------------------------------------------------------------------------------
 
+#: the payload's keys that are the record's own; the others are the algorithm's (algorithm_state)
+_RECORD_KEYS = {
+    "step",
+    "loss",
+    "optimizer",
+    "sampler",
+    "rng_torch",
+    "rng_cuda",
+    "scalars",
+    "sums",
+    "counts",
+    "elapsed_s",
+}
+
 
 @dataclass
 class Checkpoint:
@@ -175,16 +187,15 @@ class Checkpoint:
 
     On disk it is the plain dict of :meth:`to_payload` (tensors, numbers, strings: what
     ``torch.load(weights_only=True)`` restores), with the keys of every earlier version, so
-    that older checkpoints still resume. D_ood is not stored: it is rebuilt bit for bit from
-    the VAE and ``ood_seed``.
+    that older checkpoints still resume. ``algorithm_state`` is what the algorithm keeps of its
+    own phases (``Algorithm.checkpoint_fields``: OSCAR's VAE and D_ood seed, from which D_ood
+    is rebuilt bit for bit), stored beside the other keys as every earlier version stored it.
     """
 
     step: int
     loss: dict  # the loss module's state_dict: actor, critics, targets, temperature (and multiplier)
     optimizer: dict  # the optimiser's state_dict
-    vae: dict | None  # the state VAE's state_dict; None for the algorithms that build no D_ood
-    vae_config: dict | None  # StateVAE's arguments: state_dim, latent_dim, hidden
-    ood_seed: int  # D_ood's generator seed
+    algorithm_state: dict  # the algorithm's own fields (Algorithm.checkpoint_fields); {} for most
     sampler: dict | None  # a prioritized sampler's priorities and generator (None: uniform)
     rng_torch: torch.Tensor  # torch's CPU RNG state
     rng_cuda: list[torch.Tensor] | None  # every CUDA device's RNG state (None without CUDA)
@@ -196,31 +207,13 @@ class Checkpoint:
     counts: dict[str, int]  # and how many steps computed each
     elapsed_s: float  # the wall time of the attempts so far
 
-    @staticmethod
-    def vae_fields(vae: StateVAE | None) -> dict:
-        """The ``vae`` and ``vae_config`` fields that hold ``vae``."""
-        if vae is None:
-            return {"vae": None, "vae_config": None}
-        config = {"state_dim": vae.state_dim, "latent_dim": vae.latent_dim, "hidden": list(vae.hidden)}
-        return {"vae": vae.state_dict(), "vae_config": config}
-
-    def rebuild_vae(self, device) -> StateVAE | None:
-        """The checkpoint's VAE on ``device``, in eval mode (None if it holds none)."""
-        if self.vae is None:
-            return None
-        vae = StateVAE(**self.vae_config).to(device)
-        vae.load_state_dict(self.vae)
-        return vae.eval()
-
     def to_payload(self) -> dict:
         """The dict that is written to disk."""
         return {
+            **self.algorithm_state,
             "step": self.step,
             "loss": self.loss,
             "optimizer": self.optimizer,
-            "vae": self.vae,
-            "vae_config": self.vae_config,
-            "ood_seed": self.ood_seed,
             "sampler": self.sampler,
             "rng_torch": self.rng_torch,
             "rng_cuda": self.rng_cuda,
@@ -238,15 +231,13 @@ class Checkpoint:
     @classmethod
     def from_payload(cls, payload: dict) -> Checkpoint:
         """The record of a dict read from disk (a checkpoint written before the prioritized sampler
-        holds no ``sampler``)."""
+        holds no ``sampler``); the keys that are not the record's own are the algorithm's."""
         scalars = payload["scalars"]
         return cls(
             step=payload["step"],
             loss=payload["loss"],
             optimizer=payload["optimizer"],
-            vae=payload.get("vae"),
-            vae_config=payload.get("vae_config"),
-            ood_seed=payload["ood_seed"],
+            algorithm_state={key: value for key, value in payload.items() if key not in _RECORD_KEYS},
             sampler=payload.get("sampler"),
             rng_torch=payload["rng_torch"],
             rng_cuda=payload["rng_cuda"],
@@ -263,22 +254,14 @@ class Checkpoint:
 # ---- a run's state through a checkpoint ----------------------------------------------------------
 
 
-def start_state(ref_scores, start_time: float, ood_seed: int, resumed: Checkpoint | None, device) -> RunState:
-    """A fresh run's state, or a resumed one's with its VAE and D_ood seed (its other fields come
-    with :func:`restore`, once the agent exists)."""
-    if resumed is None:
-        return RunState(ref_scores, start_time, ood_seed=ood_seed)
-    return RunState(ref_scores, start_time, vae=resumed.rebuild_vae(device), ood_seed=resumed.ood_seed)
-
-
-def capture(state: RunState, agent, batches) -> Checkpoint:
-    """The checkpoint of ``agent``, the batch source ``batches`` and the run's ``state``."""
+def capture(state: RunState, algorithm, agent, batches) -> Checkpoint:
+    """The checkpoint of ``agent``, the batch source ``batches``, the algorithm's own fields and
+    the run's ``state``."""
     return Checkpoint(
         step=state.step,
         loss=agent.loss.state_dict(),
         optimizer=agent.optimizer.state_dict(),
-        **Checkpoint.vae_fields(state.vae),
-        ood_seed=state.ood_seed,
+        algorithm_state=algorithm.checkpoint_fields(),
         sampler=batches.sampler_state(),
         rng_torch=torch.get_rng_state(),
         rng_cuda=torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
@@ -323,14 +306,14 @@ def restore(checkpoint: Checkpoint, state: RunState, agent, batches) -> None:
 # ---- the write guard and the resume ---------------------------------------------------------------
 
 
-def save_checkpoint(checkpoints: CheckpointDir, agent, state: RunState, batches) -> None:
+def save_checkpoint(checkpoints: CheckpointDir, algorithm, agent, state: RunState, batches) -> None:
     """Writes a checkpoint, unless a parameter is NaN or inf: a non-finite one never replaces a good one."""
     for name, tensor in agent.loss.state_dict().items():
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
             raise TrainingDiverged(
                 f"{name} is NaN or inf at step {state.step}; stopped, the last good checkpoint is kept"
             )
-    checkpoints.save(capture(state, agent, batches).to_payload(), state.step)
+    checkpoints.save(capture(state, algorithm, agent, batches).to_payload(), state.step)
 
 
 def open_checkpoints(
@@ -359,9 +342,10 @@ def open_checkpoints(
         return checkpoints, None
     resumed = Checkpoint.from_payload(payload)
     log.info("resuming from step %d (%s)", resumed.step, checkpoints.path(resumed.step).name)
-    if algorithm.uses_ood_states and resumed.vae is None:
+    missing = [key for key in algorithm.checkpoint_keys if resumed.algorithm_state.get(key) is None]
+    if missing:
         raise UnsafeCheckpoint(
-            f"{checkpoints.path(resumed.step)} holds no VAE, which algo={algorithm.name} needs: it is "
-            f"not a checkpoint of this run; move it away, or choose another hydra.run.dir"
+            f"{checkpoints.path(resumed.step)} holds no {', '.join(missing)}, which algo={algorithm.name} "
+            f"needs: it is not a checkpoint of this run; move it away, or choose another hydra.run.dir"
         )
     return checkpoints, resumed

@@ -83,7 +83,7 @@ def train(
             bar.set_postfix(score=f"{state.last_score:.1f}")
         signum = stop.signum  # read once: a signal from here on waits for the next step
         if step % cfg.checkpoint.every == 0 or step == cfg.train.steps or signum is not None:
-            save_checkpoint(checkpoints, agent, state, batches)
+            save_checkpoint(checkpoints, algorithm, agent, state, batches)
         if signum is not None and step < cfg.train.steps:  # at the last step the run just finishes
             raise RunInterrupted(signum, step)
     bar.close()

@@ -40,6 +40,8 @@ __all__ = [
     "HYDRA_CONFIG",
     "HYDRA_OVERRIDES",
     "STEERING_KEYS",
+    "SUMMARY_KNOBS",
+    "SUMMARY_STATISTICS",
     "checkpoint_name",
     "checkpoint_step",
     "CHECKPOINT_NAMES",
@@ -98,13 +100,17 @@ def checkpoint_step(name: str) -> int | None:
 #: scores (None where the algorithm has no such knob: Algorithm.summary_fields), which the report
 #: splits and labels jobs by; written by trainer.write_summary
 SUMMARY_KNOBS = ("ood_alpha", "beta", "ood_pairing", "with_lagrange", "lagrange_thresh")
+#: summary.json's statistics of an algorithm's own phases (None where it has none): D_ood's Table 2
+#: statistics, the l2 distance to D (min, mean, median, max) and the VAE's reconstruction error
+#: of D and D_ood, which the report prints; every run's summary.json has the same fields
+SUMMARY_STATISTICS = ("ood_distance", "ood_reconstruction_error")
 
 
 # ---- metrics.csv ---------------------------------------------------------------------------------
 
 #: a row's ``kind``, and who writes it: ``train`` the training loop (train/loop.py), once per
 #: ``train.log_every`` steps; ``eval`` each evaluation (phases.evaluate); ``vae`` the VAE fit, 20
-#: times (phases.fit_vae)
+#: times (algorithms.oscar.fit_vae)
 TRAIN, EVAL, VAE = KINDS = ("train", "eval", "vae")
 KEY_COLUMNS = ("step", "kind")  # every row's
 #: a train row's columns beside the algorithm's own metrics (Algorithm.train_metrics): the knobs

@@ -1,5 +1,5 @@
-"""A training run's state beside its networks: the step, the evaluation scalars, the logging
-accumulators of the interval in progress, the VAE and D_ood's seed.
+"""A training run's state beside its networks: the step, the evaluation scalars and the logging
+accumulators of the interval in progress.
 
 Its round trip through a checkpoint is :func:`~oscar_torchrl.train.checkpoint.capture` and
 :func:`~oscar_torchrl.train.checkpoint.restore`; on CPU a resumed run ends with the same
@@ -12,8 +12,6 @@ import math
 import time
 from dataclasses import dataclass, field
 
-from oscar_torchrl.manifold import StateVAE
-
 __all__ = ["RunState"]
 
 
@@ -21,8 +19,6 @@ __all__ = ["RunState"]
 class RunState:
     ref_scores: tuple[float, float]  # the normalized score's (min, max) references
     start_time: float = field(default_factory=time.time)  # this process's start
-    vae: StateVAE | None = None  # None for the algorithms that build no D_ood
-    ood_seed: int = 0
     step: int = 0
     last_return: float = math.nan
     last_score: float = math.nan

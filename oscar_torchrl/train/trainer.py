@@ -2,9 +2,11 @@
 
 1. D           :func:`~oscar_torchrl.train.phases.load_dataset`, in TorchRL's TED layout
                (optionally standardized);
-2. the VAE     :func:`~oscar_torchrl.train.phases.fit_vae` (Alg. 1 lines 2-5);
-3. D_ood       :func:`~oscar_torchrl.train.phases.build_ood`, one perturbed state per dataset
-               state (line 6), with the paper's Table 2 statistics;
+2-3.           the algorithm's own phases, ``Algorithm.build_states``: for OSCAR the VAE
+               (:func:`~oscar_torchrl.train.algorithms.oscar.fit_vae`, Alg. 1 lines 2-5) and
+               D_ood (:func:`~oscar_torchrl.train.algorithms.oscar.build_ood`, one perturbed
+               state per dataset state, line 6, with the paper's Table 2 statistics); then
+               its batch source, ``Algorithm.batch_source``;
 4. the agent   ``Algorithm.make_agent``: for OSCAR, SAC with N critics and OSCARLoss, one Adam,
                SoftUpdate;
 5. training    :func:`~oscar_torchrl.train.loop.train`, the gradient steps (lines 7-12),
@@ -33,12 +35,11 @@ import torch
 from omegaconf import DictConfig
 
 from oscar_torchrl.atomic import atomic_write_text
-from oscar_torchrl.data import JointBatchSource, make_dataset_buffer
 from oscar_torchrl.train import run_files
 from oscar_torchrl.train.algorithms import Algorithm
-from oscar_torchrl.train.checkpoint import open_checkpoints, restore, save_checkpoint, start_state
+from oscar_torchrl.train.checkpoint import open_checkpoints, restore, save_checkpoint
 from oscar_torchrl.train.loop import train
-from oscar_torchrl.train.phases import build_ood, fit_vae, load_dataset
+from oscar_torchrl.train.phases import load_dataset
 from oscar_torchrl.train.preemption import StopSignals
 from oscar_torchrl.train.preflight import make_checked_eval_env, open_outputs, set_up_device
 from oscar_torchrl.train.run_state import RunState
@@ -73,70 +74,37 @@ def run_algorithm(algorithm: Algorithm, run_dir: Path, stop: StopSignals | None 
     if note:
         log.info(note)
     torch.manual_seed(cfg.seed)
-    state = start_state(
-        (dataset.ref_min_score, dataset.ref_max_score), start_time, cfg.seed + 10_007, resumed, device
-    )
+    state = RunState((dataset.ref_min_score, dataset.ref_max_score), start_time)
 
-    ood_stats, d_ood = None, None
-    if algorithm.uses_ood_states:
-        # 2. the VAE (a resumed run's comes from its checkpoint)
-        if state.vae is None:
-            state.vae = fit_vae(
-                cfg.vae, states, recorder, device, seed=cfg.seed, progress=cfg.progress, stop=stop
-            )
-        # 3. D_ood, rebuilt bit for bit from its seed on resume
-        d_ood, ood_stats = build_ood(
-            cfg.ood,
-            states.to(device),
-            state.vae,
-            state.ood_seed,
-            device,
-            batch_size=cfg.train.batch_size,
-            compile=cfg.compile,
-        )
-    batches = JointBatchSource(
-        make_dataset_buffer(
-            dataset.data,
-            cfg.train.batch_size,
-            device=device,
-            **algorithm.replay_settings(),
-        ),
-        d_ood,
-        **({"pairing": cfg.ood.pairing} if algorithm.uses_ood_states else {}),
-    )
+    # 2-3. the algorithm's own phases (OSCAR's VAE and D_ood; the baselines have none)
+    algorithm.build_states(states, recorder, device, resumed, stop)
+    batches = algorithm.batch_source(dataset.data, device)
 
     # 4. the agent
     agent = algorithm.make_agent(states.shape[-1], env.action_spec.to(device), device)
     if resumed is not None:
         restore(resumed, state, agent, batches)
     else:
-        save_checkpoint(checkpoints, agent, state, batches)
-    stop.check(state.step)  # a signal while D_ood was built: the step-0 checkpoint holds the VAE
+        save_checkpoint(checkpoints, algorithm, agent, state, batches)
+    stop.check(state.step)  # a signal during phases 2-3: the step-0 checkpoint holds their work
 
     # 5. training, with evaluation and checkpoints
     state = train(algorithm, agent, batches, env, recorder, checkpoints, state, stop)
     env.close()
-    return write_summary(cfg, run_dir, algorithm, dataset, state, ood_stats, device)
+    return write_summary(cfg, run_dir, algorithm, dataset, state, device)
 
 
 def write_summary(
-    cfg: DictConfig, run_dir: Path, algorithm: Algorithm, dataset, state: RunState, ood_stats, device
+    cfg: DictConfig, run_dir: Path, algorithm: Algorithm, dataset, state: RunState, device
 ) -> dict:
-    """summary.json: the last and best scores, D_ood's Table 2 statistics and the knobs that set them."""
+    """summary.json: the last and best scores, the knobs that set them and what the algorithm's own
+    phases add (OSCAR's: D_ood's Table 2 statistics)."""
     summary = {
         "algo": algorithm.name,
         "final_return": state.last_return,
         "final_normalized_score": state.last_score,
         "best_normalized_score": state.best_score,
         "steps": state.step,
-        "ood_distance": {key: ood_stats[key] for key in ("min", "mean", "median", "max")}
-        if ood_stats
-        else None,
-        "ood_reconstruction_error": (
-            {"data": ood_stats["recon_error_data"], "ood": ood_stats["recon_error_ood"]}
-            if ood_stats
-            else None
-        ),
         "dataset": dataset.description,
         "transitions": dataset.data.shape[0],
         "max_transitions": cfg.dataset.max_transitions,

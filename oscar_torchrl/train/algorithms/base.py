@@ -4,9 +4,12 @@ An algorithm is built from a run's config (:meth:`Algorithm.__init__`) and holds
 declares its run config (:attr:`~Algorithm.run_config`, the typed schema of the whole run),
 checks its own nodes (:meth:`~Algorithm.check`), builds the loss, its optimiser and target
 update (:meth:`~Algorithm.make_agent`) and one gradient step
-(:meth:`~Algorithm.make_update_step`), and says whether it needs the VAE and D_ood
-(:attr:`~Algorithm.uses_ood_states`). Everything else (dataset resolution, evaluation,
-checkpoints, metrics, the NaN guard) is the trainer's, shared by all of them.
+(:meth:`~Algorithm.make_update_step`). An algorithm with phases of its own between D and the
+agent (OSCAR's VAE and D_ood) runs them in :meth:`~Algorithm.build_states`, draws its batches
+through :meth:`~Algorithm.batch_source`, and keeps what a resume needs of them in
+:meth:`~Algorithm.checkpoint_fields` and its summary in :meth:`~Algorithm.summary_fields`.
+Everything else (dataset resolution, evaluation, checkpoints, metrics, the NaN guard) is the
+trainer's, shared by all of them.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.objectives import LossModule, SoftUpdate
 
+from oscar_torchrl.data import JointBatchSource, make_dataset_buffer
 from oscar_torchrl.objectives import check_hyperparameters
 from oscar_torchrl.train import run_files
 from oscar_torchrl.train.config import ConfigError, RunConfig, check_against_data
@@ -53,7 +57,8 @@ class Algorithm:
     name: ClassVar[str]
     #: the schema of a run of this algorithm: RunConfig with the algorithm's own nodes
     run_config: ClassVar[type[RunConfig]]
-    uses_ood_states: ClassVar[bool] = False
+    #: the checkpoint fields a resume cannot do without (checkpoint_fields' keys that must not be None)
+    checkpoint_keys: ClassVar[tuple[str, ...]] = ()
     #: the entries of the loss's output that are summed and back-propagated (and NaN-checked)
     loss_keys: ClassVar[tuple[str, ...]]
     #: the detached diagnostics recorded beside them in metrics.csv
@@ -111,8 +116,25 @@ class Algorithm:
         return None
 
     def summary_fields(self) -> dict:
-        """summary.json's ``run_files.SUMMARY_KNOBS`` (None where the algorithm has no such knob)."""
-        return dict.fromkeys(run_files.SUMMARY_KNOBS)
+        """summary.json's ``run_files.SUMMARY_KNOBS`` and ``SUMMARY_STATISTICS`` (None where the
+        algorithm has no such knob, or no phases of its own)."""
+        return dict.fromkeys(run_files.SUMMARY_KNOBS + run_files.SUMMARY_STATISTICS)
+
+    def build_states(self, states: torch.Tensor, recorder, device, resumed, stop) -> None:
+        """The algorithm's own phases between D (``states``, its observations) and the agent, from
+        ``resumed``'s :meth:`checkpoint_fields` on resume; none by default."""
+
+    def dataset_buffer(self, data: TensorDict, device):
+        """D's replay buffer, of B transitions a draw, drawn as :meth:`replay_settings` says."""
+        return make_dataset_buffer(data, self.cfg.train.batch_size, device=device, **self.replay_settings())
+
+    def batch_source(self, data: TensorDict, device) -> JointBatchSource:
+        """Each step's batch: B transitions of D."""
+        return JointBatchSource(self.dataset_buffer(data, device))
+
+    def checkpoint_fields(self) -> dict:
+        """What a checkpoint keeps of the algorithm's own phases (plain data); {} by default."""
+        return {}
 
     def make_agent(self, obs_dim: int, action_spec, device) -> Agent:
         raise NotImplementedError

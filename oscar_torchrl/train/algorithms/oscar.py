@@ -1,15 +1,28 @@
-"""oscar: OSCARLoss on D and D_ood (Algorithm 1; Eq. 3, 8, 9), the trainer's default."""
+"""oscar: OSCARLoss on D and D_ood (Algorithm 1; Eq. 3, 8, 9), the trainer's default, and its own
+phases: the state VAE (:func:`fit_vae`, Alg. 1 lines 2-5) and D_ood (:func:`build_ood`, line 6,
+with the paper's Table 2 statistics; :func:`draw_ood_states` its states alone, from its seed)."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from typing import List, Optional
 
-from omegaconf import II, OmegaConf
+import torch
+from omegaconf import II, DictConfig, OmegaConf
+from tqdm.auto import tqdm
 
+from oscar_torchrl.data import JointBatchSource, make_ood_buffer
 from oscar_torchrl.data.buffers import OOD_PAIRINGS
-from oscar_torchrl.manifold import default_latent_dim
+from oscar_torchrl.manifold import (
+    StateVAE,
+    default_latent_dim,
+    fit_state_vae,
+    perturb_states,
+    reconstruction_error,
+)
 from oscar_torchrl.objectives import OSCARLoss
+from oscar_torchrl.train import hooks, run_files
 from oscar_torchrl.train.algorithms.conservative import (
     ConservativeLossNode,
     ConservativeSAC,
@@ -17,7 +30,22 @@ from oscar_torchrl.train.algorithms.conservative import (
 )
 from oscar_torchrl.train.config import AlgoConfig, ConfigError, RunConfig, check_rates, finite_positive
 
-__all__ = ["APPENDIX_B", "OSCAR", "OSCARLossNode", "OSCARRunConfig", "OODConfig", "VAEConfig", "appendix_b"]
+__all__ = [
+    "APPENDIX_B",
+    "OSCAR",
+    "OSCARLossNode",
+    "OSCARRunConfig",
+    "OODConfig",
+    "VAEConfig",
+    "appendix_b",
+    "build_ood",
+    "draw_ood_states",
+    "fit_vae",
+    "vae_checkpoint_fields",
+    "vae_from_checkpoint",
+]
+
+log = logging.getLogger(__name__)
 
 #: Appendix B's presets, (ood.alpha, loss.beta) per dataset type: alpha 0.005 and beta 5 for
 #: medium-expert and expert, alpha 0.01 and beta 0.5 for every other dataset (None)
@@ -66,13 +94,163 @@ class OSCARRunConfig(RunConfig):
     train: ConservativeTrainNode = field(default_factory=ConservativeTrainNode)
 
 
+# ---- the VAE (Alg. 1, lines 2-5) -------------------------------------------------------------------
+
+
+def fit_vae(
+    vae_cfg: DictConfig,
+    states: torch.Tensor,
+    recorder,
+    device,
+    *,
+    seed: int,
+    progress: bool,
+    stop=None,
+) -> StateVAE:
+    """The state VAE, fitted with the ``vae`` node's sizes; its losses recorded 20 times in
+    ``recorder`` (the run's MetricsRecorder).
+
+    ``stop`` (a :class:`~oscar_torchrl.train.preemption.StopSignals`) is checked after each step:
+    nothing is checkpointed yet, so a stop loses the fit and a resume starts it again.
+    """
+    bar = tqdm(total=vae_cfg.steps, desc="VAE", disable=not progress, dynamic_ncols=True)
+    every = max(1, vae_cfg.steps // 20)
+    run_hooks = hooks.current()
+
+    def callback(step: int, losses: dict) -> None:
+        bar.update(1)
+        if stop is not None:
+            stop.check(None)
+        if step % every == 0 or step == vae_cfg.steps:
+            bar.set_postfix(loss=f"{losses['loss']:.4g}")
+            recorder.record(step, run_files.VAE, {f"{run_files.VAE_PREFIX}{k}": v for k, v in losses.items()})
+        run_hooks.vae_step(step, vae_cfg.steps)
+
+    vae = fit_state_vae(
+        states,
+        steps=vae_cfg.steps,
+        batch_size=vae_cfg.batch_size,
+        lr=vae_cfg.lr,
+        seed=seed,
+        device=device,
+        callback=callback,
+        latent_dim=vae_cfg.latent_dim,
+        hidden=list(vae_cfg.hidden),
+    )
+    bar.close()
+    return vae
+
+
+# ---- D_ood (Alg. 1, line 6) ------------------------------------------------------------------------
+
+
+def draw_ood_states(
+    vae: StateVAE,
+    states: torch.Tensor,
+    alpha: float,
+    ood_seed: int,
+    device,
+    *,
+    chunk_size: int,
+    compile: bool = False,
+) -> torch.Tensor:
+    """D_ood's states, one per state of ``states``, drawn from ``ood_seed`` on ``device``: the same
+    seed, device and chunk size give the same states (a resume and tools/plot_ood rebuild a run's)."""
+    generator = torch.Generator(device=device).manual_seed(ood_seed)
+    return perturb_states(vae, states, alpha, generator=generator, chunk_size=chunk_size, compile=compile)
+
+
+def build_ood(
+    ood_cfg: DictConfig,
+    states: torch.Tensor,
+    vae: StateVAE,
+    ood_seed: int,
+    device,
+    *,
+    batch_size: int,
+    compile: bool = False,
+):
+    """D_ood at the ``ood`` node's alpha, drawn from ``ood_seed``, and the paper's Table 2 statistics
+    (l2 distance; VAE reconstruction error of D and D_ood)."""
+    ood_states = draw_ood_states(
+        vae, states, ood_cfg.alpha, ood_seed, device, chunk_size=ood_cfg.chunk_size, compile=compile
+    )
+    d_ood = make_ood_buffer(ood_states, batch_size, device=device)
+    distance = (ood_states - states).norm(dim=-1)
+    stats = {
+        "min": distance.min().item(),
+        "mean": distance.mean().item(),
+        "median": distance.median().item(),
+        "max": distance.max().item(),
+        "recon_error_data": reconstruction_error(vae, states, ood_cfg.chunk_size).mean().item(),
+        "recon_error_ood": reconstruction_error(vae, ood_states, ood_cfg.chunk_size).mean().item(),
+    }
+    log.info(
+        "D_ood: %d states at l2 distance min %.6g / mean %.6g / median %.6g / max %.6g; "
+        "VAE reconstruction error D %.4g vs D_ood %.4g",
+        len(d_ood),
+        stats["min"],
+        stats["mean"],
+        stats["median"],
+        stats["max"],
+        stats["recon_error_data"],
+        stats["recon_error_ood"],
+    )
+    hooks.current().ood_built()
+    return d_ood, stats
+
+
+# ---- the algorithm -----------------------------------------------------------------------------
+
+
+def vae_checkpoint_fields(vae: StateVAE) -> dict:
+    """A checkpoint's ``vae`` and ``vae_config`` fields, which hold ``vae``."""
+    config = {"state_dim": vae.state_dim, "latent_dim": vae.latent_dim, "hidden": list(vae.hidden)}
+    return {"vae": vae.state_dict(), "vae_config": config}
+
+
+def vae_from_checkpoint(fields: dict, device) -> StateVAE | None:
+    """The VAE of a checkpoint's ``algorithm_state`` on ``device``, in eval mode (None if it has none)."""
+    if fields.get("vae") is None:
+        return None
+    vae = StateVAE(**fields["vae_config"]).to(device)
+    vae.load_state_dict(fields["vae"])
+    return vae.eval()
+
+
 class OSCAR(ConservativeSAC):
-    """OSCARLoss, with the VAE and D_ood it is conservative at (Algorithm 1)."""
+    """OSCARLoss, with the VAE and D_ood it is conservative at (Algorithm 1): phases 2 and 3 are
+    :meth:`build_states`."""
 
     name = "oscar"
     run_config = OSCARRunConfig
     loss_class = OSCARLoss
-    uses_ood_states = True
+    checkpoint_keys = ("vae", "vae_config", "ood_seed")
+    OOD_SEED_OFFSET = 10_007  # D_ood's generator seed is the run's seed plus this
+
+    def build_states(self, states, recorder, device, resumed, stop) -> None:
+        """Phases 2 and 3: the VAE (Alg. 1 lines 2-5; a resumed run's comes from its checkpoint) and
+        D_ood (line 6, rebuilt bit for bit from its seed on resume), with Table 2's statistics."""
+        cfg = self.cfg
+        if resumed is None:
+            self.vae = fit_vae(
+                cfg.vae, states, recorder, device, seed=cfg.seed, progress=cfg.progress, stop=stop
+            )
+            self.ood_seed = cfg.seed + self.OOD_SEED_OFFSET
+        else:
+            self.vae = vae_from_checkpoint(resumed.algorithm_state, device)
+            self.ood_seed = resumed.algorithm_state["ood_seed"]
+        self.d_ood, self.ood_stats = build_ood(
+            cfg.ood, states.to(device), self.vae, self.ood_seed, device,
+            batch_size=cfg.train.batch_size, compile=cfg.compile,
+        )  # fmt: skip
+
+    def batch_source(self, data, device) -> JointBatchSource:
+        """D's transitions with as many D_ood states, drawn as ``ood.pairing`` says."""
+        return JointBatchSource(self.dataset_buffer(data, device), self.d_ood, pairing=self.cfg.ood.pairing)
+
+    def checkpoint_fields(self) -> dict:
+        return {**vae_checkpoint_fields(self.vae), "ood_seed": self.ood_seed}
 
     def check(self) -> None:
         cfg = self.cfg
@@ -110,8 +288,13 @@ class OSCAR(ConservativeSAC):
             )
 
     def summary_fields(self) -> dict:
+        """The knobs and Table 2's statistics of D_ood (the l2 distance to D; the VAE's
+        reconstruction error of D and D_ood)."""
+        stats = self.ood_stats
         return {
             **super().summary_fields(),
             "ood_alpha": self.cfg.ood.alpha,
             "ood_pairing": self.cfg.ood.pairing,
+            "ood_distance": {key: stats[key] for key in ("min", "mean", "median", "max")},
+            "ood_reconstruction_error": {"data": stats["recon_error_data"], "ood": stats["recon_error_ood"]},
         }
