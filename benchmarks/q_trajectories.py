@@ -28,6 +28,7 @@ from omegaconf import OmegaConf
 from oscar_torchrl.data.episodes import discounted_returns
 from oscar_torchrl.report.runs import collect_jobs, group_jobs
 from oscar_torchrl.train import run_files
+from oscar_torchrl.train.algorithms import make_algorithm
 from oscar_torchrl.train.phases import load_dataset
 
 
@@ -43,11 +44,13 @@ def nearest(curve: dict[int, float], step: int) -> float:
 
 
 def data_return(job, cache: dict) -> float:
-    """The mean over the job's D of the discounted return to each episode's end, at its gamma."""
+    """The mean over the job's D of the discounted return to each episode's end, at its gamma, in
+    the rewards the algorithm trained on (IQL's scaled ones: Algorithm.prepare_dataset)."""
     cfg = OmegaConf.create(job.config)
-    key = (OmegaConf.to_yaml(cfg.dataset), cfg.env.name, float(cfg.loss.gamma))
+    key = (OmegaConf.to_yaml(cfg.dataset), cfg.env.name, float(cfg.loss.gamma), job.algo)
     if key not in cache:
         data = load_dataset(cfg.dataset, cfg.env.name).data
+        make_algorithm(cfg).prepare_dataset(data)
         cache[key] = float(discounted_returns(data, cfg.loss.gamma).mean())
     return cache[key]
 

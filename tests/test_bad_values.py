@@ -91,6 +91,7 @@ def test_a_sweep_over_algorithms_with_one_algorithms_key_is_refused(overrides, k
         ["algo=oscar", "ood.alpha=0.1,1"],  # one algorithm: nothing to check
         ["algo=oscar,cql", "loss.betta=1"],  # a key neither has: Hydra's typo error says it
         ["algo=oscar,cql", "env.name=hopper", "hydra.launcher.n_jobs=2"],  # a missing value is a key too
+        ["algo=glob(*)", "ood.alpha=0.1"],  # a glob's choices are Hydra's to list: left to Hydra
     ],
 )
 def test_sweeps_whose_keys_every_algorithm_has_pass(overrides):

@@ -244,3 +244,11 @@ def test_iql_episodes_also_end_where_the_next_state_does_not_follow():
     data["observation"][16] = torch.randn(5)  # ...but not across the boundary
     raw = data.get(("next", "reward")).double().reshape(-1)
     torch.testing.assert_close(episode_returns(data), torch.stack([raw[:16].sum(), raw[16:].sum()]))
+
+
+def test_oscars_own_fields_are_there_before_its_phases_have_run():
+    """summary_fields and checkpoint keys of an OSCAR whose build_states has not run: the knobs,
+    no D_ood statistics yet (summary.json's schema is every algorithm's)."""
+    fields = make_algorithm(compose_cfg()).summary_fields()
+    assert fields["ood_alpha"] == 0.01 and fields["ood_distance"] is None
+    assert set(fields) == set(make_algorithm(compose_cfg("algo=cql")).summary_fields())

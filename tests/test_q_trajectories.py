@@ -9,7 +9,7 @@ import yaml
 from conftest import make_ted
 from test_sweep_report import write_job
 
-from oscar_torchrl.data.episodes import discounted_returns
+from oscar_torchrl.data.episodes import discounted_returns, episode_returns
 from oscar_torchrl.data.hdf5 import save_d4rl_hdf5
 from oscar_torchrl.report.runs import collect_jobs
 
@@ -39,5 +39,14 @@ def test_the_data_return_is_the_runs_datasets_mean_discounted_return(tmp_path, c
         expected = float(discounted_returns(data, gamma).mean())
         assert q_trajectories.data_return(job, cache) == pytest.approx(expected)
     assert len(cache) == 2
+    # IQL trains on rewards scaled by 1000 / (max - min episode return): its data return is in those
+    write_job(tmp_path / "runs", "2", "iql", "halfcheetah-medium", 2, 1.0)
+    iql_config = {**config, "algo": {"name": "iql"}, "seed": 2, "iql": {"scale_rewards": True}}
+    (tmp_path / "runs" / "2" / "config.yaml").write_text(yaml.safe_dump(iql_config))
+    (iql,) = [job for job in collect_jobs(tmp_path / "runs") if job.algo == "iql"]
+    returns = episode_returns(data)
+    scale = 1000.0 / float(returns.max() - returns.min())
+    raw = float(discounted_returns(data, 0.5).mean())
+    assert q_trajectories.data_return(iql, cache) == pytest.approx(raw * scale)
     assert q_trajectories.main([str(tmp_path / "runs"), "--data-return", "--steps", "1"]) == 0
     assert "data's discounted return" in capsys.readouterr().out

@@ -385,6 +385,11 @@ def test_learning_curves_draw_each_seed_and_the_mean_with_its_band(sweep, tmp_pa
     assert [scores for _, scores in lines] == [[25.0, 50.0], [30.0, 60.0], [35.0, 70.0]]
     assert steps == [100, 200] and means == pytest.approx([30.0, 60.0])
     assert (lows, highs) == ([25.0, 50.0], [35.0, 70.0])  # three seeds: their range
+    # an unfinished run of the group (the table does not count it) is not drawn, nor cuts the steps
+    write_job(sweep, "running", "oscar", "hopper-medium", 9, 0.0, curve=[(100, 99.0)])
+    (sweep / "running" / "summary.json").unlink()
+    group = [job for job in collect_jobs(sweep) if job.task == "hopper-medium" and job.algo == "oscar"]
+    assert len(group) == 4 and learning_curve(group)[1:3] == (steps, means)
 
     saved = {}
     monkeypatch.setattr(

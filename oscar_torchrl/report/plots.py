@@ -30,9 +30,10 @@ PROFILE_POINTS = 101  # the performance profile's taus
 
 
 def learning_curve(group: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0):
-    """A group's curves: (seed lines as (steps, scores) per run, the steps every run evaluated,
-    the mean over runs there, and its interval's low and high (:func:`seed_interval`))."""
-    curves = [dict(job.curve) for job in group if job.curve]
+    """A group's curves, of its finished runs (those the table counts): (seed lines as (steps,
+    scores) per run, the steps every run evaluated, the mean over runs there, and its interval's
+    low and high (:func:`seed_interval`))."""
+    curves = [dict(job.curve) for job in group if job.done and job.curve]
     lines = [(sorted(c), [c[s] for s in sorted(c)]) for c in curves]
     steps = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
     values = [[c[s] for c in curves] for s in steps]
@@ -66,8 +67,9 @@ def plot_report(
     resamples=DEFAULT_RESAMPLES,
     seed=0,
 ) -> list[Path]:
-    """learning_curves.png, aggregate_iqm.png (of ``results``, :func:`aggregate`'s) and, when beta
-    varies, score_vs_beta.png in ``out_dir``; ``resamples`` for the curves' and beta's intervals."""
+    """learning_curves.png, aggregate_iqm.png (of ``results``, :func:`aggregate`'s),
+    performance_profile.png and, when beta varies, score_vs_beta.png in ``out_dir``; ``resamples``
+    for the curves', the profile's and beta's intervals."""
     import matplotlib
 
     matplotlib.use("Agg")

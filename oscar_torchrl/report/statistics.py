@@ -33,6 +33,7 @@ __all__ = [
     "compared_scores",
     "compared_tasks",
     "iqm",
+    "is_seed_range",
     "mean",
     "MIN_SEEDS",
     "performance_profile",
@@ -86,12 +87,17 @@ def mean(*samples, axis=-1):
     return np.mean(samples[0], axis=axis)
 
 
+def is_seed_range(seeds: int) -> bool:
+    """Whether :func:`seed_interval` of ``seeds`` values is their range (not a bootstrap interval)."""
+    return 2 <= seeds < MIN_SEEDS
+
+
 def seed_interval(values: Sequence[float], *, resamples=DEFAULT_RESAMPLES, seed=0) -> tuple[float, float]:
     """The interval of a group's mean over seeds: the bootstrap's, or with fewer than
     :data:`MIN_SEEDS` seeds the seeds' range (nan, nan for one seed)."""
     if len(values) < 2:
         return math.nan, math.nan
-    if len(values) < MIN_SEEDS:
+    if is_seed_range(len(values)):
         return float(np.min(values)), float(np.max(values))
     return bootstrap_ci([values], mean, resamples=resamples, seed=seed)
 

@@ -14,6 +14,7 @@ from oscar_torchrl.report.statistics import (
     Aggregate,
     aggregate,
     compared_tasks,
+    is_seed_range,
     seed_interval,
 )
 
@@ -30,7 +31,7 @@ def _interval(low: float, high: float, mark: str = "") -> str:
 
 def _seed_cell(values: list[float], *, resamples: int, seed: int) -> str:
     low, high = seed_interval(values, resamples=resamples, seed=seed)
-    mark = RANGE_MARK if 2 <= len(values) < MIN_SEEDS else ""
+    mark = RANGE_MARK if is_seed_range(len(values)) else ""
     return f"{np.mean(values):6.1f} {_interval(low, high, mark)}"
 
 
@@ -55,7 +56,7 @@ def format_table(
             cell = _seed_cell([job.last_score for job in done], resamples=resamples, seed=seed)
             window = _seed_cell([job.final_window for job in done], resamples=resamples, seed=seed)
             best = f"{np.mean([job.best_score for job in done]):10.1f}"
-            ranged |= 2 <= len(done) < MIN_SEEDS
+            ranged |= is_seed_range(len(done))
         else:
             cell, window, best = ("FAILED" if failed else "INTERRUPTED"), "", ""
         lines.append(

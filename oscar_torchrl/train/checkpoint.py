@@ -186,10 +186,13 @@ class Checkpoint:
     """A checkpoint's payload: everything a resume needs, written and read by this class only.
 
     On disk it is the plain dict of :meth:`to_payload` (tensors, numbers, strings: what
-    ``torch.load(weights_only=True)`` restores), with the keys of every earlier version, so
-    that older checkpoints still resume. ``algorithm_state`` is what the algorithm keeps of its
-    own phases (``Algorithm.checkpoint_fields``: OSCAR's VAE and D_ood seed, from which D_ood
-    is rebuilt bit for bit), stored beside the other keys as every earlier version stored it.
+    ``torch.load(weights_only=True)`` restores). ``algorithm_state`` is what the algorithm keeps
+    of its own phases (``Algorithm.checkpoint_fields``: OSCAR's VAE and D_ood seed, from which
+    D_ood is rebuilt bit for bit), stored beside the other keys as earlier versions stored it,
+    so that every earlier checkpoint still resumes. (The other way round is not kept: a
+    baseline's checkpoint no longer carries the None ``vae`` and ``vae_config`` and the unused
+    ``ood_seed`` that versions before OSCAR's phases moved behind its algorithm wrote for every
+    algorithm, and those versions cannot resume it.)
     """
 
     step: int

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import ValueType
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
@@ -35,8 +36,8 @@ def check_sweep_keys(task_overrides: list[str]) -> None:
     algorithms nor where such a setting goes. A key no algorithm has is left to Hydra (a typo)."""
     overrides = OverridesParser.create().parse_overrides(task_overrides)
     algo = next((o for o in overrides if o.key_or_group == "algo" and o.is_sweep_override()), None)
-    if algo is None:
-        return
+    if algo is None or algo.value_type == ValueType.GLOB_CHOICE_SWEEP:
+        return  # one algorithm, or a glob over the group (its choices need Hydra's config loader)
     names = [name for name in algo.sweep_string_iterator() if name in ALGORITHMS]
     schemas = {name: OmegaConf.structured(ALGORITHMS[name].run_config) for name in names}
     for override in overrides:

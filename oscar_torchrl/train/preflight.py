@@ -39,9 +39,10 @@ def resolve_device(name: str) -> torch.device:
 
 
 def check_inputs(cfg: DictConfig, run_dir: Path) -> Algorithm:
-    """The checks that need neither the dataset nor the run dir's lock: the config, the dir, the env
-    (before the lock, so that a bad override is reported at once, not after a lock wait). Returns
-    the run's algorithm, holding ``cfg``."""
+    """The checks that need neither the dataset nor any work: the config, the dir, the env. A single
+    run makes them once its callback holds the run dir's lock, a multirun job once it holds its
+    own (entry.run_from_hydra), so that its error line is written under the lock. Returns the
+    run's algorithm, holding ``cfg``."""
     check_config(cfg)
     algorithm = make_algorithm(cfg)
     algorithm.check()

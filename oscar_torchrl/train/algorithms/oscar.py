@@ -228,6 +228,14 @@ class OSCAR(ConservativeSAC):
     checkpoint_keys = ("vae", "vae_config", "ood_seed")
     OOD_SEED_OFFSET = 10_007  # D_ood's generator seed is the run's seed plus this
 
+    def __init__(self, cfg) -> None:
+        super().__init__(cfg)
+        # phases 2-3's work, from build_states
+        self.vae: StateVAE | None = None
+        self.ood_seed: int | None = None
+        self.d_ood = None
+        self.ood_stats: dict | None = None
+
     def build_states(self, states, recorder, device, resumed, stop) -> None:
         """Phases 2 and 3: the VAE (Alg. 1 lines 2-5; a resumed run's comes from its checkpoint) and
         D_ood (line 6, rebuilt bit for bit from its seed on resume), with Table 2's statistics."""
@@ -290,11 +298,16 @@ class OSCAR(ConservativeSAC):
     def summary_fields(self) -> dict:
         """The knobs and Table 2's statistics of D_ood (the l2 distance to D; the VAE's
         reconstruction error of D and D_ood)."""
-        stats = self.ood_stats
-        return {
+        fields = {
             **super().summary_fields(),
             "ood_alpha": self.cfg.ood.alpha,
             "ood_pairing": self.cfg.ood.pairing,
-            "ood_distance": {key: stats[key] for key in ("min", "mean", "median", "max")},
-            "ood_reconstruction_error": {"data": stats["recon_error_data"], "ood": stats["recon_error_ood"]},
         }
+        stats = self.ood_stats
+        if stats is not None:  # D_ood is built (build_states)
+            fields["ood_distance"] = {key: stats[key] for key in ("min", "mean", "median", "max")}
+            fields["ood_reconstruction_error"] = {
+                "data": stats["recon_error_data"],
+                "ood": stats["recon_error_ood"],
+            }
+        return fields
