@@ -2,7 +2,8 @@
 
 TorchRL's trainers (``torchrl.trainers.algorithms.configs``) describe every loss by a
 dataclass with one field per constructor argument and a ``_target_`` factory, stored
-in Hydra's ConfigStore under the group ``loss``. Importing this module registers
+in Hydra's ConfigStore under the group ``loss``. Here each config is derived from its loss's
+constructor (:func:`loss_config`): its fields, types and defaults are the signature's. Importing this module registers
 SACNLoss, OSCARLoss and CQLHLoss there beside TorchRL's own (each config inherits its
 parent loss's fields), so a config in the style of TorchRL's
 ``sota-implementations`` selects ``loss: oscar`` in its defaults list, and
@@ -24,76 +25,97 @@ Examples:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+import dataclasses
+import inspect
+import typing
+from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 from torchrl.trainers.algorithms.configs.objectives import LossConfig
 
-from oscar_torchrl.objectives import CQLHLoss, OSCARLoss, SACNLoss
+from oscar_torchrl.objectives import ConservativeLoss, CQLHLoss, OSCARLoss, SACNLoss
 
 __all__ = [
     "CQLHLossConfig",
     "ConservativeLossConfig",
     "OSCARLossConfig",
     "SACNLossConfig",
+    "loss_config",
     "register_configs",
 ]
 
 
-@dataclass
-class SACNLossConfig(LossConfig):
-    """Hydra configuration for :class:`~oscar_torchrl.SACNLoss`: every constructor argument a field."""
-
-    actor_network: Any = None
-    qvalue_network: Any = None
-    num_qvalue_nets: int = 3
-    num_random: int = 10
-    action_spec: Any = None
-    alpha_init: float = 1.0
-    min_alpha: Any = None
-    max_alpha: Any = None
-    fixed_alpha: bool = False
-    target_entropy: Any = "auto"
-    deterministic_backup: bool = False
-    max_q_backup: bool = False
-    loss_function: str = "l2"
-    delay_actor: bool = False
-    delay_qvalue: bool = True
-    separate_losses: bool = False
-    skip_done_states: bool = False
-    deactivate_vmap: bool = False
-    use_prioritized_weights: Any = "auto"
-    reduction: Any = None
-    scalar_output_mode: Any = None
-    gamma: Any = None
-    _target_: str = "oscar_torchrl.configs.make_sacn_loss"
+_PRIMITIVES = (int, float, bool, str)
 
 
-@dataclass
-class ConservativeLossConfig(SACNLossConfig):
-    """SACNLossConfig's fields and ConservativeLoss's (``beta``, ``with_lagrange``, ``lagrange_thresh``):
-    the base of the conservative leaves' configs."""
-
-    beta: float = 0.5
-    with_lagrange: bool = False
-    lagrange_thresh: float = 0.0
-
-
-@dataclass
-class OSCARLossConfig(ConservativeLossConfig):
-    """Hydra configuration for :class:`~oscar_torchrl.OSCARLoss`: every constructor argument a field."""
-
-    _target_: str = "oscar_torchrl.configs.make_oscar_loss"
+def _field_type(hint):
+    """An annotation as a structured config types it: a primitive or an optional one; else Any."""
+    if hint in _PRIMITIVES:
+        return hint
+    args = typing.get_args(hint)
+    if len(args) == 2 and type(None) in args:
+        (other,) = (arg for arg in args if arg is not type(None))
+        if other in _PRIMITIVES:
+            return Optional[other]
+    return Any
 
 
-@dataclass
-class CQLHLossConfig(ConservativeLossConfig):
-    """Hydra configuration for :class:`~oscar_torchrl.CQLHLoss`: ConservativeLossConfig's fields and
-    ``next_state_actions``."""
+def loss_config(loss_class: type, base: type, target: str, doc: str) -> type:
+    """The Hydra configuration of ``loss_class``: ``base`` (its parent loss's config) with one field
+    for each argument of ``loss_class``'s own constructor that ``base`` lacks, typed from its
+    annotation and defaulting to its default (an argument with none, a network, to None), and
+    ``_target_``. So each default is written once, in the constructor."""
+    signature = inspect.signature(loss_class.__init__)
+    hints = typing.get_type_hints(loss_class.__init__)
+    inherited = {f.name for f in dataclasses.fields(base)}
+    fields = []
+    for name, parameter in signature.parameters.items():
+        if (
+            name == "self"
+            or name in inherited
+            or parameter.kind in (parameter.VAR_KEYWORD, parameter.VAR_POSITIONAL)
+        ):
+            continue
+        if parameter.default is parameter.empty:
+            fields.append((name, Any, dataclasses.field(default=None)))
+        else:
+            fields.append((name, _field_type(hints.get(name)), dataclasses.field(default=parameter.default)))
+    fields.append(("_target_", str, dataclasses.field(default=target)))
+    config = dataclasses.make_dataclass(
+        f"{loss_class.__name__}Config",
+        fields,
+        bases=(base,),
+        namespace={"__module__": __name__, "__doc__": doc},
+    )
+    return config
 
-    next_state_actions: bool = False
-    _target_: str = "oscar_torchrl.configs.make_cqlh_loss"
+
+SACNLossConfig = loss_config(
+    SACNLoss,
+    LossConfig,
+    "oscar_torchrl.configs.make_sacn_loss",
+    "Hydra configuration for :class:`~oscar_torchrl.SACNLoss`: every constructor argument a field.",
+)
+ConservativeLossConfig = loss_config(
+    ConservativeLoss,
+    SACNLossConfig,
+    "oscar_torchrl.configs.make_sacn_loss",  # abstract: a leaf's config builds a leaf
+    "SACNLossConfig's fields and ConservativeLoss's (``beta``, ``with_lagrange``, ``lagrange_thresh``): "
+    "the base of the conservative leaves' configs.",
+)
+OSCARLossConfig = loss_config(
+    OSCARLoss,
+    ConservativeLossConfig,
+    "oscar_torchrl.configs.make_oscar_loss",
+    "Hydra configuration for :class:`~oscar_torchrl.OSCARLoss`: every constructor argument a field.",
+)
+CQLHLossConfig = loss_config(
+    CQLHLoss,
+    ConservativeLossConfig,
+    "oscar_torchrl.configs.make_cqlh_loss",
+    "Hydra configuration for :class:`~oscar_torchrl.CQLHLoss`: ConservativeLossConfig's fields and "
+    "``next_state_actions``.",
+)
 
 
 def _make(loss_class, kwargs: dict):

@@ -1,6 +1,7 @@
 """SACNLossConfig, OSCARLossConfig and CQLHLossConfig in TorchRL's Hydra config store, instantiated by Hydra."""
 
 import inspect
+import typing
 
 import pytest
 import torch
@@ -82,3 +83,29 @@ def test_a_torchrl_style_config_selects_the_loss_from_torchrls_store(name, loss_
         **{key: batch[key] for key in ["_".join(k) if isinstance(k, tuple) else k for k in loss.in_keys]}
     )
     assert all(torch.isfinite(v).all() for v in values)
+
+
+def test_a_default_changed_in_the_constructor_reaches_the_config():
+    """The configs are derived from the constructors (configs.loss_config): a subclass that changes a
+    default, or adds an argument, gets a config that says so with nothing else written."""
+    from typing import Optional
+
+    from oscar_torchrl.configs import loss_config
+
+    class EagerCQL(CQLHLoss):
+        def __init__(
+            self,
+            actor_network,
+            qvalue_network,
+            *,
+            next_state_actions=True,
+            horizon: Optional[int] = 7,
+            **kwargs,
+        ):
+            super().__init__(actor_network, qvalue_network, next_state_actions=next_state_actions, **kwargs)
+
+    config = loss_config(EagerCQL, ConservativeLossConfig, "oscar_torchrl.configs.make_cqlh_loss", "")
+    fields = config.__dataclass_fields__
+    assert fields["next_state_actions"].default is True and fields["horizon"].default == 7
+    assert fields["horizon"].type == Optional[int] and fields["beta"].default == 0.5  # beta: inherited
+    assert fields["num_qvalue_nets"].type is int and fields["action_spec"].type is typing.Any
