@@ -109,7 +109,7 @@ def plot_report(
     handles, labels = list(legend.values()), list(legend)
     # as many legend columns as fit the figure's width at about 0.07 inch a character, below the
     # panels; the saved image's bounding box takes in the whole legend (bbox_inches="tight")
-    per_column = 0.07 * max(len(label) for label in labels) + 0.6
+    per_column = 0.07 * max((len(label) for label in labels), default=0) + 0.6
     ncol = max(1, min(len(labels), int(fig.get_figwidth() // per_column)))
     fig.suptitle(
         "learning curves: each seed (thin), the mean over seeds with its 95% bootstrap CI\n"
@@ -117,7 +117,10 @@ def plot_report(
         fontsize="medium",
     )
     fig.tight_layout(rect=(0, 0, 1, 0.97))
-    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol, fontsize="small")
+    if labels:  # none while every job of the dirs is unfinished: empty panels, no legend
+        fig.legend(
+            handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol, fontsize="small"
+        )
     written.append(out_dir / "learning_curves.png")
     fig.savefig(written[-1], dpi=80, bbox_inches="tight")
     plt.close(fig)
