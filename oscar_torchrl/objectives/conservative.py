@@ -105,7 +105,7 @@ class ConservativeLoss(SACNLoss):
         **kwargs,
     ) -> None:
         # read while SACNLoss builds its keys and checks its hyperparameters
-        self.beta, self.with_lagrange, self._lagrange_thresh = beta, with_lagrange, lagrange_thresh
+        self.beta, self.with_lagrange, self.lagrange_thresh = beta, with_lagrange, lagrange_thresh
         super().__init__(actor_network, qvalue_network, **kwargs)
         self.beta = float(beta)
         if with_lagrange:
@@ -120,7 +120,7 @@ class ConservativeLoss(SACNLoss):
         checks.check_hyperparameters(
             beta=self.beta,
             with_lagrange=self.with_lagrange,
-            lagrange_thresh=self._lagrange_thresh,
+            lagrange_thresh=self.lagrange_thresh,
             **hyperparameters,
         )
 
@@ -279,9 +279,8 @@ class ConservativeLoss(SACNLoss):
         inputs, sample_actions, log_weight = self.penalty_samples(batch)
         q_data, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
         out = self._conservative_terms(tensordict, q_data, q_samples, log_weight)
-        out["q_conservative"] = (
-            q_samples[:, self.num_random : 2 * self.num_random].detach().mean()
-        )  # the policy's
+        policy_samples = q_samples[:, self.num_random : 2 * self.num_random]  # rows N..2N: the policy's
+        out["q_conservative"] = policy_samples.detach().mean()
         return q_data, out
 
     def conservative_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
