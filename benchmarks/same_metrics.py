@@ -33,23 +33,24 @@ def _summary(path: Path, rename: dict[str, str]) -> dict:
     return {rename.get(k, k): v for k, v in json.loads(path.read_text()).items() if k not in IGNORED}
 
 
-def differences(a: Path, b: Path, rename: dict[str, str]) -> list[str]:
-    """The cells in which job dir ``a`` and ``b`` differ (none: the same run)."""
-    found = []
+def _differing(a: dict, b: dict, where: str) -> list[str]:
+    return [
+        f"{where}{key}: {a.get(key)} != {b.get(key)}"
+        for key in sorted(a.keys() | b.keys())
+        if a.get(key) != b.get(key)
+    ]
+
+
+def differences(a: Path, b: Path, rename: dict[str, str]) -> tuple[list[str], int]:
+    """The cells in which job dir ``a`` and ``b`` differ (none: the same run), and how many
+    metrics cells ``a`` holds."""
     rows_a, rows_b = _rows(a / run_files.METRICS, rename), _rows(b / run_files.METRICS, {})
-    if len(rows_a) != len(rows_b):
-        found.append(f"{len(rows_a)} metrics rows against {len(rows_b)}")
+    found = [] if len(rows_a) == len(rows_b) else [f"{len(rows_a)} metrics rows against {len(rows_b)}"]
     for row_a, row_b in zip(rows_a, rows_b):
-        for key in sorted(row_a.keys() | row_b.keys()):
-            if row_a.get(key) != row_b.get(key):
-                found.append(
-                    f"step {row_a.get('step')} {row_a.get('kind')} {key}: {row_a.get(key)} != {row_b.get(key)}"
-                )
+        found += _differing(row_a, row_b, f"step {row_a.get('step')} {row_a.get('kind')} ")
     summary_a, summary_b = _summary(a / run_files.SUMMARY, rename), _summary(b / run_files.SUMMARY, {})
-    for key in sorted(summary_a.keys() | summary_b.keys()):
-        if summary_a.get(key) != summary_b.get(key):
-            found.append(f"summary {key}: {summary_a.get(key)} != {summary_b.get(key)}")
-    return found
+    found += _differing(summary_a, summary_b, "summary ")
+    return found, sum(map(len, rows_a))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -70,8 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{job}: in {args.a if job in jobs_a else args.b} only")
             same = False
             continue
-        found = differences(args.a / job, args.b / job, rename)
-        cells = sum(map(len, _rows(args.a / job / run_files.METRICS, rename)))
+        found, cells = differences(args.a / job, args.b / job, rename)
         print(
             f"{job}: "
             + ("identical" + f" ({cells} metrics cells)" if not found else f"{len(found)} differ: {found[0]}")
