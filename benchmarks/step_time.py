@@ -59,7 +59,8 @@ def trainer_config(*overrides):
         version_base="1.3",
     ):
         cfg = compose("config", overrides=list(overrides))
-    assert (cfg.loss.num_qvalue_nets, cfg.loss.num_random, cfg.train.batch_size) == (3, N, BATCH)
+    assert (cfg.loss.num_qvalue_nets, cfg.train.batch_size) == (3, BATCH)
+    assert cfg.loss.get("num_random", N) == N  # Eq. 8's samples (SAC-N has none)
     assert tuple(cfg.train.critic_hidden) == HIDDEN
     return cfg
 

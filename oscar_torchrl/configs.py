@@ -62,32 +62,28 @@ def _field_type(hint):
 
 def loss_config(loss_class: type, base: type, target: str, doc: str) -> type:
     """The Hydra configuration of ``loss_class``: ``base`` (its parent loss's config) with one field
-    for each argument of ``loss_class``'s own constructor that ``base`` lacks, typed from its
-    annotation and defaulting to its default (an argument with none, a network, to None), and
-    ``_target_``. So each default is written once, in the constructor."""
+    for each argument of ``loss_class``'s own constructor that ``base`` lacks or defaults otherwise,
+    typed from its annotation and defaulting to its default (an argument with none, a network, to
+    None), and ``_target_``. So each default is written once, in the constructor."""
     signature = inspect.signature(loss_class.__init__)
     hints = typing.get_type_hints(loss_class.__init__)
-    inherited = {f.name for f in dataclasses.fields(base)}
+    inherited = {f.name: f.default for f in dataclasses.fields(base)}
     fields = []
     for name, parameter in signature.parameters.items():
-        if (
-            name == "self"
-            or name in inherited
-            or parameter.kind in (parameter.VAR_KEYWORD, parameter.VAR_POSITIONAL)
-        ):
+        if name == "self" or parameter.kind in (parameter.VAR_KEYWORD, parameter.VAR_POSITIONAL):
             continue
-        if parameter.default is parameter.empty:
-            fields.append((name, Any, dataclasses.field(default=None)))
-        else:
-            fields.append((name, _field_type(hints.get(name)), dataclasses.field(default=parameter.default)))
+        default = None if parameter.default is parameter.empty else parameter.default
+        if name in inherited and inherited[name] == default:
+            continue
+        hint = Any if parameter.default is parameter.empty else _field_type(hints.get(name))
+        fields.append((name, hint, dataclasses.field(default=default)))
     fields.append(("_target_", str, dataclasses.field(default=target)))
-    config = dataclasses.make_dataclass(
+    return dataclasses.make_dataclass(
         f"{loss_class.__name__}Config",
         fields,
         bases=(base,),
         namespace={"__module__": __name__, "__doc__": doc},
     )
-    return config
 
 
 SACNLossConfig = loss_config(
@@ -100,8 +96,8 @@ ConservativeLossConfig = loss_config(
     ConservativeLoss,
     SACNLossConfig,
     "oscar_torchrl.configs.make_sacn_loss",  # abstract: a leaf's config builds a leaf
-    "SACNLossConfig's fields and ConservativeLoss's (``beta``, ``with_lagrange``, ``lagrange_thresh``): "
-    "the base of the conservative leaves' configs.",
+    "SACNLossConfig's fields and ConservativeLoss's (``beta``, ``num_random``, ``with_lagrange``, "
+    "``lagrange_thresh``, ``max_q_backup``): the base of the conservative leaves' configs.",
 )
 OSCARLossConfig = loss_config(
     OSCARLoss,
@@ -113,8 +109,8 @@ CQLHLossConfig = loss_config(
     CQLHLoss,
     ConservativeLossConfig,
     "oscar_torchrl.configs.make_cqlh_loss",
-    "Hydra configuration for :class:`~oscar_torchrl.CQLHLoss`: ConservativeLossConfig's fields and "
-    "``next_state_actions``.",
+    "Hydra configuration for :class:`~oscar_torchrl.CQLHLoss`: ConservativeLossConfig's fields, "
+    "CQL's own default weight ``beta`` and ``next_state_actions``.",
 )
 
 

@@ -36,6 +36,12 @@ REFUSED = {
     ),
     "iql temperature inf": (["algo=iql", "iql.temperature=inf"], "iql.temperature must be finite and > 0"),
     "iql value lr nan": (["algo=iql", "iql.value_lr=nan"], "iql.value_lr must be finite and > 0, got nan"),
+    # the SAC family's loss node is the library's config: its keys the trainer cannot honour
+    "target entropy null": (["loss.target_entropy=null"], "loss.target_entropy must be 'auto' or a finite number"),
+    "target entropy word": (["algo=sac-n", "loss.target_entropy=high"], "loss.target_entropy must be 'auto'"),
+    "per-transition losses": (["algo=cql", "loss.reduction=none"], "loss.reduction must be mean or sum"),
+    "a network in the node": (["loss.actor_network=mine"], "loss.actor_network is built by the trainer"),
+    "target rate > 1": (["train.tau=2"], "train.tau must be in (0, 1], got 2"),
 }
 
 
@@ -59,6 +65,7 @@ def test_the_value_is_refused_in_one_line(case):
         ["loss.beta=0"],
         ["algo=td3bc", "td3bc.alpha=0"],
         ["loss.with_lagrange=true", "loss.lagrange_thresh=-2"],
+        ["algo=sac-n", "loss.target_entropy=-3.5", "loss.reduction=sum"],
     ],
 )
 def test_the_edges_that_are_meaningful_are_accepted(overrides):

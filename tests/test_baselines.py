@@ -163,8 +163,8 @@ def test_sac_n_is_sacloss_with_n_critics():
 def test_cql_defaults_and_the_command_line():
     cfg = compose_cfg("algo=cql", "dataset=medium-replay")
     assert cfg.loss.beta == 5.0 and cfg.loss.num_random == 10 and cfg.loss.num_qvalue_nets == 3
-    assert cfg.cql.next_state_actions is False
-    cfg = compose_cfg("algo=cql", "loss.num_qvalue_nets=2", "cql.next_state_actions=true", "loss.beta=1")
+    assert cfg.loss.next_state_actions is False and "cql" not in cfg
+    cfg = compose_cfg("algo=cql", "loss.num_qvalue_nets=2", "loss.next_state_actions=true", "loss.beta=1")
     agent = make_algorithm(cfg).make_agent(OBS, SPEC, "cpu")
     assert isinstance(agent.loss, CQLHLoss) and agent.loss.num_qvalue_nets == 2
     assert agent.loss.next_state_actions and agent.loss.beta == 1.0

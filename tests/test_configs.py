@@ -29,7 +29,7 @@ def networks():
 def test_every_constructor_argument_is_a_field_with_the_same_default(loss_class, config):
     params = {
         name: p.default
-        for cls in loss_class.__mro__
+        for cls in reversed(loss_class.__mro__)  # a leaf's default overrides its parent's
         if cls in FAMILY and "__init__" in vars(cls)
         for name, p in inspect.signature(cls.__init__).parameters.items()
         if name not in ("self", "kwargs")
@@ -49,8 +49,15 @@ def test_the_configs_inherit_their_parents_fields():
         config: {name for name in vars(config).get("__annotations__", {}) if not name.startswith("_")}
         for config in (SACNLossConfig, ConservativeLossConfig, OSCARLossConfig, CQLHLossConfig)
     }
-    assert own[ConservativeLossConfig] == {"beta", "with_lagrange", "lagrange_thresh"}
-    assert own[OSCARLossConfig] == set() and own[CQLHLossConfig] == {"next_state_actions"}
+    assert own[ConservativeLossConfig] == {
+        "beta",
+        "num_random",
+        "with_lagrange",
+        "lagrange_thresh",
+        "max_q_backup",
+    }
+    # CQLHLoss's own arguments: its weight's default (CQL's 5) and the next-state actions
+    assert own[OSCARLossConfig] == set() and own[CQLHLossConfig] == {"beta", "next_state_actions"}
     assert OSCARLossConfig.__bases__ == CQLHLossConfig.__bases__ == (ConservativeLossConfig,)
     assert issubclass(ConservativeLossConfig, SACNLossConfig)
 
@@ -104,8 +111,35 @@ def test_a_default_changed_in_the_constructor_reaches_the_config():
         ):
             super().__init__(actor_network, qvalue_network, next_state_actions=next_state_actions, **kwargs)
 
-    config = loss_config(EagerCQL, ConservativeLossConfig, "oscar_torchrl.configs.make_cqlh_loss", "")
+    config = loss_config(EagerCQL, CQLHLossConfig, "oscar_torchrl.configs.make_cqlh_loss", "")
     fields = config.__dataclass_fields__
     assert fields["next_state_actions"].default is True and fields["horizon"].default == 7
-    assert fields["horizon"].type == Optional[int] and fields["beta"].default == 0.5  # beta: inherited
+    assert fields["horizon"].type == Optional[int] and fields["beta"].default == 5.0  # beta: CQLHLoss's
     assert fields["num_qvalue_nets"].type is int and fields["action_spec"].type is typing.Any
+
+
+@pytest.mark.parametrize(
+    "algo, config, name",
+    [("sac-n", SACNLossConfig, "sacn"), ("oscar", OSCARLossConfig, "oscar"), ("cql", CQLHLossConfig, "cqlh")],
+)
+def test_the_trainers_loss_node_is_the_stores_config(algo, config, name):
+    """Each default has one home, the constructor: the trainer's ``loss`` node is the config class the
+    store holds, with the same values but for the trainer's discount (Table A1's gamma; OSCAR's
+    Appendix B beta is the constructor's 0.5 on medium-replay)."""
+    from pathlib import Path
+
+    from hydra import initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from oscar_torchrl.train.config_groups import register_configs
+
+    register_configs()
+    conf = Path(__file__).resolve().parents[1] / "oscar_torchrl" / "train" / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        trainer = compose("config", overrides=[f"algo={algo}", "dataset=medium-replay"]).loss
+    assert OmegaConf.get_type(trainer) is config
+    stored = OmegaConf.to_container(ConfigStore.instance().repo["loss"][f"{name}.yaml"].node)
+    trainer = OmegaConf.to_container(trainer, resolve=True)
+    assert trainer.keys() == stored.keys()
+    assert {key for key in stored if trainer[key] != stored[key]} == {"gamma"}
+    assert trainer["gamma"] == 0.99 and stored["gamma"] is None

@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from oscar_torchrl import OSCARLoss, SACNLoss, make_actor, make_critic
+from oscar_torchrl import ConservativeLoss, OSCARLoss, SACNLoss, make_actor, make_critic
 
 OBS, ACT, B, N = 4, 2, 12, 3
 SPEC = Bounded(-1.0, 1.0, (ACT,))
@@ -90,7 +90,7 @@ def test_each_loss_term_reaches_only_its_own_parameters():
 
 def make_sacn(seed=0, **kw):
     torch.manual_seed(seed)
-    loss = SACNLoss(make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), num_random=N, **kw)
+    loss = SACNLoss(make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), **kw)
     loss.make_value_estimator(gamma=0.9)
     return loss
 
@@ -117,6 +117,58 @@ def beta_zero_beside_sacloss(alpha_init=1.0, name="oscar"):
     out = oscar(batch.clone())
     torch.manual_seed(7)
     return oscar, out, sac, sac(batch.clone())
+
+
+def test_beta_zero_trains_as_sacn_step_after_step_with_ood_states_in_the_batch():
+    """At beta = 0 the OOD diagnostic (q_conservative) is drawn without touching the random stream, so
+    OSCARLoss trains exactly as SACNLoss: the same outputs on every one of several steps, not just the first."""
+    oscar, sacn = make_loss(beta=0.0), make_sacn()
+    oscar.load_state_dict(sacn.state_dict(), strict=False)  # the same networks; OSCAR's extra buffer stays
+    torch.manual_seed(11)
+    runs = []
+    for loss in (oscar, sacn):
+        torch.manual_seed(11)
+        runs.append([loss(make_batch(seed=step)) for step in range(3)])
+    for out, ref in zip(*runs):
+        assert "q_conservative" in out.keys() and "q_gap" in out.keys()
+        for key in ref.keys():
+            assert torch.equal(out[key], ref[key]), key
+        torch.testing.assert_close(out["q_gap"], out["q_data"] - out["q_conservative"])
+
+
+def test_a_leaf_may_set_its_attributes_after_super_init():
+    """Nothing the base reads while it is built comes from a subclass: a leaf whose conservative states
+    depend on an attribute it sets after ``super().__init__`` builds, and reads them."""
+
+    class AtNamedStates(ConservativeLoss):
+        def __init__(self, actor_network, qvalue_network, *, state_key="negatives", **kwargs):
+            super().__init__(actor_network, qvalue_network, **kwargs)
+            self.state_key = state_key
+
+        @property
+        def conservative_state_keys(self):
+            return [self.state_key]
+
+        def conservative_inputs(self, batch):
+            return self.inputs_at(batch, batch.get(self.state_key))
+
+    loss = AtNamedStates(make_actor(OBS, SPEC, (16, 16)), make_critic(OBS, ACT, (16, 16)), num_random=N)
+    loss.make_value_estimator(gamma=0.9)
+    assert "negatives" in loss.in_keys
+    batch = make_batch()
+    with pytest.raises(KeyError, match=r"AtNamedStates \(beta=0.5\) needs the key\(s\) 'negatives'"):
+        loss(batch)
+    batch["negatives"] = batch["ood", "observation"]
+    assert torch.isfinite(loss(batch)["loss_conservative"])
+
+
+def test_sacn_is_sac_with_n_critics_and_nothing_more():
+    """CQL's options live in the conservative layer: SACNLoss takes no max_q_backup or num_random and
+    has no behaviour-cloning loss; OSCARLoss has all three."""
+    for option in ({"max_q_backup": True}, {"num_random": 4}):
+        with pytest.raises(TypeError):
+            make_sacn(**option)
+    assert not hasattr(make_sacn(), "actor_bc_loss") and hasattr(make_loss(), "actor_bc_loss")
 
 
 @pytest.mark.parametrize("name", ["oscar", "sacn"])

@@ -77,7 +77,7 @@ def make_loss(name, *, actor=None, critic=None, num_qvalue_nets=2, **kwargs):
     elif name == "cqlh":
         loss = CQLHLoss(actor, critic, num_qvalue_nets=num_qvalue_nets, num_random=2, **kwargs)
     elif name == "sacn":
-        loss = SACNLoss(actor, critic, num_qvalue_nets=num_qvalue_nets, num_random=2, **kwargs)
+        loss = SACNLoss(actor, critic, num_qvalue_nets=num_qvalue_nets, **kwargs)
     elif name == "sac":
         loss = SACLoss(actor, critic, num_qvalue_nets=num_qvalue_nets, **kwargs)
     else:

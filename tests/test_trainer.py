@@ -479,7 +479,7 @@ def test_a_runs_config_holds_only_its_own_algorithms_nodes():
 
     register_configs()
     shared = {"algo", "env", "dataset", "loss", "train", "eval", "checkpoint"}
-    own = {"oscar": {"vae", "ood"}, "cql": {"cql"}, "sac-n": set(), "td3bc": {"td3bc"}, "iql": {"iql"}}
+    own = {"oscar": {"vae", "ood"}, "cql": set(), "sac-n": set(), "td3bc": {"td3bc"}, "iql": {"iql"}}
     assert set(own) == set(ALGORITHMS)
     with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
         for name, nodes in own.items():
@@ -490,9 +490,13 @@ def test_a_runs_config_holds_only_its_own_algorithms_nodes():
         # the conservative and SAC keys are in the loss nodes of the algorithms that take them
         assert {"beta", "with_lagrange", "num_random"} <= set(compose("config", overrides=["algo=cql"]).loss)
         assert not {"beta", "num_random", "alpha_init"} & set(compose("config", overrides=["algo=iql"]).loss)
+        # SAC-N is SAC with N critics: none of CQL's options
+        sac_n = set(compose("config", overrides=["algo=sac-n"]).loss)
+        assert "alpha_init" in sac_n and not {"beta", "num_random", "max_q_backup"} & sac_n
         for overrides in (
             ["algo=td3bc", "loss.beta=1"],
             ["algo=cql", "vae.steps=10"],
+            ["algo=sac-n", "train.bc_steps=10"],
             ["algo=oscar", "iql.expectile=0.5"],
         ):
             with pytest.raises(ConfigCompositionException):
@@ -711,3 +715,24 @@ def test_a_dataset_subset_and_its_checksum_go_through_train_py_into_the_summary(
     summary = json.loads((run_dir / "summary.json").read_text())
     assert (summary["transitions"], summary["max_transitions"]) == (400, 450)  # two whole episodes
     assert "its first 400 transitions (dataset.max_transitions=450)" in summary["dataset"]
+
+
+def test_a_run_dir_of_the_schema_before_is_refused_for_resume_in_one_line_and_still_reported():
+    """A config.yaml written before the SAC family's loss node became the library's (loss.tau,
+    target_entropy null, a cql node) is refused by resume in one line, and the report reads it."""
+    from test_baselines import compose_cfg
+
+    from oscar_torchrl.report.runs import collect_jobs
+    from oscar_torchrl.train.config import ConfigError, check_resumable
+
+    old = ROOT / "benchmarks" / "runs" / "long-cql-halfcheetah-medium-replay-s0"
+    saved = OmegaConf.load(old / "0" / ".hydra" / "config.yaml")
+    assert saved.loss.tau == 0.005 and saved.loss.target_entropy is None and "cql" in saved
+    current = compose_cfg("algo=cql", "+task=halfcheetah-medium-replay")
+    with pytest.raises(ConfigError) as refused:
+        check_resumable(saved, current, old / "0")
+    assert "loss.tau" in str(refused.value) and "\n" not in str(refused.value)
+    (job,) = collect_jobs(old)
+    assert (job.algo, job.beta, job.task) == ("cql", 5.0, "halfcheetah-medium-replay") and job.done
+    # a config.yaml of this schema is compared key by key
+    check_resumable(current, current, old / "0")

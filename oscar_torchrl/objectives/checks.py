@@ -45,22 +45,26 @@ def _key_name(key: NestedKey) -> str:
 
 def check_hyperparameters(
     *,
-    num_qvalue_nets: int,
-    loss_function: str,
+    num_qvalue_nets: int | None = None,
+    loss_function: str | None = None,
     beta: float | None = None,
     num_random: int | None = None,
     with_lagrange: bool = False,
     lagrange_thresh: float | None = None,
     alpha_init: float | None = None,
-    reduction: str = "mean",
+    target_entropy: str | float | None = "auto",
+    reduction: str | None = None,
     scalar_output_mode: str | None = None,
 ) -> None:
-    """Raises ValueError naming the first of the losses' hyperparameters that is out of range
-    (``beta``, ``num_random``, ``lagrange_thresh`` and ``alpha_init`` only if given: the other
-    critic losses have none). A weight that is inf or nan is refused here, not found later as
+    """Raises ValueError naming the first of the losses' hyperparameters that is out of range,
+    each checked only if given (SACNLoss checks its own, ConservativeLoss beta, num_random and
+    the Lagrange settings). A weight that is inf or nan is refused here, not found later as
     a NaN loss."""
     checks = (
-        (num_qvalue_nets >= 1, f"num_qvalue_nets must be >= 1, got {num_qvalue_nets}"),
+        (
+            num_qvalue_nets is None or num_qvalue_nets >= 1,
+            f"num_qvalue_nets must be >= 1, got {num_qvalue_nets}",
+        ),
         (beta is None or (math.isfinite(beta) and beta >= 0), f"beta must be finite and >= 0, got {beta}"),
         (
             lagrange_thresh is None or math.isfinite(lagrange_thresh),
@@ -72,14 +76,26 @@ def check_hyperparameters(
         ),
         (num_random is None or num_random >= 1, f"num_random must be >= 1, got {num_random}"),
         (
-            loss_function in LOSS_FUNCTIONS,
+            loss_function is None or loss_function in LOSS_FUNCTIONS,
             f"loss_function must be one of {', '.join(LOSS_FUNCTIONS)}, got {loss_function!r}",
         ),
         (
             not with_lagrange or (beta is not None and beta > 0),
             f"with_lagrange tunes the conservative weight beta * alpha_prime, so it needs beta > 0, got {beta}",
         ),
-        (reduction in REDUCTIONS, f"reduction must be one of {', '.join(REDUCTIONS)}, got {reduction!r}"),
+        (
+            target_entropy == "auto"
+            or (
+                isinstance(target_entropy, (int, float))
+                and not isinstance(target_entropy, bool)
+                and math.isfinite(target_entropy)
+            ),
+            f"target_entropy must be 'auto' or a finite number, got {target_entropy!r}",
+        ),
+        (
+            reduction is None or reduction in REDUCTIONS,
+            f"reduction must be one of {', '.join(REDUCTIONS)}, got {reduction!r}",
+        ),
         (
             scalar_output_mode is None or scalar_output_mode in SCALAR_OUTPUT_MODES,
             f"scalar_output_mode must be one of {', '.join(SCALAR_OUTPUT_MODES)}, got {scalar_output_mode!r}",

@@ -8,10 +8,13 @@ import math
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import set_composite_lp_aggregate
 from tensordict.utils import NestedKey
 from torch import Tensor
+from torchrl.modules.distributions.utils import rsample_and_log_prob
 
 from oscar_torchrl.objectives import checks
+from oscar_torchrl.objectives.keys import actor_in_keys
 from oscar_torchrl.objectives.sac_n import SACNLoss
 
 __all__ = ["ConservativeLoss"]
@@ -40,13 +43,16 @@ class ConservativeLoss(SACNLoss):
     At beta = 0 this is SACNLoss, with ``loss_conservative`` = 0 and ``q_conservative`` still reported
     when the batch has conservative states.
 
-    A leaf implements :meth:`conservative_inputs`, the one abstract method (and, where those
-    states come from keys of their own, :attr:`conservative_state_keys`); it may add samples by
-    overriding :meth:`penalty_samples`.
+    Eq. 8 enters through SACNLoss's critic-loss seam (:meth:`critic_penalty`). A leaf implements
+    :meth:`conservative_inputs`, the one abstract method (and, where those states come from keys
+    of their own, :attr:`conservative_state_keys`); it may add samples by overriding
+    :meth:`penalty_samples`. CQL's options beyond Eq. 8 live here too: ``max_q_backup`` and the
+    behaviour-cloning warm-up :meth:`actor_bc_loss`.
 
     Keyword Args:
         beta: the conservative weight (0.5; 5 for medium-expert and expert).
-        num_random: N, the uniform and the policy samples per conservative state (10).
+        num_random: N, the uniform and the policy samples per conservative state (10), and the
+            policy actions per next state of ``max_q_backup``.
         with_lagrange, lagrange_thresh: tune the weight by dual gradient descent, as CQL(H) with a
             Lagrange multiplier: the term becomes beta * alpha' * (Eq. 8 - lagrange_thresh) (alpha'
             detached), and ``loss_alpha_prime`` = -alpha' * (Eq. 8 - lagrange_thresh) trains
@@ -54,6 +60,8 @@ class ConservativeLoss(SACNLoss):
             threshold and shrinks below it (``alpha_prime`` is reported). Not the paper's.
         use_prioritized_weights: as SACNLoss's; Eq. 8 compares the batch with states the
             sampler did not draw, and is not weighted.
+        max_q_backup: CQL's backup min_k max_j Q'_k(s', a'_j) over N policy actions, without the
+            entropy term, in place of SAC's V(s') (not the paper's).
         reduction: with ``"sum"`` or ``"none"``, row i of Eq. 8 is taken at the i-th
             conservative state (as many as transitions are needed).
         Every other argument is :class:`SACNLoss`'s.
@@ -92,7 +100,6 @@ class ConservativeLoss(SACNLoss):
         "alpha_prime",
         "td_error",
     )
-    _action_box_use = "Eq. 8's uniform actions"
 
     def __init__(
         self,
@@ -100,29 +107,35 @@ class ConservativeLoss(SACNLoss):
         qvalue_network,
         *,
         beta: float = 0.5,
+        num_random: int = 10,
         with_lagrange: bool = False,
         lagrange_thresh: float = 0.0,
+        max_q_backup: bool = False,
         **kwargs,
     ) -> None:
-        # read while SACNLoss builds its keys and checks its hyperparameters
-        self.beta, self.with_lagrange, self.lagrange_thresh = beta, with_lagrange, lagrange_thresh
+        checks.check_hyperparameters(
+            beta=beta, num_random=num_random, with_lagrange=with_lagrange, lagrange_thresh=lagrange_thresh
+        )
         super().__init__(actor_network, qvalue_network, **kwargs)
         self.beta = float(beta)
+        self.num_random = int(num_random)
+        self.with_lagrange = with_lagrange
+        self.lagrange_thresh = float(lagrange_thresh)
+        self.max_q_backup = max_q_backup
         if with_lagrange:
-            self.lagrange_thresh = float(lagrange_thresh)
             device = next(self.parameters()).device
             self.register_parameter("log_alpha_prime", torch.nn.Parameter(torch.zeros((), device=device)))
         # log U(a) for the uniform distribution over the action box
         log_volume = (self.action_high.cpu() - self.action_low.cpu()).log().sum()
         self.register_buffer("uniform_log_prob", -log_volume.to(self.action_low.device))
+        # forward's entries: the multiplier's only with it, Eq. 8's diagnostics only where it is taken
+        absent = set() if with_lagrange else {"loss_alpha_prime", "alpha_prime"}
+        if self.beta == 0:  # the OOD diagnostics then only with OOD states in the batch
+            absent |= {"q_conservative", "q_gap", "conservative_term"}
+        self.out_keys = [key for key in self.out_keys if key not in absent]
 
-    def _check_hyperparameters(self, **hyperparameters) -> None:
-        checks.check_hyperparameters(
-            beta=self.beta,
-            with_lagrange=self.with_lagrange,
-            lagrange_thresh=self.lagrange_thresh,
-            **hyperparameters,
-        )
+    def extra_repr(self) -> str:
+        return f"beta={self.beta:g}"
 
     # ---- the states to be conservative at, and their samples ------------------------------
 
@@ -134,8 +147,13 @@ class ConservativeLoss(SACNLoss):
     @property
     def conservative_state_keys(self) -> list[NestedKey]:
         """The batch keys of the states :meth:`conservative_inputs` reads beyond SAC's, checked like
-        the observation (dtype and dim) and added to ``in_keys``; none by default."""
+        the observation (dtype and dim) and added to ``in_keys`` where beta > 0; none by default."""
         return []
+
+    @property
+    def penalty_state_keys(self) -> list[NestedKey]:
+        """:attr:`conservative_state_keys`, needed only where Eq. 8 is taken (beta > 0)."""
+        return self.conservative_state_keys if self.beta > 0 else []
 
     def inputs_at(self, batch: TensorDictBase, observation: Tensor) -> TensorDictBase:
         """The batch's inputs (:meth:`state_inputs`) with ``observation`` (B_s, S) for the observation:
@@ -267,65 +285,64 @@ class ConservativeLoss(SACNLoss):
             out[key] = value
         return out
 
-    def _critic_values(self, tensordict, batch, data_inputs, action, *, extra: bool) -> tuple[Tensor, dict]:
-        """With ``extra``: Q on the pairs and Eq. 8's samples in one evaluation, and Eq. 8's terms."""
-        if not (extra and self.beta > 0):
-            q_data, out = super()._critic_values(tensordict, batch, data_inputs, action, extra=extra)
-            if extra:
-                out["loss_conservative"] = q_data.new_zeros(
-                    tensordict.shape if self.reduction == "none" else ()
-                )
-            return q_data, out
-        inputs, sample_actions, log_weight = self.penalty_samples(batch)
-        q_data, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
-        out = self._conservative_terms(tensordict, q_data, q_samples, log_weight)
-        policy_samples = q_samples[:, self.num_random : 2 * self.num_random]  # rows N..2N: the policy's
-        out["q_conservative"] = policy_samples.detach().mean()
+    def critic_penalty(self, tensordict, batch, data_inputs, action) -> tuple[Tensor, dict]:
+        """Q on the pairs and Eq. 8's samples in one evaluation, and Eq. 8's terms (SACNLoss's seam);
+        at beta = 0 Q on the pairs, ``loss_conservative`` = 0 and, where the batch has conservative
+        states, ``q_conservative`` with one policy action each, drawn without changing the random
+        stream (so that the training is SACNLoss's)."""
+        if self.beta == 0:
+            q_data = self.critic_values(data_inputs, action)
+            out = {
+                "loss_conservative": q_data.new_zeros(tensordict.shape if self.reduction == "none" else ())
+            }
+            inputs = self.conservative_inputs(batch)
+            if inputs is not None:
+                device = self.action_low.device
+                forked = [device] if device.type == "cuda" else []
+                with torch.no_grad(), torch.random.fork_rng(forked, device_type=device.type):
+                    policy_action, _ = self.policy_sample(inputs)
+                    out["q_conservative"] = self.critic_values(inputs, policy_action).mean()
+        else:
+            inputs, sample_actions, log_weight = self.penalty_samples(batch)
+            q_data, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
+            out = self._conservative_terms(tensordict, q_data, q_samples, log_weight)
+            policy_samples = q_samples[:, self.num_random : 2 * self.num_random]  # rows N..2N: the policy's
+            out["q_conservative"] = policy_samples.detach().mean()
+        if "q_conservative" in out:
+            out["q_gap"] = q_data.detach().mean() - out["q_conservative"]
         return q_data, out
 
     def conservative_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
         """beta times Eq. 8, summed over critics; metadata: ``q_data``, ``q_conservative``, ``conservative_term``
         and, with ``with_lagrange``, ``loss_alpha_prime`` and ``alpha_prime``."""
         keys = self.tensor_keys
-        needed = [keys.observation, keys.action, *self.context_keys, *self.conservative_state_keys]
+        needed = [keys.observation, keys.action, *self.context_keys, *self.penalty_state_keys]
         self.check_batch(tensordict, list(dict.fromkeys(needed)))
-        out = self._critic_terms(tensordict, td=False, extra=True)
+        out = self._critic_terms(tensordict, td=False, penalty=True)
         return out.pop("loss_conservative"), out
 
-    # ---- keys, checks and forward's entries ---------------------------------------------------
+    # ---- CQL's options beyond Eq. 8 ----------------------------------------------------------
 
-    def _set_in_keys(self):
-        super()._set_in_keys()
-        self._in_keys = list(dict.fromkeys([*self._in_keys, *self.conservative_state_keys]))
+    def next_state_value(self, next_inputs: TensorDictBase) -> Tensor:
+        """SAC's V(s'), or with ``max_q_backup`` CQL's min_k max_j Q'_k(s', a'_j) over N policy
+        actions a'_j ~ pi(s') (without the entropy term)."""
+        if not self.max_q_backup:
+            return super().next_state_value(next_inputs)
+        actions, _ = self.policy_sample(next_inputs, (self.num_random,), self.target_actor_params)
+        return self.critic_values(next_inputs, actions, self.target_qvalue_network_params).max(1)[0].min(0)[0]
 
-    def _state_keys(self) -> list[NestedKey]:
-        return [*super()._state_keys(), *self.conservative_state_keys]
-
-    def _described_as(self) -> str:
-        return f"{type(self).__name__} (beta={self.beta:g})"
-
-    def _output_keys(self) -> tuple[list[str], list[str]]:
-        losses = [k for k in self.loss_keys if k != "loss_alpha_prime" or self.with_lagrange]
-        diagnostics = [k for k in self.diagnostic_keys if k != "alpha_prime" or self.with_lagrange]
-        if self.beta == 0:  # no conservative term: the OOD diagnostics only with OOD states in the batch
-            diagnostics = [
-                k for k in diagnostics if k not in ("q_conservative", "q_gap", "conservative_term")
-            ]
-        return losses, diagnostics
-
-    def _add_outputs(self, tensordict, out: dict, losses: dict, diagnostics: dict) -> None:
-        losses["loss_conservative"] = out["loss_conservative"]
-        if self.with_lagrange:  # beta > 0 then, so the conservative terms wrote it
-            losses["loss_alpha_prime"] = out["loss_alpha_prime"]
-        if "q_conservative" not in out and self.beta == 0:
-            inputs = self.conservative_inputs(self._flat(tensordict))
-            if inputs is not None:  # Q at the conservative states with one policy action each
-                with torch.no_grad():
-                    action, _ = self.policy_sample(inputs)
-                    out["q_conservative"] = self.critic_values(inputs, action).mean()
-        if "q_conservative" in out:
-            diagnostics["q_conservative"] = out["q_conservative"]
-            diagnostics["q_gap"] = diagnostics["q_data"] - diagnostics["q_conservative"]
-        for key in ("conservative_term", "alpha_prime"):
-            if key in out:
-                diagnostics[key] = out[key]
+    def actor_bc_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
+        """Behaviour cloning with SAC's entropy term, tau log pi(a~|s) - log pi(a|s) at the data's (s, a)
+        clipped into the open action box (CQLLoss's ``loss_actor_bc``, reference CQL's warm-up before
+        Eq. 9); metadata: ``bc_log_prob`` (mean log pi(a|s))."""
+        self.check_batch(tensordict, actor_in_keys(self.tensor_keys, self.context_keys))
+        batch = self._flat(tensordict)
+        dist = self.policy_distribution(self.state_inputs(batch))
+        with set_composite_lp_aggregate(True):
+            _, log_prob = rsample_and_log_prob(dist)
+        margin = 1e-6 * (self.action_high - self.action_low)
+        low, high = self.action_low + margin, self.action_high - margin
+        data_action = torch.minimum(torch.maximum(batch.get(self.tensor_keys.action), low), high)
+        bc_log_prob = dist.log_prob(data_action)
+        loss = self._per_sample(self.alpha * log_prob - bc_log_prob, tensordict, batch)
+        return loss, {"bc_log_prob": bc_log_prob.detach().mean()}

@@ -24,8 +24,7 @@ class CQLHLoss(ConservativeLoss):
 
     with the same M = 2N importance-weighted samples as OSCAR (N uniform, N current-policy
     actions at s), the same critics, TD target (Eq. 3), actor (Eq. 9) and temperature. Only the
-    states differ, which isolates what OSCAR changes. ``beta`` is CQL's conservative weight
-    (d3rlpy's and CORL's locomotion setting: 5).
+    states differ, which isolates what OSCAR changes.
 
     With ``next_state_actions=True`` the logsumexp also runs over N current-policy actions drawn
     at the next state s', evaluated at s and weighted by pi(a'|s') (detached), as in reference
@@ -34,6 +33,7 @@ class CQLHLoss(ConservativeLoss):
     current-policy actions (there are no OOD states).
 
     Keyword Args:
+        beta: CQL's conservative weight (5: d3rlpy's and CORL's locomotion setting).
         next_state_actions: add the N next-state policy samples (default False).
         Every other argument is :class:`ConservativeLoss`'s and :class:`SACNLoss`'s.
 
@@ -57,9 +57,11 @@ class CQLHLoss(ConservativeLoss):
         True
     """
 
-    def __init__(self, actor_network, qvalue_network, *, next_state_actions: bool = False, **kwargs) -> None:
+    def __init__(
+        self, actor_network, qvalue_network, *, beta: float = 5.0, next_state_actions: bool = False, **kwargs
+    ) -> None:
+        super().__init__(actor_network, qvalue_network, beta=beta, **kwargs)
         self.next_state_actions = bool(next_state_actions)
-        super().__init__(actor_network, qvalue_network, **kwargs)
 
     @property
     def conservative_state_keys(self) -> list[NestedKey]:

@@ -78,8 +78,8 @@ class OSCARLoss(ConservativeLoss):
 
     @property
     def conservative_state_keys(self) -> list[NestedKey]:
-        """``ood_observation``, read where beta > 0."""
-        return [self.tensor_keys.ood_observation] if self.beta > 0 else []
+        """``ood_observation``."""
+        return [self.tensor_keys.ood_observation]
 
     def conservative_inputs(self, batch: TensorDictBase) -> TensorDictBase | None:
         """The inputs at which Eq. 8 pushes Q down: D_ood's states in the batch's other inputs."""

@@ -47,9 +47,13 @@ class SACNLoss(LossModule):
     on the batch's pairs), ``td_error`` (mean absolute TD error); the per-transition TD error
     (max over critics) is written under the batch's ``priority`` key, for prioritized replay.
 
-    The sub-losses (:meth:`qvalue_loss`, :meth:`actor_loss`, :meth:`actor_bc_loss`,
-    :meth:`alpha_loss`) return ``(loss, metadata)`` and check their input; :meth:`forward`
-    checks the batch once and assembles them. Continuous actions only, in the networks' dtype.
+    The sub-losses (:meth:`qvalue_loss`, :meth:`actor_loss`, :meth:`alpha_loss`) return
+    ``(loss, metadata)`` and check their input; :meth:`forward` checks the batch once and
+    assembles them. Continuous actions only, in the networks' dtype.
+
+    A subclass adds a term to the critic's loss through one seam, :meth:`critic_penalty` (with
+    :attr:`penalty_state_keys`, the states it reads), and may change the TD target's backup in
+    :meth:`next_state_value` (ConservativeLoss does both).
 
     Args:
         actor_network: a probabilistic actor (e.g. TanhNormal) over a continuous action, of the
@@ -59,11 +63,9 @@ class SACNLoss(LossModule):
 
     Keyword Args:
         num_qvalue_nets: critics in the ensemble (Table A1: 3).
-        num_random: N, the policy actions per next state of ``max_q_backup``.
         action_spec: the action box (default: the actor's spec; unbounded: the TanhNormal's bounds).
         alpha_init, min_alpha, max_alpha, fixed_alpha, target_entropy: SAC's temperature ("auto": -|A|).
         deterministic_backup: no entropy term in the TD target.
-        max_q_backup: CQL's backup min_k max_j Q'_k(s', a'_j) over N policy actions (not the paper's).
         loss_function: the TD error's distance, ``"l2"`` (the paper's, without its 1/2), ``"l1"``, ``"smooth_l1"``.
         delay_actor, delay_qvalue: a target actor / target critics for the TD target (``SoftUpdate``).
         separate_losses: parameters the critic shares with the actor are trained by the actor's loss only.
@@ -102,8 +104,6 @@ class SACNLoss(LossModule):
     #: forward's loss entries, then its detached diagnostics
     loss_keys = ("loss_qvalue", "loss_actor", "loss_alpha")
     diagnostic_keys = ("alpha", "entropy", "q_data", "td_error")
-    _action_box_use = "the clipped actions of actor_bc_loss"  # named where a spec gives no box
-
     actor_network: TensorDictModule
     qvalue_network: TensorDictModule
     actor_network_params: TensorDictParams
@@ -117,7 +117,6 @@ class SACNLoss(LossModule):
         qvalue_network: TensorDictModule | list[TensorDictModule],
         *,
         num_qvalue_nets: int = 3,
-        num_random: int = 10,
         action_spec: TensorSpec | None = None,
         alpha_init: float = 1.0,
         min_alpha: float | None = None,
@@ -125,7 +124,6 @@ class SACNLoss(LossModule):
         fixed_alpha: bool = False,
         target_entropy: str | float = "auto",
         deterministic_backup: bool = False,
-        max_q_backup: bool = False,
         loss_function: str = "l2",
         delay_actor: bool = False,
         delay_qvalue: bool = True,
@@ -142,10 +140,10 @@ class SACNLoss(LossModule):
         if isinstance(qvalue_network, (list, tuple)) and len(qvalue_network) != num_qvalue_nets:
             num_qvalue_nets = len(qvalue_network)  # a list of critics sets the ensemble's size, as in SACLoss
         reduction = "mean" if reduction is None else reduction
-        self._check_hyperparameters(
+        checks.check_hyperparameters(
             num_qvalue_nets=num_qvalue_nets,
-            num_random=num_random,
             alpha_init=alpha_init,
+            target_entropy=target_entropy,
             loss_function=loss_function,
             reduction=reduction,
             scalar_output_mode=scalar_output_mode,
@@ -166,10 +164,8 @@ class SACNLoss(LossModule):
         options = {"create_target_params": delay_qvalue, "compare_against": shared}
         self.convert_to_functional(qvalue_network, "qvalue_network", num_qvalue_nets, **options)
         self.separate_losses = separate_losses
-        self.num_random = int(num_random)
         self.loss_function = loss_function
         self.deterministic_backup = deterministic_backup
-        self.max_q_backup = max_q_backup
         self.skip_done_states = skip_done_states
         device = next(self.parameters()).device
         self.register_buffer("alpha_init", torch.tensor(alpha_init, device=device))
@@ -183,7 +179,7 @@ class SACNLoss(LossModule):
         self._make_vmap()
         observation = self.tensor_keys.observation
         self.set_keys(**keys_from_actor(actor_network, self.qvalue_network.in_keys, observation))
-        action, use = self.tensor_keys.action, self._action_box_use
+        action, use = self.tensor_keys.action, "the action box its batches are checked against"
         low, high = checks.action_bounds(action_spec, actor_network, action, name=name, use=use)
         self.register_buffer("action_low", low.to(device))
         self.register_buffer("action_high", high.to(device))
@@ -191,9 +187,6 @@ class SACNLoss(LossModule):
             target_entropy = -float(low.numel())
         self.register_buffer("target_entropy", torch.tensor(float(target_entropy), device=device))
         self.scalar_output_mode = checks.check_scalar_output_mode(reduction, scalar_output_mode, name)
-
-    def _check_hyperparameters(self, **hyperparameters) -> None:
-        checks.check_hyperparameters(**hyperparameters)
 
     def _make_vmap(self) -> None:
         """The critic ensemble's evaluator (rebuilt by ``set_vmap_randomness``)."""
@@ -208,7 +201,7 @@ class SACNLoss(LossModule):
         self.critic_ensemble.out_key = self.tensor_keys.state_action_value
         if self._value_estimator is not None:
             self._value_estimator.set_keys(**{key: getattr(self.tensor_keys, key) for key in _VALUE_KEYS})
-        self._set_in_keys()
+        self._in_keys = None  # read again from the new keys
 
     def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
         value_type, hp = self._prepare_value_estimator_kwargs(value_type, **hyperparams)
@@ -227,29 +220,29 @@ class SACNLoss(LossModule):
         read = list(self.actor_network.in_keys) + list(self.qvalue_network.in_keys)
         return list(dict.fromkeys(k for k in read if k not in (keys.observation, keys.action)))
 
-    def _set_in_keys(self):
-        self._in_keys = sac_in_keys(self.tensor_keys, self.context_keys)
+    @property
+    def penalty_state_keys(self) -> list[NestedKey]:
+        """The batch keys of the states :meth:`critic_penalty` reads beyond SAC's, checked like the
+        observation (dtype and dim) and added to ``in_keys``; none here."""
+        return []
 
     @property
     def in_keys(self):
         if self._in_keys is None:
-            self._set_in_keys()
+            keys = [*sac_in_keys(self.tensor_keys, self.context_keys), *self.penalty_state_keys]
+            self._in_keys = list(dict.fromkeys(keys))
         return self._in_keys
 
     @in_keys.setter
     def in_keys(self, values):
         self._in_keys = values
 
-    def _output_keys(self) -> tuple[list[str], list[str]]:
-        return list(self.loss_keys), list(self.diagnostic_keys)
-
     @property
     def out_keys(self):
         """forward's entries, in order (the tuple a keyword call returns)."""
         if self._out_keys is None:
-            losses, diagnostics = self._output_keys()
             exclude = self.reduction == "none" and self.scalar_output_mode == "exclude"
-            self._out_keys = losses + ([] if exclude else diagnostics)
+            self._out_keys = list(self.loss_keys) + ([] if exclude else list(self.diagnostic_keys))
         return self._out_keys
 
     @out_keys.setter
@@ -263,13 +256,6 @@ class SACNLoss(LossModule):
             self.log_alpha.data.clamp_(self.min_log_alpha, self.max_log_alpha)
         return self.log_alpha.detach().exp()
 
-    def _state_keys(self) -> list[NestedKey]:
-        """The keys besides the observation that hold states (the networks' dtype, the observation's dim)."""
-        return [("next", self.tensor_keys.observation)]
-
-    def _described_as(self) -> str:
-        return type(self).__name__
-
     def check_batch(self, tensordict: TensorDictBase, keys: list[NestedKey] | None = None) -> None:
         """Raises one clear error for missing ``keys`` (default: ``in_keys``), wrong dtypes or a wrong
         state or action dim in ``tensordict`` (:func:`~oscar_torchrl.objectives.checks.check_batch`)."""
@@ -278,8 +264,10 @@ class SACNLoss(LossModule):
             self.in_keys if keys is None else keys,
             tensor_keys=self.tensor_keys,
             name=type(self).__name__,
-            described_as=self._described_as(),
-            state_keys=self._state_keys(),
+            described_as=f"{type(self).__name__} ({self.extra_repr()})"
+            if self.extra_repr()
+            else type(self).__name__,
+            state_keys=[("next", self.tensor_keys.observation), *self.penalty_state_keys],
             action_box=self.action_low,
             critic_in_keys=self.qvalue_network.in_keys,
             critic_in_features=self.critic_ensemble.in_features(self.qvalue_network_params),
@@ -290,7 +278,7 @@ class SACNLoss(LossModule):
         the observation and the context keys."""
         return source.select(self.tensor_keys.observation, *self.context_keys)
 
-    def _policy_dist(self, inputs: TensorDictBase, params=None):
+    def policy_distribution(self, inputs: TensorDictBase, params=None):
         """pi(.|s) at the actor's ``inputs``, with ``params`` (default: the current parameters)."""
         params = self.actor_network_params if params is None else params
         with (
@@ -302,7 +290,7 @@ class SACNLoss(LossModule):
     def policy_sample(self, inputs: TensorDictBase, sample_shape=(), params=None) -> tuple[Tensor, Tensor]:
         """A reparameterised a ~ pi(.|s) of ``sample_shape`` and log pi(a|s), at the actor's ``inputs``
         (:meth:`state_inputs`), with the actor's ``params`` (default: the current parameters)."""
-        dist = self._policy_dist(inputs, params)
+        dist = self.policy_distribution(inputs, params)
         with set_composite_lp_aggregate(True):
             return rsample_and_log_prob(dist, sample_shape)
 
@@ -318,16 +306,16 @@ class SACNLoss(LossModule):
         critic_inputs.set(action_key, action)
         return self.critic_ensemble(critic_inputs, params)
 
-    def _next_state_value(self, next_inputs: TensorDictBase) -> Tensor:
-        """V(s') = min_k Q'_k(s', a') - tau log pi(a'|s'), a' ~ pi(s'), or with ``max_q_backup``
-        min_k max_j Q'_k(s', a'_j) over N policy actions (CQL's backup, without the entropy term)."""
-        actor_params = self.target_actor_network_params if self.delay_actor else self.actor_network_params
-        critics = self.target_qvalue_network_params
-        if self.max_q_backup:
-            actions, _ = self.policy_sample(next_inputs, (self.num_random,), actor_params)
-            return self.critic_values(next_inputs, actions, critics).max(1)[0].min(0)[0]
-        action, log_prob = self.policy_sample(next_inputs, (), actor_params)
-        value = self.critic_values(next_inputs, action, critics)
+    @property
+    def target_actor_params(self) -> TensorDictParams:
+        """The actor's parameters that the TD target reads: the target actor's with ``delay_actor``."""
+        return self.target_actor_network_params if self.delay_actor else self.actor_network_params
+
+    def next_state_value(self, next_inputs: TensorDictBase) -> Tensor:
+        """V(s') of Eq. 3's target, min_k Q'_k(s', a') - tau log pi(a'|s'), a' ~ pi(s'), at the
+        next states' ``next_inputs`` (the target critics; no gradient is taken)."""
+        action, log_prob = self.policy_sample(next_inputs, (), self.target_actor_params)
+        value = self.critic_values(next_inputs, action, self.target_qvalue_network_params)
         if not self.deterministic_backup:
             value = value - self.alpha * log_prob
         return value.min(0)[0]
@@ -342,9 +330,9 @@ class SACNLoss(LossModule):
                 live = ~next_td.get(self.tensor_keys.terminated).reshape(next_td.shape)
                 next_value = torch.zeros(next_td.shape, device=live.device, dtype=self.action_low.dtype)
                 if live.any():
-                    next_value[live] = self._next_state_value(next_inputs[live]).to(next_value.dtype)
+                    next_value[live] = self.next_state_value(next_inputs[live]).to(next_value.dtype)
             else:
-                next_value = self._next_state_value(next_inputs)
+                next_value = self.next_state_value(next_inputs)
             td = tensordict.clone(False)
             td.set(("next", self.value_estimator.tensor_keys.value), next_value.unsqueeze(-1))
             return self.value_estimator.value_estimate(td).squeeze(-1)
@@ -357,17 +345,27 @@ class SACNLoss(LossModule):
         reduced = self._reduce_loss(loss, tensordict=batch, weights=self._maybe_get_priority_weight(batch))
         return reduced.reshape(tensordict.shape) if self.reduction == "none" else reduced
 
-    def _critic_values(self, tensordict, batch, data_inputs, action, *, extra: bool) -> tuple[Tensor, dict]:
-        """Q_k on the batch's pairs (K, B) and, with ``extra``, a subclass's terms from the same evaluation."""
+    def critic_penalty(
+        self, tensordict: TensorDictBase, batch: TensorDictBase, data_inputs: TensorDictBase, action: Tensor
+    ) -> tuple[Tensor, dict]:
+        """The seam of the critic's loss: Q_k on the batch's pairs (K, B) and the terms a subclass adds
+        to the TD error, from one evaluation of the ensemble. ``batch`` is ``tensordict`` flattened,
+        ``data_inputs`` its :meth:`state_inputs` and ``action`` its actions; each returned entry named
+        in :attr:`loss_keys` (in ``tensordict``'s shape with ``reduction="none"``) is a loss of
+        :meth:`forward`, each in :attr:`diagnostic_keys` a diagnostic. SAC's: none."""
         return self.critic_values(data_inputs, action), {}
 
-    def _critic_terms(self, tensordict: TensorDictBase, *, td: bool, extra: bool) -> dict:
-        """The TD part of Eq. 3 (with ``td``) and the ``extra`` terms, the ensemble evaluated once."""
+    def _critic_terms(self, tensordict: TensorDictBase, *, td: bool, penalty: bool) -> dict:
+        """The TD part of Eq. 3 (with ``td``) and :meth:`critic_penalty`'s terms (with ``penalty``),
+        the ensemble evaluated once."""
         batch = self._flat(tensordict)
         data_inputs = self.state_inputs(batch)
         action = batch.get(self.tensor_keys.action)
         target = self.td_target(batch) if td else None
-        q_data, out = self._critic_values(tensordict, batch, data_inputs, action, extra=extra)
+        if penalty:
+            q_data, out = self.critic_penalty(tensordict, batch, data_inputs, action)
+        else:
+            q_data, out = self.critic_values(data_inputs, action), {}
         out["q_data"] = q_data.detach().mean()
         if target is not None:
             loss_qvalue = distance_loss(q_data, target.expand_as(q_data), loss_function=self.loss_function)
@@ -381,7 +379,7 @@ class SACNLoss(LossModule):
     def qvalue_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
         """The TD part of Eq. 3, summed over critics; metadata: ``td_error``, ``q_data``."""
         self.check_batch(tensordict, sac_in_keys(self.tensor_keys, self.context_keys))
-        out = self._critic_terms(tensordict, td=True, extra=False)
+        out = self._critic_terms(tensordict, td=True, penalty=False)
         return out.pop("loss_qvalue"), out
 
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
@@ -398,22 +396,6 @@ class SACNLoss(LossModule):
         log_prob = log_prob.detach()
         return loss_actor, {self.tensor_keys.log_prob: log_prob, "entropy": -log_prob.mean()}
 
-    def actor_bc_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
-        """Behaviour cloning with SAC's entropy term, tau log pi(a~|s) - log pi(a|s) at the data's (s, a)
-        clipped into the open action box (CQLLoss's ``loss_actor_bc``, reference CQL's warm-up before
-        Eq. 9); metadata: ``bc_log_prob`` (mean log pi(a|s))."""
-        self.check_batch(tensordict, actor_in_keys(self.tensor_keys, self.context_keys))
-        batch = self._flat(tensordict)
-        dist = self._policy_dist(self.state_inputs(batch))
-        with set_composite_lp_aggregate(True):
-            _, log_prob = rsample_and_log_prob(dist)
-        margin = 1e-6 * (self.action_high - self.action_low)
-        low, high = self.action_low + margin, self.action_high - margin
-        data_action = torch.minimum(torch.maximum(batch.get(self.tensor_keys.action), low), high)
-        bc_log_prob = dist.log_prob(data_action)
-        loss = self._per_sample(self.alpha * log_prob - bc_log_prob, tensordict, batch)
-        return loss, {"bc_log_prob": bc_log_prob.detach().mean()}
-
     def alpha_loss(self, tensordict, mask_tensordict: TensorDictBase | None = None) -> tuple[Tensor, dict]:
         """SAC's temperature loss towards ``target_entropy``, on :meth:`actor_loss`'s metadata (log pi
         under ``log_prob``) or on a batch (log pi drawn); prioritized weights from ``mask_tensordict``."""
@@ -427,21 +409,16 @@ class SACNLoss(LossModule):
             return self._reduce_loss(loss_alpha), {}
         return self._per_sample(loss_alpha, mask_tensordict, self._flat(mask_tensordict)), {}
 
-    def _add_outputs(self, tensordict, out: dict, losses: dict, diagnostics: dict) -> None:
-        """A subclass's entries of forward, from ``out`` (:meth:`_critic_terms`'s); none here."""
-
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         self.check_batch(tensordict)
-        out = self._critic_terms(tensordict, td=True, extra=True)
+        entries = self._critic_terms(tensordict, td=True, penalty=True)
         loss_actor, actor_metadata = self._actor_loss(tensordict)
         loss_alpha, _ = self.alpha_loss(actor_metadata, mask_tensordict=tensordict)
-        losses = {"loss_qvalue": out["loss_qvalue"], "loss_actor": loss_actor, "loss_alpha": loss_alpha}
-        diagnostics = {"alpha": self.alpha, "entropy": actor_metadata["entropy"]}
-        diagnostics.update(q_data=out["q_data"], td_error=out["td_error"])
-        self._add_outputs(tensordict, out, losses, diagnostics)
-        losses = {key: losses[key] for key in self.loss_keys if key in losses}
-        diagnostics = {key: diagnostics[key] for key in self.diagnostic_keys if key in diagnostics}
+        entries.update(loss_actor=loss_actor, loss_alpha=loss_alpha)
+        entries.update(alpha=self.alpha, entropy=actor_metadata["entropy"])
+        losses = {key: entries[key] for key in self.loss_keys if key in entries}
+        diagnostics = {key: entries[key] for key in self.diagnostic_keys if key in entries}
         if self.reduction != "none":
             return TensorDict({**losses, **diagnostics}, batch_size=[])
         result = TensorDict(losses, batch_size=tensordict.shape)

@@ -19,7 +19,18 @@ from omegaconf import MISSING, OmegaConf
 from oscar_torchrl.data.sources import D4RL_BASE_URL
 from oscar_torchrl.train import run_files
 
-__all__ = ["ConfigError", "LossConfig", "RunConfig", "check_config", "check_rates", "finite_positive"]
+__all__ = [
+    "GAMMA",
+    "ConfigError",
+    "LossConfig",
+    "RunConfig",
+    "check_config",
+    "check_rates",
+    "finite_positive",
+]
+
+#: Table A1's discount, every algorithm's loss.gamma (the library's losses take it in make_value_estimator)
+GAMMA = 0.99
 
 
 class ConfigError(ValueError):
@@ -55,11 +66,11 @@ class AlgoConfig:
 
 @dataclass
 class LossConfig:
-    """The ``loss`` node every algorithm has; each algorithm's own node extends it."""
+    """The ``loss`` node of an algorithm whose loss is TorchRL's (td3bc, iql): what the trainer passes
+    it. The SAC family's node is the library's own loss config (oscar_torchrl.configs)."""
 
     num_qvalue_nets: int = 3
-    gamma: float = 0.99
-    tau: float = 0.005
+    gamma: float = GAMMA
     loss_function: str = "l2"
 
 
@@ -71,6 +82,7 @@ class TrainConfig:
     batch_size: int = 256
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
+    tau: float = 0.005  # the target networks' SoftUpdate rate
     actor_hidden: List[int] = field(default_factory=lambda: [256, 256, 256])
     critic_hidden: List[int] = field(default_factory=lambda: [256, 256, 256])
     log_every: int = 1000
@@ -147,8 +159,11 @@ def check_config(cfg) -> None:
     """Out-of-range values in the nodes every run has, caught before any work starts (one line each).
     The algorithm's own nodes are checked by ``Algorithm.check``."""
     checks = [
-        (0 < cfg.loss.gamma <= 1, f"loss.gamma must be in (0, 1], got {cfg.loss.gamma}"),
-        (0 < cfg.loss.tau <= 1, f"loss.tau must be in (0, 1], got {cfg.loss.tau}"),
+        (
+            cfg.loss.gamma is not None and 0 < cfg.loss.gamma <= 1,
+            f"loss.gamma must be in (0, 1], got {cfg.loss.gamma}",
+        ),
+        (0 < cfg.train.tau <= 1, f"train.tau must be in (0, 1], got {cfg.train.tau}"),
         (
             cfg.dataset.max_transitions is None or cfg.dataset.max_transitions >= 1,
             f"dataset.max_transitions must be >= 1, got {cfg.dataset.max_transitions}",
@@ -205,8 +220,18 @@ def resume_mode(cfg) -> str:
     return str(cfg.resume).lower()
 
 
+#: a key only config.yaml files written before the SAC family's loss node became the library's have
+LEGACY_KEY = "loss.tau"
+
+
 def check_resumable(saved, current, run_dir) -> None:
-    """Refuses to continue a run dir whose config.yaml differs from ``current`` in a key that changes results."""
+    """Refuses to continue a run dir whose config.yaml differs from ``current`` in a key that changes
+    results, or was written under the schema before this one (the report still reads it)."""
+    if OmegaConf.select(saved, LEGACY_KEY) is not None:
+        raise ConfigError(
+            f"{run_dir} holds a run written by an older oscar_torchrl (its config.yaml has {LEGACY_KEY}, "
+            f"now train.tau): it cannot be resumed by this version, only reported; choose another hydra.run.dir"
+        )
 
     def leaves(node, prefix=""):
         if isinstance(node, dict):

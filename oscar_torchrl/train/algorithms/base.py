@@ -14,6 +14,7 @@ trainer's, shared by all of them.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
@@ -85,17 +86,13 @@ class Algorithm:
                 raise ConfigError(f"algo={self.name} does not support {key}={value}")
         self.check_loss()
 
-    def loss_hyperparameters(self) -> dict:
-        """The ``loss`` node's values that the library's check_hyperparameters reads."""
-        return {
-            "num_qvalue_nets": self.cfg.loss.num_qvalue_nets,
-            "loss_function": self.cfg.loss.loss_function,
-        }
-
     def check_loss(self) -> None:
-        """The ``loss`` node through the library's check (objectives.check_hyperparameters)."""
+        """The ``loss`` node through the library's check (objectives.check_hyperparameters), each of
+        its keys the check knows."""
+        node = self.cfg.loss
+        known = inspect.signature(check_hyperparameters).parameters
         try:
-            check_hyperparameters(**self.loss_hyperparameters())
+            check_hyperparameters(**{key: node[key] for key in known if key in node})
         except ValueError as error:
             raise ConfigError(f"loss.{error}") from None
 
@@ -146,7 +143,7 @@ class Algorithm:
 
     def agent_from_loss(self, loss: LossModule, *extra_groups: dict) -> Agent:
         """The loss's TD0 estimator, one fused Adam (actor at train.actor_lr, critics at train.critic_lr,
-        then ``extra_groups``) and SoftUpdate at loss.tau."""
+        then ``extra_groups``) and SoftUpdate at train.tau."""
         cfg = self.cfg
         loss.make_value_estimator(gamma=cfg.loss.gamma)
         groups = [
@@ -154,7 +151,7 @@ class Algorithm:
             {"params": parameters(loss.qvalue_network_params), "lr": cfg.train.critic_lr},
             *extra_groups,
         ]
-        return Agent(loss, self.optimizer(groups), SoftUpdate(loss, tau=cfg.loss.tau))
+        return Agent(loss, self.optimizer(groups), SoftUpdate(loss, tau=cfg.train.tau))
 
     def make_update_step(self, agent: Agent) -> UpdateStep:
         """``update(batch, step)``: one gradient step (``step`` counts from 1); returns the detached outputs.

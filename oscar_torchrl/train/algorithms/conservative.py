@@ -4,52 +4,33 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from oscar_torchrl.train.algorithms.sac_n import SACN, SACNLossNode, SACNTrainNode
-from oscar_torchrl.train.config import check_rates
+from oscar_torchrl.train.algorithms.sac_n import SACN, SACNTrainNode
+from oscar_torchrl.train.config import ConfigError, check_rates
 
-__all__ = ["ConservativeLossNode", "ConservativeSAC", "ConservativeTrainNode"]
-
-
-@dataclass
-class ConservativeLossNode(SACNLossNode):
-    """SAC's ``loss`` node with Eq. 8's weight ``beta``, whose default each algorithm's node sets."""
-
-    beta: float = 0.0
-    # the conservative weight beta * alpha' with alpha' tuned by dual gradient descent until Eq. 8
-    # (the conservative_term column) settles at lagrange_thresh, as CQL(H) with a Lagrange multiplier
-    with_lagrange: bool = False
-    lagrange_thresh: float = 0.0
+__all__ = ["ConservativeSAC", "ConservativeTrainNode"]
 
 
 @dataclass
 class ConservativeTrainNode(SACNTrainNode):
+    """SAC's ``train`` node with the Lagrange multiplier's rate and CQL's behaviour-cloning warm-up."""
+
     alpha_prime_lr: float = 3e-4  # the Lagrange multiplier's (loss.with_lagrange)
+    # the first bc_steps steps train the actor by behaviour cloning (the loss's actor_bc_loss), not Eq. 9
+    bc_steps: int = 0
 
 
 class ConservativeSAC(SACN):
-    """SAC-N's agent with a ConservativeLoss: beta, the Lagrange multiplier and its optimiser group."""
-
-    def loss_hyperparameters(self) -> dict:
-        node = self.cfg.loss
-        return {
-            **super().loss_hyperparameters(),
-            "beta": node.beta,
-            "with_lagrange": node.with_lagrange,
-            "lagrange_thresh": node.lagrange_thresh,
-        }
+    """SAC-N's agent with a ConservativeLoss: the Lagrange multiplier's optimiser group and the
+    behaviour-cloning warm-up."""
 
     def check(self) -> None:
+        if self.cfg.train.bc_steps < 0:
+            raise ConfigError(f"train.bc_steps must be >= 0, got {self.cfg.train.bc_steps}")
         check_rates(self.cfg.train, "train", "alpha_prime_lr")
         super().check()
 
-    def loss_kwargs(self) -> dict:
-        node = self.cfg.loss
-        return {
-            **super().loss_kwargs(),
-            "beta": node.beta,
-            "with_lagrange": node.with_lagrange,
-            "lagrange_thresh": node.lagrange_thresh,
-        }
+    def behaviour_cloning_steps(self) -> int:
+        return self.cfg.train.bc_steps
 
     def optimizer_groups(self, loss) -> list[dict]:
         groups = super().optimizer_groups(loss)

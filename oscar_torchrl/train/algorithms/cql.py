@@ -4,35 +4,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from oscar_torchrl.configs import CQLHLossConfig
 from oscar_torchrl.objectives import CQLHLoss
-from oscar_torchrl.train.algorithms.conservative import (
-    ConservativeLossNode,
-    ConservativeSAC,
-    ConservativeTrainNode,
-)
-from oscar_torchrl.train.config import AlgoConfig, RunConfig
+from oscar_torchrl.train.algorithms.conservative import ConservativeSAC, ConservativeTrainNode
+from oscar_torchrl.train.config import GAMMA, AlgoConfig, RunConfig
 
-__all__ = ["CQL", "CQLConfig", "CQLLossNode", "CQLRunConfig"]
-
-
-@dataclass
-class CQLLossNode(ConservativeLossNode):
-    # d3rlpy's and CORL's locomotion setting; 3 critics like OSCAR (loss.num_qvalue_nets=2 gives
-    # the usual 2-critic CQL)
-    beta: float = 5.0
-
-
-@dataclass
-class CQLConfig:
-    # also draw N current-policy actions at the next states (reference CQL, d3rlpy, CORL)
-    next_state_actions: bool = False
+__all__ = ["CQL", "CQLRunConfig"]
 
 
 @dataclass
 class CQLRunConfig(RunConfig):
     algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="cql"))
-    loss: CQLLossNode = field(default_factory=CQLLossNode)
-    cql: CQLConfig = field(default_factory=CQLConfig)
+    # CQLHLoss's defaults: weight 5, 3 critics like OSCAR (loss.num_qvalue_nets=2 is the usual
+    # 2-critic CQL), loss.next_state_actions=true draws reference CQL's next-state actions
+    loss: CQLHLossConfig = field(default_factory=lambda: CQLHLossConfig(gamma=GAMMA))
     train: ConservativeTrainNode = field(default_factory=ConservativeTrainNode)
 
 
@@ -42,6 +27,3 @@ class CQL(ConservativeSAC):
     name = "cql"
     run_config = CQLRunConfig
     loss_class = CQLHLoss
-
-    def loss_kwargs(self) -> dict:
-        return {**super().loss_kwargs(), "next_state_actions": self.cfg.cql.next_state_actions}

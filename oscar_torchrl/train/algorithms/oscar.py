@@ -12,6 +12,7 @@ import torch
 from omegaconf import II, DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
+from oscar_torchrl.configs import OSCARLossConfig
 from oscar_torchrl.data import JointBatchSource, make_ood_buffer
 from oscar_torchrl.data.buffers import OOD_PAIRINGS
 from oscar_torchrl.manifold import (
@@ -23,17 +24,12 @@ from oscar_torchrl.manifold import (
 )
 from oscar_torchrl.objectives import OSCARLoss
 from oscar_torchrl.train import hooks, run_files
-from oscar_torchrl.train.algorithms.conservative import (
-    ConservativeLossNode,
-    ConservativeSAC,
-    ConservativeTrainNode,
-)
-from oscar_torchrl.train.config import AlgoConfig, ConfigError, RunConfig, check_rates, finite_positive
+from oscar_torchrl.train.algorithms.conservative import ConservativeSAC, ConservativeTrainNode
+from oscar_torchrl.train.config import GAMMA, AlgoConfig, ConfigError, RunConfig, check_rates, finite_positive
 
 __all__ = [
     "APPENDIX_B",
     "OSCAR",
-    "OSCARLossNode",
     "OSCARRunConfig",
     "OODConfig",
     "VAEConfig",
@@ -81,14 +77,12 @@ class OODConfig:
 
 
 @dataclass
-class OSCARLossNode(ConservativeLossNode):
-    beta: float = II("oscar_appendix_b:beta,${dataset.name}")  # the dataset's APPENDIX_B preset
-
-
-@dataclass
 class OSCARRunConfig(RunConfig):
     algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="oscar"))
-    loss: OSCARLossNode = field(default_factory=OSCARLossNode)
+    # OSCARLoss's defaults, but beta: the dataset's APPENDIX_B preset
+    loss: OSCARLossConfig = field(
+        default_factory=lambda: OSCARLossConfig(gamma=GAMMA, beta=II("oscar_appendix_b:beta,${dataset.name}"))
+    )
     vae: VAEConfig = field(default_factory=VAEConfig)
     ood: OODConfig = field(default_factory=OODConfig)
     train: ConservativeTrainNode = field(default_factory=ConservativeTrainNode)

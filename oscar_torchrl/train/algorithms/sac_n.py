@@ -3,44 +3,27 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional
 
+from hydra.utils import instantiate
+
+from oscar_torchrl.configs import SACNLossConfig
 from oscar_torchrl.data.buffers import SAMPLERS
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.objectives import SACNLoss
 from oscar_torchrl.train.algorithms.base import Agent, Algorithm, UpdateStep
-from oscar_torchrl.train.config import (
-    AlgoConfig,
-    ConfigError,
-    LossConfig,
-    RunConfig,
-    TrainConfig,
-    check_rates,
-)
+from oscar_torchrl.train.config import GAMMA, AlgoConfig, ConfigError, RunConfig, TrainConfig, check_rates
 
-__all__ = ["SACN", "SACNLossNode", "SACNRunConfig", "SACNTrainNode"]
+__all__ = ["SACN", "SACNRunConfig", "SACNTrainNode"]
 
-
-@dataclass
-class SACNLossNode(LossConfig):
-    """SAC's ``loss`` node: the temperature and the TD target (Table A1)."""
-
-    num_random: int = 10  # N, the policy actions of max_q_backup (and of Eq. 8 in the conservative losses)
-    alpha_init: float = 1.0
-    fixed_alpha: bool = False
-    target_entropy: Optional[float] = None  # None: -|A|
-    deterministic_backup: bool = False
-    # CQL's backup, min_k max_j Q'_k(s', a'_j) over num_random policy actions (not the paper's)
-    max_q_backup: bool = False
+#: the loss node's keys the trainer fills itself (from train.actor_hidden, train.critic_hidden and the actor)
+BUILT_BY_THE_TRAINER = ("actor_network", "qvalue_network", "action_spec")
 
 
 @dataclass
 class SACNTrainNode(TrainConfig):
-    """SAC's ``train`` node: the temperature's learning rate and the SAC family's options beyond the paper."""
+    """SAC's ``train`` node: the temperature's learning rate and how D's transitions are drawn."""
 
     alpha_lr: float = 3e-4
-    # the first bc_steps steps train the actor by behaviour cloning (CQLLoss's loss_actor_bc), not Eq. 9
-    bc_steps: int = 0
     # how D's transitions are drawn: uniform (the paper's) | prioritized (TorchRL's
     # TensorDictPrioritizedReplayBuffer, priorities from each step's TD error)
     sampler: str = "uniform"
@@ -51,12 +34,14 @@ class SACNTrainNode(TrainConfig):
 @dataclass
 class SACNRunConfig(RunConfig):
     algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="sac-n"))
-    loss: SACNLossNode = field(default_factory=SACNLossNode)
+    # the library's config of the loss (each default its constructor's), with Table A1's discount
+    loss: SACNLossConfig = field(default_factory=lambda: SACNLossConfig(gamma=GAMMA))
     train: SACNTrainNode = field(default_factory=SACNTrainNode)
 
 
 class SACN(Algorithm):
-    """SAC with N critics and SAC's three optimiser groups (actor, critics, temperature)."""
+    """SAC with N critics and SAC's three optimiser groups (actor, critics, temperature); the loss is
+    instantiated from the ``loss`` node, the library's config of :attr:`loss_class`."""
 
     name = "sac-n"
     run_config = SACNRunConfig
@@ -70,9 +55,20 @@ class SACN(Algorithm):
         cls.loss_keys, cls.diagnostics = cls.loss_class.loss_keys, cls.loss_class.diagnostic_keys
 
     def check(self) -> None:
-        train = self.cfg.train
+        train, node = self.cfg.train, self.cfg.loss
         checks = (
-            (train.bc_steps >= 0, f"train.bc_steps must be >= 0, got {train.bc_steps}"),
+            *(
+                (
+                    node[key] is None,
+                    f"loss.{key} is built by the trainer (train.actor_hidden, train.critic_hidden): leave it unset",
+                )
+                for key in BUILT_BY_THE_TRAINER
+            ),
+            (not node._partial_, "loss._partial_ must be false: the trainer builds the loss itself"),
+            (
+                node.reduction in (None, "mean", "sum"),
+                f"loss.reduction must be mean or sum for training (one loss a step), got {node.reduction!r}",
+            ),
             (
                 train.sampler in SAMPLERS,
                 f"train.sampler must be one of {', '.join(SAMPLERS)}, got {train.sampler!r}",
@@ -90,7 +86,7 @@ class SACN(Algorithm):
         if self.cfg.cudagraphs:
             # the graph replays one captured step: neither a changing actor loss nor priorities fit
             for key, value, used in (
-                ("train.bc_steps", train.bc_steps, train.bc_steps > 0),
+                ("train.bc_steps", self.behaviour_cloning_steps(), self.behaviour_cloning_steps() > 0),
                 ("train.sampler", train.sampler, train.sampler != "uniform"),
             ):
                 if used:
@@ -105,31 +101,6 @@ class SACN(Algorithm):
             "priority_beta": train.priority_beta,
         }
 
-    def behaviour_cloning_steps(self) -> int:
-        return self.cfg.train.bc_steps
-
-    def loss_hyperparameters(self) -> dict:
-        node = self.cfg.loss
-        return {
-            **super().loss_hyperparameters(),
-            "num_random": node.num_random,
-            "alpha_init": node.alpha_init,
-        }
-
-    def loss_kwargs(self) -> dict:
-        """The loss's keyword arguments from the ``loss`` node."""
-        node = self.cfg.loss
-        return {
-            "num_qvalue_nets": node.num_qvalue_nets,
-            "num_random": node.num_random,
-            "alpha_init": node.alpha_init,
-            "fixed_alpha": node.fixed_alpha,
-            "target_entropy": "auto" if node.target_entropy is None else node.target_entropy,
-            "deterministic_backup": node.deterministic_backup,
-            "max_q_backup": node.max_q_backup,
-            "loss_function": node.loss_function,
-        }
-
     def optimizer_groups(self, loss) -> list[dict]:
         """The groups beyond the actor's and the critics': the temperature's, unless it is fixed."""
         return (
@@ -142,10 +113,10 @@ class SACN(Algorithm):
 
     def make_agent(self, obs_dim: int, action_spec, device) -> Agent:
         train = self.cfg.train
-        loss = self.loss_class(
-            make_actor(obs_dim, action_spec, tuple(train.actor_hidden)),
-            make_critic(obs_dim, action_spec.shape[-1], tuple(train.critic_hidden)),
-            **self.loss_kwargs(),
+        loss = instantiate(
+            self.cfg.loss,
+            actor_network=make_actor(obs_dim, action_spec, tuple(train.actor_hidden)),
+            qvalue_network=make_critic(obs_dim, action_spec.shape[-1], tuple(train.critic_hidden)),
         ).to(device)
         return self.agent_from_loss(loss, *self.optimizer_groups(loss))
 

@@ -1,3 +1,3 @@
 # @package _global_
 defaults:
-  - tiny/sac-n
+  - tiny/conservative

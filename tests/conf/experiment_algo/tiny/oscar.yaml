@@ -1,5 +1,5 @@
 # @package _global_
 defaults:
-  - tiny/sac-n
+  - tiny/conservative
 vae:
   steps: 50

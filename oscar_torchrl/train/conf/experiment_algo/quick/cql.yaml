@@ -1,3 +1,3 @@
 # @package _global_
 defaults:
-  - quick/sac-n
+  - quick/conservative

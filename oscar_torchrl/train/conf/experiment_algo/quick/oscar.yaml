@@ -1,6 +1,6 @@
 # @package _global_
-# +experiment=quick for OSCAR: SAC-N's (sac-n.yaml) and a shorter VAE fit
+# +experiment=quick for OSCAR: the conservative ones (conservative.yaml) and a shorter VAE fit
 defaults:
-  - quick/sac-n
+  - quick/conservative
 vae:
   steps: 2000
