@@ -30,7 +30,6 @@ import sys
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -42,6 +41,7 @@ from oscar_torchrl.train.algorithms import make_algorithm
 from oscar_torchrl.train.algorithms.oscar import vae_from_checkpoint
 from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir, load_checkpoint
 from oscar_torchrl.train.phases import load_dataset
+from oscar_torchrl.train.saved_config import read_run_config
 
 FIELDS = (
     "task",
@@ -66,7 +66,7 @@ def _directional_change(value_fn, params: list[torch.Tensor], direction: list[to
 
 
 def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int = 0) -> list[dict]:
-    cfg = OmegaConf.load(run_dir / run_files.CONFIG)
+    cfg = read_run_config(run_dir / run_files.CONFIG)
     if cfg.algo.name != "oscar":
         print(
             f"{run_dir}: skipped, it ran algo={cfg.algo.name} (the push is measured on OSCAR runs)",
@@ -235,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.plot:
         curves: dict[tuple[str, float], list[list[dict]]] = {}
         for run_dir in args.metrics_from:
-            cfg = OmegaConf.load(run_dir / run_files.CONFIG)
+            cfg = read_run_config(run_dir / run_files.CONFIG)
             if cfg.algo.name == "oscar" and f"{cfg.env.name}-{cfg.dataset.name}" == args.curve_task:
                 key = (cfg.ood.get("pairing", "independent"), float(cfg.loss.beta))
                 curves.setdefault(key, []).append(train_rows(run_dir))

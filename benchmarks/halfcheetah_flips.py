@@ -55,7 +55,6 @@ def describe(path: Path, first: int | None) -> None:
 def policy_rollouts(run_dir: Path, episodes: int) -> tuple[str, int, list[tuple[float, float]]]:
     """(algorithm, checkpoint step, [(return, max |pitch|) per episode]) of a run dir's latest
     checkpoint, from the seed phases.evaluate used at that step."""
-    from omegaconf import OmegaConf
 
     from oscar_torchrl.envs import deterministic_rollouts
     from oscar_torchrl.train import run_files
@@ -63,8 +62,9 @@ def policy_rollouts(run_dir: Path, episodes: int) -> tuple[str, int, list[tuple[
     from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir
     from oscar_torchrl.train.phases import evaluation_seed, load_dataset
     from oscar_torchrl.train.preflight import make_checked_eval_env
+    from oscar_torchrl.train.saved_config import read_run_config
 
-    cfg = OmegaConf.load(run_dir / run_files.CONFIG)
+    cfg = read_run_config(run_dir / run_files.CONFIG)
     checkpoint = Checkpoint.from_payload(
         CheckpointDir(run_dir / run_files.CHECKPOINTS).load_latest(map_location="cpu")
     )

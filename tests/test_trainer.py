@@ -717,22 +717,61 @@ def test_a_dataset_subset_and_its_checksum_go_through_train_py_into_the_summary(
     assert "its first 400 transitions (dataset.max_transitions=450)" in summary["dataset"]
 
 
-def test_a_run_dir_of_the_schema_before_is_refused_for_resume_in_one_line_and_still_reported():
+def test_a_run_dir_of_the_schema_before_is_read_in_the_current_one_for_resume_and_the_report():
     """A config.yaml written before the SAC family's loss node became the library's (loss.tau,
-    target_entropy null, a cql node) is refused by resume in one line, and the report reads it."""
+    target_entropy null, a cql node) reads as the current schema: resume compares it key by key with
+    the same command line's config (equal), and refuses a changed key; the report reads it as it is."""
     from test_baselines import compose_cfg
 
     from oscar_torchrl.report.runs import collect_jobs
     from oscar_torchrl.train.config import ConfigError, check_resumable
+    from oscar_torchrl.train.saved_config import read_run_config
 
     old = ROOT / "benchmarks" / "runs" / "long-cql-halfcheetah-medium-replay-s0"
-    saved = OmegaConf.load(old / "0" / ".hydra" / "config.yaml")
+    saved = OmegaConf.load(old / "0" / "config.yaml")
     assert saved.loss.tau == 0.005 and saved.loss.target_entropy is None and "cql" in saved
-    current = compose_cfg("algo=cql", "+task=halfcheetah-medium-replay")
+    upgraded = read_run_config(old / "0" / "config.yaml")
+    assert upgraded.train.tau == 0.005 and upgraded.loss.target_entropy == "auto"
+    assert upgraded.loss.next_state_actions is False and "cql" not in upgraded
+    overrides = yaml.safe_load((old / "0" / ".hydra" / "overrides.yaml").read_text())
+    check_resumable(upgraded, compose_cfg(*overrides), old / "0")  # the same command line: resumable
     with pytest.raises(ConfigError) as refused:
-        check_resumable(saved, current, old / "0")
-    assert "loss.tau" in str(refused.value) and "\n" not in str(refused.value)
+        check_resumable(upgraded, compose_cfg(*overrides, "loss.next_state_actions=true"), old / "0")
+    assert "loss.next_state_actions=False, not True" in str(refused.value) and "\n" not in str(refused.value)
     (job,) = collect_jobs(old)
     assert (job.algo, job.beta, job.task) == ("cql", 5.0, "halfcheetah-medium-replay") and job.done
-    # a config.yaml of this schema is compared key by key
-    check_resumable(current, current, old / "0")
+
+
+def test_every_algorithms_config_of_the_schema_before_builds_its_algorithm_in_the_current_one():
+    """tests/data/schema_before: each algorithm's config.yaml of a 300-step run by the tree before the
+    loss node became the library's; and every committed run dir's."""
+    from oscar_torchrl.train.algorithms import make_algorithm
+    from oscar_torchrl.train.saved_config import read_run_config
+
+    before = sorted((ROOT / "tests" / "data" / "schema_before").glob("*.yaml"))
+    paths = before + sorted((ROOT / "benchmarks" / "runs").glob("*/*/config.yaml"))
+    algorithms = set()
+    for path in paths:
+        assert OmegaConf.load(path).loss.tau == 0.005, path
+        cfg = read_run_config(path)
+        make_algorithm(cfg).check()
+        assert cfg.train.tau == 0.005 and "tau" not in cfg.loss
+        algorithms.add(cfg.algo.name)
+    assert algorithms == {"oscar", "cql", "sac-n", "td3bc", "iql"}
+
+
+def test_an_old_sac_n_run_with_an_option_sac_n_lost_is_refused_in_one_line(tmp_path):
+    from oscar_torchrl.train.config import ConfigError
+    from oscar_torchrl.train.saved_config import read_run_config
+
+    old = ROOT / "tests" / "data" / "schema_before" / "sac-n.yaml"
+    saved = OmegaConf.load(old)
+    assert saved.loss.max_q_backup is False and "num_random" in saved.loss and saved.train.bc_steps == 0
+    upgraded = read_run_config(old)
+    assert not {"max_q_backup", "num_random"} & set(upgraded.loss) and "bc_steps" not in upgraded.train
+    saved.loss.max_q_backup = True
+    OmegaConf.save(saved, tmp_path / "config.yaml")
+    with pytest.raises(ConfigError) as refused:
+        read_run_config(tmp_path / "config.yaml")
+    assert "loss.max_q_backup=True is not an option of algo=sac-n" in str(refused.value)
+    assert "\n" not in str(refused.value)

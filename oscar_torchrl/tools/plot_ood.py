@@ -19,7 +19,6 @@ import sys
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 
 __all__ = ["ood_embedding", "main"]
 
@@ -44,13 +43,14 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     from oscar_torchrl.train.config import ConfigError
     from oscar_torchrl.train.phases import load_dataset
     from oscar_torchrl.train.preflight import resolve_device
+    from oscar_torchrl.train.saved_config import read_run_config
 
     if samples < 2 or (alpha is not None and alpha <= 0):
         raise ConfigError(f"--samples must be >= 2 and --alpha > 0, got {samples} and {alpha}")
     config_path = run_dir / run_files.CONFIG
     if not config_path.exists():
         raise ConfigError(f"{run_dir} holds no {run_files.CONFIG}: not a training run dir")
-    cfg = OmegaConf.load(config_path)
+    cfg = read_run_config(config_path)
     payload = CheckpointDir(run_dir / run_files.CHECKPOINTS).load_latest(map_location="cpu")
     if payload is None:
         raise ConfigError(f"{run_dir} holds no readable checkpoint")

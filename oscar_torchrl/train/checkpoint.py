@@ -22,12 +22,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from oscar_torchrl.atomic import atomic_path, remove_partial_writes
 from oscar_torchrl.train import hooks, run_files
 from oscar_torchrl.train.config import ConfigError, check_resumable, resume_mode
 from oscar_torchrl.train.run_state import RunState
+from oscar_torchrl.train.saved_config import read_run_config
 
 __all__ = [
     "Checkpoint",
@@ -331,7 +332,7 @@ def open_checkpoints(
             f"or choose another hydra.run.dir"
         )
     if checkpoints.paths() and (run_dir / run_files.CONFIG).exists():
-        check_resumable(OmegaConf.load(run_dir / run_files.CONFIG), cfg, run_dir)
+        check_resumable(read_run_config(run_dir / run_files.CONFIG), cfg, run_dir)
     checkpoints.remove_partial_writes()
     if mode == "false":
         return checkpoints, None

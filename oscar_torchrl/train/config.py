@@ -220,18 +220,10 @@ def resume_mode(cfg) -> str:
     return str(cfg.resume).lower()
 
 
-#: a key only config.yaml files written before the SAC family's loss node became the library's have
-LEGACY_KEY = "loss.tau"
-
-
 def check_resumable(saved, current, run_dir) -> None:
-    """Refuses to continue a run dir whose config.yaml differs from ``current`` in a key that changes
-    results, or was written under the schema before this one (the report still reads it)."""
-    if OmegaConf.select(saved, LEGACY_KEY) is not None:
-        raise ConfigError(
-            f"{run_dir} holds a run written by an older oscar_torchrl (its config.yaml has {LEGACY_KEY}, "
-            f"now train.tau): it cannot be resumed by this version, only reported; choose another hydra.run.dir"
-        )
+    """Refuses to continue a run dir whose config.yaml (``saved``, read by
+    :func:`~oscar_torchrl.train.saved_config.read_run_config`) differs from ``current`` in a key
+    that changes results."""
 
     def leaves(node, prefix=""):
         if isinstance(node, dict):
