@@ -37,7 +37,10 @@ REFUSED = {
     "iql temperature inf": (["algo=iql", "iql.temperature=inf"], "iql.temperature must be finite and > 0"),
     "iql value lr nan": (["algo=iql", "iql.value_lr=nan"], "iql.value_lr must be finite and > 0, got nan"),
     # the SAC family's loss node is the library's config: its keys the trainer cannot honour
-    "target entropy null": (["loss.target_entropy=null"], "loss.target_entropy must be 'auto' or a finite number"),
+    "target entropy null": (
+        ["loss.target_entropy=null"],
+        "loss.target_entropy must be 'auto' or a finite number",
+    ),
     "target entropy word": (["algo=sac-n", "loss.target_entropy=high"], "loss.target_entropy must be 'auto'"),
     "per-transition losses": (["algo=cql", "loss.reduction=none"], "loss.reduction must be mean or sum"),
     "a network in the node": (["loss.actor_network=mine"], "loss.actor_network is built by the trainer"),

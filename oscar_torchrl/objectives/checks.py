@@ -35,6 +35,8 @@ LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 REDUCTIONS = ("mean", "sum", "none")
 SCALAR_OUTPUT_MODES = ("exclude", "non_tensor")
 
+NOT_GIVEN = object()  # a hyperparameter check_hyperparameters was not given (None may be a value)
+
 _DISCRETE_SPECS = (OneHot, Categorical, Binary)  # MultiOneHot, MultiCategorical subclass these
 _DISCRETE_DISTRIBUTIONS = (D.Categorical, D.OneHotCategorical, D.Bernoulli, D.Binomial)
 
@@ -52,7 +54,7 @@ def check_hyperparameters(
     with_lagrange: bool = False,
     lagrange_thresh: float | None = None,
     alpha_init: float | None = None,
-    target_entropy: str | float | None = "auto",
+    target_entropy: str | float | None = NOT_GIVEN,
     reduction: str | None = None,
     scalar_output_mode: str | None = None,
 ) -> None:
@@ -84,7 +86,8 @@ def check_hyperparameters(
             f"with_lagrange tunes the conservative weight beta * alpha_prime, so it needs beta > 0, got {beta}",
         ),
         (
-            target_entropy == "auto"
+            target_entropy is NOT_GIVEN
+            or target_entropy == "auto"
             or (
                 isinstance(target_entropy, (int, float))
                 and not isinstance(target_entropy, bool)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import abc
+import contextlib
 import math
 
 import torch
@@ -297,9 +298,7 @@ class ConservativeLoss(SACNLoss):
             }
             inputs = self.conservative_inputs(batch)
             if inputs is not None:
-                device = self.action_low.device
-                forked = [device] if device.type == "cuda" else []
-                with torch.no_grad(), torch.random.fork_rng(forked, device_type=device.type):
+                with torch.no_grad(), self._random_stream_kept():
                     policy_action, _ = self.policy_sample(inputs)
                     out["q_conservative"] = self.critic_values(inputs, policy_action).mean()
         else:
@@ -311,6 +310,14 @@ class ConservativeLoss(SACNLoss):
         if "q_conservative" in out:
             out["q_gap"] = q_data.detach().mean() - out["q_conservative"]
         return q_data, out
+
+    def _random_stream_kept(self):
+        """A context whose draws leave the random stream as it was (torch.random.fork_rng); inside a
+        CUDA graph's capture, which cannot fork it, none (the graph's draws differ from eager ones anyway)."""
+        device = self.action_low.device
+        if device.type == "cuda" and torch.cuda.is_current_stream_capturing():
+            return contextlib.nullcontext()
+        return torch.random.fork_rng([device] if device.type == "cuda" else [], device_type=device.type)
 
     def conservative_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
         """beta times Eq. 8, summed over critics; metadata: ``q_data``, ``q_conservative``, ``conservative_term``

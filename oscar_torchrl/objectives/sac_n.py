@@ -179,7 +179,10 @@ class SACNLoss(LossModule):
         self._make_vmap()
         observation = self.tensor_keys.observation
         self.set_keys(**keys_from_actor(actor_network, self.qvalue_network.in_keys, observation))
-        action, use = self.tensor_keys.action, "the action box its batches are checked against"
+        action, use = (
+            self.tensor_keys.action,
+            "its actions (and Eq. 8's uniform ones, in a conservative loss)",
+        )
         low, high = checks.action_bounds(action_spec, actor_network, action, name=name, use=use)
         self.register_buffer("action_low", low.to(device))
         self.register_buffer("action_high", high.to(device))
