@@ -8,6 +8,12 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 python benchmarks/step_time.py --device cuda --steps 200 --warmup 20
 python benchmarks/step_time.py --device cuda --steps 200 --warmup 20 --cudagraphs
 python benchmarks/ood_generation.py --naive-states 500 --device cuda --chunk 65536
+# the beta = 0 ablation under a CUDA graph: its OOD diagnostic must not fork the CUDA generator
+# during the capture (ConservativeLoss._random_stream_kept), for OSCAR and for CQL
+for algo in oscar cql; do
+  python train.py algo=$algo +experiment=quick loss.beta=0 device=cuda cudagraphs=true train.steps=300 \
+    eval.every=300 eval.episodes=1 progress=false hydra.run.dir="$(mktemp -d)/beta0-$algo"
+done
 run_dir=$(mktemp -d)/run
 start=$(date +%s)
 python train.py env=halfcheetah dataset=medium-replay dataset.source=bundled device=cuda cudagraphs=true \
