@@ -320,8 +320,8 @@ class ConservativeLoss(SACNLoss):
         return torch.random.fork_rng([device] if device.type == "cuda" else [], device_type=device.type)
 
     def conservative_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
-        """beta times Eq. 8, summed over critics; metadata: ``q_data``, ``q_conservative``, ``conservative_term``
-        and, with ``with_lagrange``, ``loss_alpha_prime`` and ``alpha_prime``."""
+        """beta times Eq. 8, summed over critics; metadata: ``q_data``, ``q_conservative``, ``q_gap``,
+        ``conservative_term`` and, with ``with_lagrange``, ``loss_alpha_prime`` and ``alpha_prime``."""
         keys = self.tensor_keys
         needed = [keys.observation, keys.action, *self.context_keys, *self.penalty_state_keys]
         self.check_batch(tensordict, list(dict.fromkeys(needed)))
