@@ -403,3 +403,38 @@ def test_learning_curves_draw_each_seed_and_the_mean_with_its_band(sweep, tmp_pa
     assert [30.0, 60.0] in drawn  # and the mean
     profile = saved["performance_profile.png"].axes[0]
     assert sorted(line.get_label() for line in profile.get_lines()) == ["cql", "oscar"]
+
+
+def test_the_aggregate_marks_intervals_over_fewer_than_five_seeds_a_task(tmp_path):
+    """With 3 seeds a task the stratified bootstrap cannot leave the runs' spread: the IQM and
+    P(improvement) cells are marked and the table says why; with 5 seeds a task they are not."""
+
+    def aggregate_rows(seeds):
+        for task in ("hopper-medium", "walker2d-medium"):
+            for algo, shift in (("oscar", 1.0), ("cql", 0.0)):
+                for seed in range(seeds):
+                    score = 10.0 + shift + seed
+                    write_job(
+                        tmp_path / f"s{seeds}",
+                        f"{algo}-{task}-{seed}",
+                        algo,
+                        task,
+                        seed,
+                        score,
+                        curve=[(1, score)],
+                    )
+        table = format_table(collect_jobs(tmp_path / f"s{seeds}"), resamples=500)
+        aggregate_part = table.split("aggregate over")[1]
+        rows = {
+            line.split()[0]: line
+            for line in aggregate_part.splitlines()
+            if line.split()[:1] in (["oscar"], ["cql"])
+        }
+        return rows, aggregate_part
+
+    rows, part = aggregate_rows(3)
+    assert rows["oscar"].rstrip().endswith("]*") and rows["cql"].rstrip().endswith("]*")
+    assert rows["cql"].count("*") == 2  # the IQM's interval and P(oscar > cql)'s
+    assert "* fewer than 5 seeds on a task" in part
+    rows, part = aggregate_rows(5)
+    assert "*" not in rows["oscar"] + rows["cql"] and "fewer than 5 seeds" not in part

@@ -165,6 +165,9 @@ class Aggregate:
     improvement: float | None = None  # P(OSCAR > this), over the tasks both ran
     improvement_ci: tuple[float, float] | None = None
     own_tasks: bool = False  # an ablation, or an algorithm that ran one task: over the tasks it ran
+    fewest_seeds: int = 0  # the fewest finished runs on any of its tasks
+    #: the fewest on any task of the two compared by P(improvement), this and the reference
+    fewest_compared_seeds: int = 0
 
 
 def compared_tasks(results: Sequence[Aggregate]) -> list[str]:
@@ -217,6 +220,7 @@ def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> li
                 float(iqm(np.concatenate(samples))),
                 bootstrap_ci(samples, _pooled_iqm, resamples=resamples, seed=seed),
                 own_tasks=name in own_tasks,
+                fewest_seeds=min(map(len, samples)),
             )
         )
     reference = scores.get(REFERENCE_ALGO)
@@ -227,6 +231,7 @@ def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> li
                 continue
             x, y = [reference[t] for t in common], [scores[result.label][t] for t in common]
             result.improvement = probability_of_improvement(x, y)
+            result.fewest_compared_seeds = min(len(s) for s in x + y)
             interleaved = [s for pair in zip(x, y) for s in pair]
             result.improvement_ci = bootstrap_ci(
                 interleaved, _probability_of_improvement, resamples=resamples, seed=seed

@@ -99,7 +99,9 @@ def format_table(
         lines.append(
             f"{'algo':<{width}}  {'tasks':>5}  {'runs':>4}  {'IQM [95% CI]':>21}  P({REFERENCE_ALGO} > algo) [95% CI]"
         )
+        few = False
         for r in results:
+            iqm_mark = RANGE_MARK if r.fewest_seeds < MIN_SEEDS else ""
             improvement = (
                 ""
                 if r.improvement is None
@@ -107,8 +109,17 @@ def format_table(
             )
             if r.improvement is not None and math.isnan(r.improvement_ci[0]):
                 improvement = f"{r.improvement:.2f} [n/a]"
+            if r.improvement is not None and r.fewest_compared_seeds < MIN_SEEDS:
+                improvement += RANGE_MARK
+            few |= bool(iqm_mark) or improvement.endswith(RANGE_MARK)
             lines.append(
-                f"{r.label:<{width}}  {len(r.tasks):>5}  {r.runs:>4}  {r.iqm:6.1f} {_interval(*r.iqm_ci)}  {improvement}"
+                f"{r.label:<{width}}  {len(r.tasks):>5}  {r.runs:>4}  {r.iqm:6.1f} {_interval(*r.iqm_ci, iqm_mark)}"
+                f"  {improvement}"
+            )
+        if few:
+            lines.append(
+                f"{RANGE_MARK} fewer than {MIN_SEEDS} seeds on a task: a bootstrap over so few runs stays within "
+                "their spread, so the interval is not a confidence interval"
             )
 
     ood = [
