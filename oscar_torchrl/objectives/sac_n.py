@@ -104,6 +104,7 @@ class SACNLoss(LossModule):
     #: forward's loss entries, then its detached diagnostics
     loss_keys = ("loss_qvalue", "loss_actor", "loss_alpha")
     diagnostic_keys = ("alpha", "entropy", "q_data", "td_error")
+
     actor_network: TensorDictModule
     qvalue_network: TensorDictModule
     actor_network_params: TensorDictParams
@@ -179,11 +180,10 @@ class SACNLoss(LossModule):
         self._make_vmap()
         observation = self.tensor_keys.observation
         self.set_keys(**keys_from_actor(actor_network, self.qvalue_network.in_keys, observation))
-        action, use = (
-            self.tensor_keys.action,
-            "its actions (and Eq. 8's uniform ones, in a conservative loss)",
+        use = "its actions (and Eq. 8's uniform ones, in a conservative loss)"  # named where there is no box
+        low, high = checks.action_bounds(
+            action_spec, actor_network, self.tensor_keys.action, name=name, use=use
         )
-        low, high = checks.action_bounds(action_spec, actor_network, action, name=name, use=use)
         self.register_buffer("action_low", low.to(device))
         self.register_buffer("action_high", high.to(device))
         if target_entropy == "auto":
