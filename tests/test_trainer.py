@@ -365,8 +365,7 @@ def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_c
         config = yaml.safe_load((job.parent / "config.yaml").read_text())
         assert (config["loss"].get("num_random"), config.get("vae", {}).get("steps")) == {
             "oscar": (4, 50),
-            "cql": (4, None),
-            "sac-n": (4, None),
+            "cql": (4, None),  # sac-n has no num_random: SACNLoss is SAC with N critics
         }.get(summary["algo"], (None, None))
     assert set(summaries) == {(algo, seed) for algo in ALGOS for seed in (0, 1)}
     assert len({tuple(sorted(s)) for s in summaries.values()}) == 1, (

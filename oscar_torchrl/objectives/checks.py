@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 import torch.distributions as D
@@ -215,7 +215,7 @@ def check_batch(
     *,
     tensor_keys,
     name: str,
-    described_as: str,
+    described_as: str | Callable[[], str],
     state_keys: Sequence[NestedKey],
     action_box: Tensor,
     critic_in_keys: Sequence[NestedKey],
@@ -227,7 +227,8 @@ def check_batch(
         tensordict: the batch.
         keys: the keys the caller reads.
         tensor_keys: the loss's ``tensor_keys`` (a missing key is named with the ``set_keys`` fix).
-        name: the loss, in the messages; ``described_as`` names it (with its settings) where a key is missing.
+        name: the loss, in the messages; ``described_as`` (or what it returns,
+            called only then) names it with its settings where a key is missing.
         state_keys: the keys besides the observation that hold states: the networks' dtype
             and the observation's dim.
         action_box: a bound of the action box: its dtype, the networks', is the states' and the
@@ -248,8 +249,9 @@ def check_batch(
             if fixes
             else ""
         )
+        described = described_as() if callable(described_as) else described_as
         raise KeyError(
-            f"{described_as} needs the key(s) {', '.join(_key_name(k) for k in missing)}, missing from the batch{hint}"
+            f"{described} needs the key(s) {', '.join(_key_name(k) for k in missing)}, missing from the batch{hint}"
         )
     observation, action = tensor_keys.observation, tensor_keys.action
     dtype, action_dim = action_box.dtype, action_box.shape[-1]

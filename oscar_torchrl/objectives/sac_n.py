@@ -267,14 +267,18 @@ class SACNLoss(LossModule):
             self.in_keys if keys is None else keys,
             tensor_keys=self.tensor_keys,
             name=type(self).__name__,
-            described_as=f"{type(self).__name__} ({self.extra_repr()})"
-            if self.extra_repr()
-            else type(self).__name__,
+            described_as=self._description,
             state_keys=[("next", self.tensor_keys.observation), *self.penalty_state_keys],
             action_box=self.action_low,
             critic_in_keys=self.qvalue_network.in_keys,
             critic_in_features=self.critic_ensemble.in_features(self.qvalue_network_params),
         )
+
+    def _description(self) -> str:
+        """The loss and its settings (``extra_repr``), for an error message: called only on the error's
+        path, so that a compiled forward does not trace the formatting."""
+        settings = self.extra_repr()
+        return f"{type(self).__name__} ({settings})" if settings else type(self).__name__
 
     def state_inputs(self, source: TensorDictBase) -> TensorDictBase:
         """The actor's and critic's inputs but the action, from ``source`` (a batch, or its "next"):

@@ -1,0 +1,131 @@
+"""The loss family's Hydra configs, derived from the constructors (:func:`loss_config`): each
+config has one field per constructor argument, with its type and default, and a ``_target_``
+factory that builds the loss (``gamma``, if set, goes to ``make_value_estimator``, as in
+TorchRL's ``_make_cql_loss``). The trainer's ``loss`` node of sac-n, oscar and cql is one of
+these; :mod:`oscar_torchrl.configs` puts them in TorchRL's config store.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import typing
+from typing import Any, Optional
+
+from oscar_torchrl.objectives import ConservativeLoss, CQLHLoss, OSCARLoss, SACNLoss
+
+__all__ = [
+    "CQLHLossConfig",
+    "ConservativeLossConfig",
+    "LossConfig",
+    "OSCARLossConfig",
+    "SACNLossConfig",
+    "loss_config",
+]
+
+
+@dataclasses.dataclass
+class LossConfig:
+    """TorchRL's ``LossConfig`` (torchrl.trainers.algorithms.configs.objectives), its one field
+    written here: importing TorchRL's configs registers its whole store (groups ``logger``, ``env``,
+    ``checkpoint``, ``loss``, ...), which would shadow the trainer's keys of those names
+    (``logger=tensorboard`` would select a group). :mod:`oscar_torchrl.configs` registers these
+    configs beside TorchRL's."""
+
+    _partial_: bool = False
+
+
+_PRIMITIVES = (int, float, bool, str)
+
+
+def _field_type(hint):
+    """An annotation as a structured config types it: a primitive or an optional one; else Any."""
+    if hint in _PRIMITIVES:
+        return hint
+    args = typing.get_args(hint)
+    if len(args) == 2 and type(None) in args:
+        (other,) = (arg for arg in args if arg is not type(None))
+        if other in _PRIMITIVES:
+            return Optional[other]
+    return Any
+
+
+def loss_config(loss_class: type, base: type, target: str, doc: str) -> type:
+    """The Hydra configuration of ``loss_class``: ``base`` (its parent loss's config) with one field
+    for each argument of ``loss_class``'s own constructor that ``base`` lacks or defaults otherwise,
+    typed from its annotation and defaulting to its default (an argument with none, a network, to
+    None), and ``_target_``. So each default is written once, in the constructor."""
+    signature = inspect.signature(loss_class.__init__)
+    hints = typing.get_type_hints(loss_class.__init__)
+    inherited = {f.name: f.default for f in dataclasses.fields(base)}
+    fields = []
+    for name, parameter in signature.parameters.items():
+        if name == "self" or parameter.kind in (parameter.VAR_KEYWORD, parameter.VAR_POSITIONAL):
+            continue
+        default = None if parameter.default is parameter.empty else parameter.default
+        if name in inherited and inherited[name] == default:
+            continue
+        hint = Any if parameter.default is parameter.empty else _field_type(hints.get(name))
+        fields.append((name, hint, dataclasses.field(default=default)))
+    fields.append(("_target_", str, dataclasses.field(default=target)))
+    return dataclasses.make_dataclass(
+        f"{loss_class.__name__}Config",
+        fields,
+        bases=(base,),
+        namespace={"__module__": __name__, "__doc__": doc},
+    )
+
+
+SACNLossConfig = loss_config(
+    SACNLoss,
+    LossConfig,
+    "oscar_torchrl.loss_configs.make_sacn_loss",
+    "Hydra configuration for :class:`~oscar_torchrl.SACNLoss`: every constructor argument a field.",
+)
+ConservativeLossConfig = loss_config(
+    ConservativeLoss,
+    SACNLossConfig,
+    "oscar_torchrl.loss_configs.make_sacn_loss",  # abstract: a leaf's config builds a leaf
+    "SACNLossConfig's fields and ConservativeLoss's (``beta``, ``num_random``, ``with_lagrange``, "
+    "``lagrange_thresh``, ``max_q_backup``): the base of the conservative leaves' configs.",
+)
+OSCARLossConfig = loss_config(
+    OSCARLoss,
+    ConservativeLossConfig,
+    "oscar_torchrl.loss_configs.make_oscar_loss",
+    "Hydra configuration for :class:`~oscar_torchrl.OSCARLoss`: every constructor argument a field.",
+)
+CQLHLossConfig = loss_config(
+    CQLHLoss,
+    ConservativeLossConfig,
+    "oscar_torchrl.loss_configs.make_cqlh_loss",
+    "Hydra configuration for :class:`~oscar_torchrl.CQLHLoss`: ConservativeLossConfig's fields, "
+    "CQL's own default weight ``beta`` and ``next_state_actions``.",
+)
+
+
+def _make(loss_class, kwargs: dict):
+    gamma = kwargs.pop("gamma", None)
+    for key in ("actor_network", "qvalue_network"):
+        network = kwargs.get(key)
+        if network is not None and hasattr(network, "_target_"):  # a network config, not yet built
+            kwargs[key] = network()
+    loss = loss_class(kwargs.pop("actor_network"), kwargs.pop("qvalue_network"), **kwargs)
+    if gamma is not None:
+        loss.make_value_estimator(gamma=gamma)
+    return loss
+
+
+def make_sacn_loss(**kwargs) -> SACNLoss:
+    """SACNLossConfig's ``_target_``."""
+    return _make(SACNLoss, kwargs)
+
+
+def make_oscar_loss(**kwargs) -> OSCARLoss:
+    """OSCARLossConfig's ``_target_``."""
+    return _make(OSCARLoss, kwargs)
+
+
+def make_cqlh_loss(**kwargs) -> CQLHLoss:
+    """CQLHLossConfig's ``_target_``."""
+    return _make(CQLHLoss, kwargs)
