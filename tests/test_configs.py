@@ -143,3 +143,21 @@ def test_the_trainers_loss_node_is_the_stores_config(algo, config, name):
     assert trainer.keys() == stored.keys()
     assert {key for key in stored if trainer[key] != stored[key]} == {"gamma"}
     assert trainer["gamma"] == 0.99 and stored["gamma"] is None
+
+
+def test_the_base_config_is_torchrls_loss_config_field_for_field():
+    """loss_configs.LossConfig writes TorchRL's LossConfig's fields rather than importing it (whose
+    import registers TorchRL's whole config store): the two must agree."""
+    import dataclasses
+
+    from torchrl.trainers.algorithms.configs.objectives import LossConfig as TorchRLLossConfig
+
+    from oscar_torchrl.loss_configs import LossConfig
+
+    def described(config):
+        return [(f.name, f.type, f.default) for f in dataclasses.fields(config)]
+
+    assert [(n, d) for n, _, d in described(LossConfig)] == [
+        (n, d) for n, _, d in described(TorchRLLossConfig)
+    ]
+    assert issubclass(SACNLossConfig, LossConfig)
