@@ -109,9 +109,10 @@ def format_table(
             )
             if r.improvement is not None and math.isnan(r.improvement_ci[0]):
                 improvement = f"{r.improvement:.2f} [n/a]"
-            if r.improvement is not None and r.fewest_compared_seeds < MIN_SEEDS:
+            few_compared = r.improvement is not None and r.fewest_compared_seeds < MIN_SEEDS
+            if few_compared:
                 improvement += RANGE_MARK
-            few |= bool(iqm_mark) or improvement.endswith(RANGE_MARK)
+            few |= bool(iqm_mark) or few_compared
             lines.append(
                 f"{r.label:<{width}}  {len(r.tasks):>5}  {r.runs:>4}  {r.iqm:6.1f} {_interval(*r.iqm_ci, iqm_mark)}"
                 f"  {improvement}"
