@@ -609,6 +609,20 @@ def test_dtype_and_dim_errors_are_one_line_naming_the_key_and_the_fix():
         loss(wrong_action)
 
 
+def test_ood_states_read_for_the_beta_zero_diagnostic_are_checked_like_the_observation():
+    loss = make_loss(beta=0.0)
+    assert ("ood", "observation") not in loss.in_keys  # optional at beta = 0
+    wrong_dim = make_batch()
+    wrong_dim["ood", "observation"] = torch.randn(B, OBS + 1)
+    with pytest.raises(ValueError, match=r"\('ood', 'observation'\) has dim 5 but 'observation' has dim 4"):
+        loss(wrong_dim)
+    wrong_dtype = make_batch()
+    wrong_dtype["ood", "observation"] = wrong_dtype["ood", "observation"].double()
+    with pytest.raises(TypeError, match=r"\('ood', 'observation'\) is torch.float64 but the networks"):
+        loss(wrong_dtype)
+    assert "q_conservative" not in loss(make_batch().exclude("ood"))
+
+
 def test_priorities_reach_a_multi_dimensional_caller():
     loss = make_loss()
     data = make_batch(b=12).reshape(3, 4)
