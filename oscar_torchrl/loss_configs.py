@@ -21,6 +21,9 @@ __all__ = [
     "OSCARLossConfig",
     "SACNLossConfig",
     "loss_config",
+    "make_cqlh_loss",
+    "make_oscar_loss",
+    "make_sacn_loss",
 ]
 
 
