@@ -11,6 +11,7 @@ from conftest import for_algo, make_ted, write_raw
 from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
+from oscar_torchrl.train.entry import EXIT_USER_ERROR
 from oscar_torchrl.train.recording import METRIC_FIELDS
 
 TINY = [
@@ -183,9 +184,12 @@ def test_bad_input_catalogue(case, files, earlier_run):
         "lagrange for td3bc",
         "prioritized iql",
     )
-    if case not in (*hydra_errors, *other_algorithms_keys):
+    if case in (*hydra_errors, *other_algorithms_keys):
+        assert result.returncode == 1  # Hydra's own refusal, while it composes the config
+    else:
         errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
         assert len(errors) == 1 and expected in errors[0]
+        assert result.returncode == EXIT_USER_ERROR
     assert tree_digest(earlier_run / "earlier") == before
     assert not (run_dir / "checkpoints").exists() and not (run_dir / "metrics.csv").exists()
 
