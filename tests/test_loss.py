@@ -51,6 +51,19 @@ def make_loss(beta=0.5, seed=0, **kw):
     return loss
 
 
+def apart_targets_and_a_timeout(loss, data):
+    """Target critics moved off the online ones (TorchRL clones them at construction) and one
+    transition cut by a timeout (done, not terminated): a TD target built from the online critics,
+    or one that stops bootstrapping at done rather than at terminated, then differs from Eq. 3's."""
+    g = torch.Generator().manual_seed(11)
+    with torch.no_grad():
+        for param in loss.target_qvalue_network_params.values(True, True):
+            param.add_(0.3 * torch.randn(param.shape, generator=g))
+    data["next", "done"][1] = True
+    assert not data["next", "terminated"][1]
+    return data
+
+
 def total(out):
     return out["loss_qvalue"] + out["loss_conservative"] + out["loss_actor"] + out["loss_alpha"]
 
@@ -197,8 +210,11 @@ def test_conservative_term_matches_a_slow_reference_of_eq8():
     # replay the forward's random draws: the TD target's next actions, then Eq. 8's samples
     torch.manual_seed(11)
     loss.td_target(data.clone())
-    samples = loss.uniform_and_policy_actions(loss.conservative_inputs(data))
-    reference = slow_eq8(loss, data, *samples)
+    inputs = loss.conservative_inputs(data)
+    uniform_action, policy_action, _ = loss.uniform_and_policy_actions(inputs)
+    with torch.no_grad():  # log pi of each policy action, from the actor's own distribution at s
+        policy_log_prob = loss.policy_distribution(inputs).log_prob(policy_action)
+    reference = slow_eq8(loss, data, uniform_action, policy_action, policy_log_prob)
     torch.testing.assert_close(out["loss_conservative"].double(), 0.7 * reference.sum(), rtol=1e-5, atol=1e-5)
     # the sub-loss on its own, on its own draws, takes the same path
     torch.manual_seed(12)
@@ -236,20 +252,26 @@ def test_uniform_samples_cover_the_action_box_and_policy_samples_are_the_actors(
     assert not policy.requires_grad and not log_prob.requires_grad
 
 
-def test_td_target_is_the_soft_backup_from_the_min_target_critic():
-    for deterministic_backup in (False, True):
-        loss = make_loss(deterministic_backup=deterministic_backup)
-        data = make_batch()
-        torch.manual_seed(5)
-        target = loss.td_target(data)
-        torch.manual_seed(5)
-        next_inputs = loss.state_inputs(data["next"])
-        action, log_prob = loss.policy_sample(next_inputs)
-        q_next = loss.critic_values(next_inputs, action, loss.target_qvalue_network_params).min(0)[0]
+@pytest.mark.parametrize("deterministic_backup", [False, True])
+def test_td_target_is_the_soft_backup_from_the_min_target_critic(deterministic_backup):
+    loss = make_loss(deterministic_backup=deterministic_backup)
+    data = apart_targets_and_a_timeout(loss, make_batch())
+    torch.manual_seed(5)
+    target = loss.td_target(data)
+    torch.manual_seed(5)
+    next_inputs = loss.state_inputs(data["next"])
+    action, log_prob = loss.policy_sample(next_inputs)
+
+    def backup(params, stop):
+        q_next = loss.critic_values(next_inputs, action, params).min(0)[0]
         v_next = q_next if deterministic_backup else q_next - loss.alpha * log_prob
-        not_terminal = (~data["next", "terminated"]).float().squeeze(-1)
-        expected = data["next", "reward"].squeeze(-1) + 0.9 * not_terminal * v_next
-        torch.testing.assert_close(target, expected.detach())
+        return (data["next", "reward"].squeeze(-1) + 0.9 * (~stop).float().squeeze(-1) * v_next).detach()
+
+    terminated, done = data["next", "terminated"], data["next", "done"]
+    torch.testing.assert_close(target, backup(loss.target_qvalue_network_params, terminated))
+    # the checks bite: the online critics, or a stop at the timeout, give another target
+    assert not torch.allclose(target, backup(loss.qvalue_network_params, terminated))
+    assert not torch.allclose(target, backup(loss.target_qvalue_network_params, done))
 
 
 def test_set_keys_renames_are_honoured():
@@ -624,10 +646,17 @@ def test_ood_states_read_for_the_beta_zero_diagnostic_are_checked_like_the_obser
 
 
 def test_priorities_reach_a_multi_dimensional_caller():
+    """Each transition's priority lands at its own index of a (3, 4) batch, as in the flat batch."""
     loss = make_loss()
+    flat = make_batch(b=12)
+    torch.manual_seed(0)
+    loss(flat)
     data = make_batch(b=12).reshape(3, 4)
+    torch.manual_seed(0)
     loss(data)
     assert data["td_error"].shape == (3, 4) and (data["td_error"] > 0).all()
+    assert flat["td_error"].unique().numel() == 12  # a misplaced row would show
+    torch.testing.assert_close(data["td_error"].reshape(-1), flat["td_error"])
 
 
 @pytest.mark.parametrize("name", ["oscar", "sacn"])
@@ -728,7 +757,7 @@ def test_with_lagrange_the_conservative_term_is_weighted_by_the_detached_multipl
 
 def test_max_q_backup_is_the_min_over_critics_of_the_max_over_policy_actions():
     loss = make_loss(max_q_backup=True)
-    data = make_batch()
+    data = apart_targets_and_a_timeout(loss, make_batch())
     torch.manual_seed(3)
     target = loss.td_target(data)
     torch.manual_seed(3)
