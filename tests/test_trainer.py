@@ -200,9 +200,19 @@ def test_the_bc_warm_up_replaces_the_actors_loss_only_in_its_steps():
         agent = algorithm.make_agent(11, Bounded(-1.0, 1.0, (3,)), "cpu")
         calls = []
         bc_loss = agent.loss.actor_bc_loss
-        agent.loss.actor_bc_loss = lambda td, bc_loss=bc_loss, calls=calls: calls.append(1) or bc_loss(td)
-        algorithm.make_update_step(agent)(data.clone(), step)
+
+        def marked_bc_loss(td, bc_loss=bc_loss, calls=calls):
+            value, metadata = bc_loss(td)
+            calls.append(value.detach())
+            return value + 1e3, metadata  # marked: the step's actor loss shows whether it was used
+
+        agent.loss.actor_bc_loss = marked_bc_loss
+        out = algorithm.make_update_step(agent)(data.clone(), step)
         assert bool(calls) == bc, (bc_steps, step)
+        if bc:
+            torch.testing.assert_close(out["loss_actor"], calls[0] + 1e3)
+        else:
+            assert out["loss_actor"].abs() < 1e2
 
 
 def test_the_trainers_prioritized_sampler_takes_each_steps_td_errors():
