@@ -42,12 +42,14 @@ def test_bootstrap_interval_of_three_seeds():
 
 def test_stratified_bootstrap_resamples_within_each_task():
     # two tasks whose runs never mix: every resample keeps 3 runs near 0 and 3 near 100, so the
-    # pooled IQM (the middle 3 of 6 sorted values... 25% cut = 1 each side) stays between them
+    # pooled IQM (25% trimmed off 6 sorted values: 1 each side, the middle 4 = 2 low + 2 high)
+    # stays in [(0 + 0 + 100 + 100) / 4, (2 + 2 + 102 + 102) / 4]; a resample that mixed the tasks
+    # (6 low or 6 high runs, 1 in 32) would reach 0 or 102
     low, high = bootstrap_ci(
         [[0.0, 1.0, 2.0], [100.0, 101.0, 102.0]],
         lambda *s, axis=-1: iqm(np.concatenate(s, axis=axis), axis=axis),
     )
-    assert 1.0 <= low <= high <= 101.0
+    assert 50.0 <= low < high <= 52.0
 
 
 def test_probability_of_improvement_by_hand():
