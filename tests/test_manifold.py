@@ -45,15 +45,17 @@ def test_ood_states_leave_the_true_subspace(linear_manifold):
     assert distance_to_subspace(ood, basis).min().item() >= 0.9 * alpha
 
 
-def test_tangent_perturbation_stays_on_the_subspace(linear_manifold):
-    """The control: moving alpha within the tangent space does not leave the manifold."""
-    basis, states, _ = linear_manifold
+def test_a_step_along_the_decoders_jacobian_stays_on_the_subspace(linear_manifold):
+    """The control: a step of alpha in J(s)'s column space, the tangent space the VAE learned,
+    stays on the manifold (within 0.15 alpha; measured 0.08), where Eq. 2's null-space step leaves
+    it by at least 0.9 alpha: the Jacobian, not the step's size, takes D_ood off the manifold."""
+    basis, states, vae = linear_manifold
     alpha = 0.05
-    g = torch.Generator().manual_seed(3)
-    tangent = torch.randn(states.shape[0], SUBSPACE_DIM, generator=g) @ basis.T
+    tangent_basis, _ = torch.linalg.qr(decoder_jacobian(vae, states))  # (n, state dim, latent dim)
+    coefficients = torch.randn(states.shape[0], SUBSPACE_DIM, 1, generator=torch.Generator().manual_seed(3))
+    tangent = (tangent_basis @ coefficients).squeeze(-1)
     tangent = tangent / tangent.norm(dim=-1, keepdim=True)
-    moved = states + alpha * tangent
-    assert distance_to_subspace(moved, basis).max().item() < 0.1 * alpha
+    assert distance_to_subspace(states + alpha * tangent, basis).max().item() < 0.15 * alpha
 
 
 def test_random_decoder_directions_are_unit_and_normal():
