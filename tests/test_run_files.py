@@ -1,5 +1,7 @@
 """The run dir's schema (train/run_files.py): the checkpoint record's round trip, the names, the columns."""
 
+import hashlib
+
 import pytest
 import torch
 
@@ -120,12 +122,23 @@ def test_a_run_dir_written_under_the_old_diagnostic_names_reads_under_the_new(tm
         assert new_name in METRIC_FIELDS and old_name not in METRIC_FIELDS
 
 
+def test_file_sha256_reads_a_file_of_several_blocks_whole(tmp_path):
+    from oscar_torchrl.data.hdf5 import file_sha256
+
+    data = bytes(range(256)) * (3 * 4096 + 1)  # 3 MiB and 256 bytes: four 1 MiB reads
+    (tmp_path / "big.bin").write_bytes(data)
+    assert file_sha256(tmp_path / "big.bin") == hashlib.sha256(data).hexdigest()
+
+
 def test_another_files_checksum_is_its_own_error_naming_both_digests(tmp_path):
     from oscar_torchrl.data import ChecksumMismatch, D4RLFormatError
     from oscar_torchrl.data.hdf5 import check_sha256, file_sha256
 
     path = tmp_path / "d.hdf5"
     path.write_bytes(b"not the file")
+    assert (
+        file_sha256(path) == "fd611b728e7fda802b450bbdbe84ef6e625e2a0b4df4dae2eff07e5442fdcc53"
+    )  # sha256sum's
     check_sha256(path, file_sha256(path).upper())  # the right one, in any case
     with pytest.raises(
         ChecksumMismatch, match=f"its sha256 is {file_sha256(path)}, not dataset.sha256=00"
