@@ -188,10 +188,14 @@ def test_a_second_signal_exits_at_once_and_leaves_nothing_broken(tmp_path, data_
     deadline = time.time() + 120
     while time.time() < deadline and not (metrics.exists() and ",train," in metrics.read_text()):
         time.sleep(0.02)
+    assert time.time() < deadline, "no training row in 120 s: the signals would land during start-up"
     process.send_signal(signal.SIGTERM)
     process.send_signal(signal.SIGINT)
-    process.communicate(timeout=120)
+    _, stderr = process.communicate(timeout=120)
     assert process.returncode == EXIT_INTERRUPTED
+    # the second signal's exit, not the first's graceful stop, which exits 75 too (the kernel
+    # may hand the two pending signals over in either order)
+    assert "again: exiting at once" in stderr, stderr[-2000:]
     for checkpoint in (run_dir / "checkpoints").glob("step_*.pt"):
         torch.load(checkpoint, weights_only=True)
     resumed = train(*args, "resume=auto", "train.steps=200")
