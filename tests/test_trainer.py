@@ -642,6 +642,30 @@ def test_eval_env_standardizes_like_the_dataset():
     torch.testing.assert_close(env.reset()["observation"], (first - mean) / std)
 
 
+def test_the_trainers_eval_env_takes_the_datasets_standardization():
+    """The env the trainer evaluates in (preflight.make_checked_eval_env) is built with the
+    dataset's state mean and std, so a policy trained on standardized states sees them there too."""
+    from oscar_torchrl.data.sources import OfflineDataset
+    from oscar_torchrl.envs import make_env
+    from oscar_torchrl.train.preflight import make_checked_eval_env
+
+    mean, std = torch.linspace(-1, 1, 11), torch.linspace(0.5, 2, 11)
+    dataset = OfflineDataset(
+        data=make_ted(n=20, obs_dim=11, act_dim=3),
+        description="a standardized file",
+        source="path",
+        ref_min_score=0.0,
+        ref_max_score=1.0,
+        state_mean=mean,
+        state_std=std,
+    )
+    env = make_checked_eval_env(OmegaConf.create({"env": {"gym_id": "Hopper-v5"}}), dataset)
+    raw = make_env("Hopper-v5")
+    env.set_seed(0)
+    raw.set_seed(0)
+    torch.testing.assert_close(env.reset()["observation"], (raw.reset()["observation"] - mean) / std)
+
+
 @pytest.mark.skipif(
     __import__("importlib").util.find_spec("tensorboard") is not None, reason="tensorboard is installed"
 )
