@@ -136,9 +136,8 @@ def test_another_files_checksum_is_its_own_error_naming_both_digests(tmp_path):
 
     path = tmp_path / "d.hdf5"
     path.write_bytes(b"not the file")
-    assert (
-        file_sha256(path) == "fd611b728e7fda802b450bbdbe84ef6e625e2a0b4df4dae2eff07e5442fdcc53"
-    )  # sha256sum's
+    sha256sums = "fd611b728e7fda802b450bbdbe84ef6e625e2a0b4df4dae2eff07e5442fdcc53"  # printf ... | sha256sum
+    assert file_sha256(path) == sha256sums
     check_sha256(path, file_sha256(path).upper())  # the right one, in any case
     with pytest.raises(
         ChecksumMismatch, match=f"its sha256 is {file_sha256(path)}, not dataset.sha256=00"
