@@ -30,11 +30,11 @@ def test_the_studies_blocks_are_found():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("globs", list(report_blocks()))
-def test_the_block_is_what_the_report_prints(globs, tmp_path):
+@pytest.mark.parametrize(("globs", "block"), list(report_blocks().items()))
+def test_the_block_is_what_the_report_prints(globs, block, tmp_path):
     run_dirs = sorted(path for pattern in globs.split() for path in ROOT.glob(pattern))
     assert run_dirs, f"no run dirs match {globs}"
     result = run_report(*run_dirs, "--out", tmp_path)
     assert result.returncode == 0, result.stderr[-2000:]
     printed = [line for line in result.stdout.splitlines() if not line.startswith("wrote ")]
-    assert printed == report_blocks()[globs]
+    assert printed == block
