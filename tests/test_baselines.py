@@ -160,6 +160,23 @@ def test_sac_n_is_sacloss_with_n_critics():
         torch.testing.assert_close(out[key], ref[key], msg=key)
 
 
+@pytest.mark.parametrize("algo", sorted(ALGORITHMS))
+def test_loss_gamma_reaches_each_algorithms_estimator_once(algo, monkeypatch):
+    cfg = compose_cfg(f"algo={algo}", "loss.gamma=0.9", "train.actor_hidden=[8]", "train.critic_hidden=[8]")
+    loss_class = type(make_algorithm(cfg).make_agent(OBS, SPEC, "cpu").loss)
+    calls = []
+    original = loss_class.make_value_estimator
+
+    def counted(self, *args, **kwargs):
+        calls.append(kwargs.get("gamma"))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(loss_class, "make_value_estimator", counted)
+    agent = make_algorithm(cfg).make_agent(OBS, SPEC, "cpu")
+    assert calls == [0.9]
+    assert agent.loss.value_estimator.gamma == pytest.approx(0.9)
+
+
 def test_cql_defaults_and_the_command_line():
     cfg = compose_cfg("algo=cql", "dataset=medium-replay")
     assert cfg.loss.beta == 5.0 and cfg.loss.num_random == 10 and cfg.loss.num_qvalue_nets == 3

@@ -142,10 +142,9 @@ class Algorithm:
         return torch.optim.Adam(groups, fused=True, capturable=bool(self.cfg.cudagraphs))
 
     def agent_from_loss(self, loss: LossModule, *extra_groups: dict) -> Agent:
-        """The loss's TD0 estimator, one fused Adam (actor at train.actor_lr, critics at train.critic_lr,
-        then ``extra_groups``) and SoftUpdate at train.tau."""
+        """One fused Adam (actor at train.actor_lr, critics at train.critic_lr, then ``extra_groups``)
+        and SoftUpdate at train.tau, for ``loss`` with its value estimator made at loss.gamma."""
         cfg = self.cfg
-        loss.make_value_estimator(gamma=cfg.loss.gamma)
         groups = [
             {"params": parameters(loss.actor_network_params), "lr": cfg.train.actor_lr},
             {"params": parameters(loss.qvalue_network_params), "lr": cfg.train.critic_lr},

@@ -85,6 +85,7 @@ class IQL(Algorithm):
             expectile=cfg.iql.expectile,
             loss_function=cfg.loss.loss_function,
         ).to(device)
+        loss.make_value_estimator(gamma=cfg.loss.gamma)  # torchrl's losses take it here
         return self.agent_from_loss(
             loss, {"params": parameters(loss.value_network_params), "lr": cfg.iql.value_lr}
         )

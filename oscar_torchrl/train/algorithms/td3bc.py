@@ -79,6 +79,7 @@ class TD3BC(Algorithm):
             alpha=cfg.td3bc.alpha,
             loss_function=cfg.loss.loss_function,
         ).to(device)
+        loss.make_value_estimator(gamma=cfg.loss.gamma)  # torchrl's losses take it here
         return self.agent_from_loss(loss)
 
     def make_update_step(self, agent: Agent) -> UpdateStep:
