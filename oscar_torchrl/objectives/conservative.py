@@ -297,8 +297,8 @@ class ConservativeLoss(SACNLoss):
                 "loss_conservative": q_data.new_zeros(tensordict.shape if self.reduction == "none" else ())
             }
             present = [k for k in self.conservative_state_keys if tensordict.get(k, None) is not None]
-            if present:  # optional at beta = 0, but read for the diagnostic where given
-                self.check_batch(tensordict, [self.tensor_keys.observation, *present], state_keys=present)
+            if present:  # optional at beta = 0, read for the diagnostic (the caller checked the observation)
+                self.check_batch(tensordict, present, state_keys=present)
             inputs = self.conservative_inputs(batch)
             if inputs is not None:
                 with torch.no_grad(), self._random_stream_kept():
