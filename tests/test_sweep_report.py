@@ -9,7 +9,13 @@ from conftest import run_report
 
 from oscar_torchrl.report.plots import aggregate_bar_labels
 from oscar_torchrl.report.runs import collect_jobs
-from oscar_torchrl.report.statistics import aggregate, bootstrap_ci, iqm, probability_of_improvement
+from oscar_torchrl.report.statistics import (
+    aggregate,
+    bootstrap_ci,
+    iqm,
+    probability_of_improvement,
+    seed_pair_test,
+)
 from oscar_torchrl.report.tables import format_table
 
 
@@ -59,6 +65,18 @@ def test_probability_of_improvement_by_hand():
     assert probability_of_improvement([[5.0, 6.0], [0.0, 0.5]], [[1.0, 2.0], [3.0, 4.0]]) == pytest.approx(
         0.5
     )
+
+
+def test_the_seed_pair_test_by_hand():
+    # 5 runs all below 5 others: P 0, and the exact p is 2 / C(10, 5), the smallest 5 against 5 can give
+    share, p = seed_pair_test([1.0, 2.0, 3.0, 4.0, 5.0], [6.0, 7.0, 8.0, 9.0, 10.0])
+    assert share == 0.0 and p == pytest.approx(2 / 252)
+    share, p = seed_pair_test([6.0, 7.0, 8.0], [1.0, 2.0, 3.0, 4.0, 5.0])
+    assert share == 1.0 and p == pytest.approx(2 / 56)  # 3 against 5: 2 / C(8, 3)
+    # ties count half, and a run without a score (nan) is left out
+    share, p = seed_pair_test([1.0, 3.0, float("nan")], [2.0, 2.0])
+    assert share == pytest.approx(0.5) and p == pytest.approx(1.0)
+    assert all(np.isnan(seed_pair_test([float("nan")], [1.0])))
 
 
 def write_job(
@@ -145,6 +163,18 @@ def test_table_aggregate_and_failures(sweep):
 
 
 @pytest.mark.slow
+def test_each_task_compares_oscars_seeds_with_each_other_groups(sweep):
+    table = format_table(collect_jobs(sweep), resamples=200)
+    block = table.split("per task: P(oscar > algo)")[1].split("\n\n")[0].splitlines()[2:]
+    rows = {tuple(line.split()[:2]): line.split()[2:] for line in block}
+    # hopper: oscar's 50, 60, 70 above cql's 40, 45, 48; walker2d: 80-84 below 85-95 (its failed
+    # job left out); each final window, (v / 2 + v) / 2, keeps the order: the exact p of 3 against 3
+    assert rows == {
+        ("hopper-medium", "cql"): "3 vs 3 P 1.00, p 0.100 P 1.00, p 0.100".split(),
+        ("walker2d-medium", "cql"): "3 vs 3 P 0.00, p 0.100 P 0.00, p 0.100".split(),
+    }
+
+
 def test_swept_keys_split_groups_and_the_command_line_report(sweep, tmp_path):
     for seed in range(2):
         write_job(

@@ -11,7 +11,9 @@ the best evaluation's score (mean over seeds; higher than the last, and not what
 field reports as the result), the number of seeds, the failed jobs, and the jobs a
 signal interrupted that have not been resumed yet (listed apart: they are not failures).
 A group with fewer than 5 seeds gets its seeds' range as the interval, marked ``*``; a
-group of at most 10 seeds has each seed's last score and final window listed. Then, per
+group of at most 10 seeds has each seed's last score and final window listed. Per task,
+OSCAR's seeds are compared with each other group's: P(OSCAR > it) over the seed pairs and
+the two-sided Mann-Whitney U test's p, of the last scores and of the final windows. Then, per
 algorithm across all tasks, the interquartile mean (IQM) of the last scores with a 95%
 stratified-bootstrap CI, and the probability that OSCAR improves on each baseline,
 computed as rliable computes them (below).

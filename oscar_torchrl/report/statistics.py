@@ -5,7 +5,9 @@
   replacement within that task (``scipy.stats.bootstrap`` with one independent sample per
   task), 95% percentile intervals;
 - P(X > Y): per task, the share of run pairs (x, y) with x > y (ties count half),
-  averaged over the tasks both algorithms ran;
+  averaged over the tasks both algorithms ran; per task beside it, the two-sided
+  Mann-Whitney U test's p (``scipy.stats.mannwhitneyu``; exact where the runs are few
+  and untied), whose U is that share times the number of pairs;
 - the performance profile: at each score tau, the share of a task's runs that score above tau,
   averaged over the tasks, with a stratified-bootstrap band at each tau.
 
@@ -40,6 +42,7 @@ __all__ = [
     "performance_profile_band",
     "probability_of_improvement",
     "seed_interval",
+    "seed_pair_test",
 ]
 
 CONFIDENCE = 0.95
@@ -123,6 +126,18 @@ def probability_of_improvement(
     """P(X > Y): per task the share of run pairs with x > y (ties half), averaged over tasks."""
     interleaved = [np.asarray(s, dtype=np.float64) for pair in zip(x_by_task, y_by_task) for s in pair]
     return float(_probability_of_improvement(*interleaved))
+
+
+def seed_pair_test(x: Sequence[float], y: Sequence[float]) -> tuple[float, float]:
+    """One task's P(X > Y) over the run pairs (ties half) and the two-sided Mann-Whitney U p of
+    the same runs; the runs whose score is nan are left out (nan, nan where either has none)."""
+    x, y = (np.asarray(v, dtype=np.float64) for v in (x, y))
+    x, y = x[~np.isnan(x)], y[~np.isnan(y)]
+    if not (x.size and y.size):
+        return math.nan, math.nan
+    return probability_of_improvement([x], [y]), float(
+        stats.mannwhitneyu(x, y, alternative="two-sided").pvalue
+    )
 
 
 def performance_profile(scores_by_task: Sequence[Sequence[float]], taus) -> np.ndarray:

@@ -16,6 +16,7 @@ from oscar_torchrl.report.statistics import (
     compared_tasks,
     is_seed_range,
     seed_interval,
+    seed_pair_test,
 )
 
 __all__ = ["format_table", "RANGE_MARK", "MAX_LISTED_SEEDS"]
@@ -33,6 +34,34 @@ def _seed_cell(values: list[float], *, resamples: int, seed: int) -> str:
     low, high = seed_interval(values, resamples=resamples, seed=seed)
     mark = RANGE_MARK if is_seed_range(len(values)) else ""
     return f"{np.mean(values):6.1f} {_interval(low, high, mark)}"
+
+
+def _versus_reference(groups: dict[tuple[str, str], list[Job]], task_width: int, width: int) -> list[str]:
+    """Per task, the reference algorithm's runs against each other group's: P(reference > group)
+    over the seed pairs and the Mann-Whitney U p, of the last scores and of the final windows."""
+    rows = []
+    for (task, name), group in groups.items():
+        reference = [job for job in groups.get((task, REFERENCE_ALGO), []) if job.done]
+        done = [job for job in group if job.done]
+        if name == REFERENCE_ALGO or not (reference and done):
+            continue
+        cells = []
+        for reading in ("last_score", "final_window"):
+            share, p = seed_pair_test(
+                [getattr(j, reading) for j in reference], [getattr(j, reading) for j in done]
+            )
+            cells.append(f"P {share:.2f}, p {p:.3f}")
+        seeds = f"{len(reference)} vs {len(done)}"
+        rows.append(f"{task:<{task_width}}  {name:<{width}}  {seeds:>8}  {cells[0]:<16}  {cells[1]}")
+    if not rows:
+        return []
+    return [
+        "",
+        f"per task: P({REFERENCE_ALGO} > algo) over the seed pairs (ties half) and the two-sided Mann-Whitney U "
+        f"test's p, of the last scores and of the final windows",
+        f"{'task':<{task_width}}  {'algo':<{width}}  {'seeds':>8}  {'last score':<16}  final window",
+        *rows,
+    ]
 
 
 def format_table(
@@ -86,6 +115,8 @@ def format_table(
                 for job in sorted(done, key=lambda job: job.seed)
             )
             lines.append(f"{task:<{task_width}}  {name:<{width}}  {cells}")
+
+    lines += _versus_reference(groups, task_width, width)
 
     if results is None:
         results = aggregate(jobs, resamples=resamples, seed=seed)
