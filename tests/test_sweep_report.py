@@ -162,7 +162,6 @@ def test_table_aggregate_and_failures(sweep):
     assert low <= results["oscar"].iqm <= high
 
 
-@pytest.mark.slow
 def test_each_task_compares_oscars_seeds_with_each_other_groups(sweep):
     table = format_table(collect_jobs(sweep), resamples=200)
     block = table.split("per task: P(oscar > algo)")[1].split("\n\n")[0].splitlines()[2:]
@@ -175,6 +174,7 @@ def test_each_task_compares_oscars_seeds_with_each_other_groups(sweep):
     }
 
 
+@pytest.mark.slow
 def test_swept_keys_split_groups_and_the_command_line_report(sweep, tmp_path):
     for seed in range(2):
         write_job(
