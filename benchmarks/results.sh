@@ -47,7 +47,7 @@
 #             "The long run": OSCAR's preset (beta 0.5, the paper's draw, alpha 0.01), CQL at weight 5, and
 #             the control CQL(H) at OSCAR's weight 0.5, on halfcheetah-medium-replay or walker2d-medium-replay,
 #             the quick preset's sizes for 100k gradient steps, evaluated every 5k with 10 episodes; seeds
-#             ${seeds} (default 0-4; the control 0-2), into a sweep dir named after the part and the seeds
+#             ${seeds} (default 0-4), into a sweep dir named after the part and the seeds
 #             (long-oscar-walker2d-medium-replay-s01); each part is one process of one thread: run two
 #             side by side
 #   long-report
@@ -163,11 +163,11 @@ for part in "${parts[@]}"; do
     long-oscar-* | long-cql-* | long-control-*)
       algo="${part#long-}" && algo="${algo%%-*}" && long_task="${part#long-"$algo"-}"
       case "$algo" in
-        oscar) algo_args=(algo=oscar) default_seeds=0,1,2,3,4 ;;
-        cql) algo_args=(algo=cql) default_seeds=0,1,2,3,4 ;;
-        control) algo_args=(algo=cql loss.beta=0.5) default_seeds=0,1,2 ;;
+        oscar) algo_args=(algo=oscar) ;;
+        cql) algo_args=(algo=cql) ;;
+        control) algo_args=(algo=cql loss.beta=0.5) ;;
       esac
-      python train.py -m "${long[@]}" +task="$long_task" "${algo_args[@]}" "seed=${seeds:-$default_seeds}" \
+      python train.py -m "${long[@]}" +task="$long_task" "${algo_args[@]}" "seed=${seeds:-0,1,2,3,4}" \
         hydra.sweep.dir="$(seed_sweep)" ;;
     long-report)
       oscar-report benchmarks/runs/long-* --out benchmarks/results/long
