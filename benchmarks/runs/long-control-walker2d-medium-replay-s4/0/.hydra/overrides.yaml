@@ -1,0 +1,11 @@
+- +experiment=quick
+- train.steps=100000
+- eval.every=5000
+- eval.episodes=10
+- num_threads=1
+- progress=False
+- checkpoint.every=10000
+- +task=walker2d-medium-replay
+- algo=cql
+- loss.beta=0.5
+- seed=4
