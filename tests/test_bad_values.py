@@ -82,10 +82,12 @@ def test_the_edges_that_are_meaningful_are_accepted(overrides):
         (["algo=cql,sac-n", "seed=0,1", "loss.beta=1"], "loss.beta", "cql", "sac-n has"),
         (["algo=oscar,cql,td3bc", "loss.with_lagrange=true"], "loss.with_lagrange", "oscar,cql", "td3bc has"),
         (["algo=oscar,td3bc,iql", "vae.steps=10"], "vae.steps", "oscar", "td3bc, iql have"),
+        # a key the default algorithm (oscar) lacks
+        (["algo=cql,td3bc", "td3bc.alpha=1"], "td3bc.alpha", "td3bc", "cql has"),
     ],
 )
 def test_a_sweep_over_algorithms_with_one_algorithms_key_is_refused(overrides, key, having, lacking):
-    from oscar_torchrl.train.hydra_callbacks import check_sweep_keys
+    from oscar_torchrl.train.sweep_keys import check_sweep_keys
 
     with pytest.raises(ConfigError) as caught:
         check_sweep_keys(overrides)
@@ -105,6 +107,27 @@ def test_a_sweep_over_algorithms_with_one_algorithms_key_is_refused(overrides, k
     ],
 )
 def test_sweeps_whose_keys_every_algorithm_has_pass(overrides):
-    from oscar_torchrl.train.hydra_callbacks import check_sweep_keys
+    from oscar_torchrl.train.sweep_keys import check_sweep_keys
 
     check_sweep_keys(overrides)
+
+
+@pytest.mark.parametrize(
+    "argv, refused",
+    [
+        (["-m", "algo=cql,td3bc", "td3bc.alpha=1"], True),
+        (["--multirun", "--config-dir", "my_conf", "algo=cql,iql", "loss.next_state_actions=true"], True),
+        (["algo=cql,td3bc", "td3bc.alpha=1"], False),  # no -m: Hydra's own "add --multirun" says it
+        # Hydra's parser refuses --cfg jobs, and says so itself
+        (["-m", "--cfg", "jobs", "algo=cql,td3bc", "td3bc.alpha=1"], False),
+        (["-m", "algo=td3bc", "seed=0,1", "td3bc.alpha=1"], False),
+    ],
+)
+def test_the_command_line_is_checked_only_for_a_multirun_hydras_parser_takes(argv, refused):
+    from oscar_torchrl.train.sweep_keys import check_command_line
+
+    if refused:
+        with pytest.raises(ConfigError, match="is a setting of algo="):
+            check_command_line(argv)
+    else:
+        check_command_line(argv)

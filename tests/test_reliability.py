@@ -306,13 +306,31 @@ def test_keeps_the_last_k_checkpoints(tmp_path, files):
 
 
 @pytest.mark.slow
-def test_a_sweep_over_algorithms_with_one_algorithms_key_stops_before_any_job(tmp_path, files):
+@pytest.mark.parametrize(
+    "sweep, message",
+    [
+        (
+            ["algo=oscar,cql", "ood.alpha=0.1"],
+            "ood.alpha is a setting of algo=oscar only (cql has no such key)",
+        ),
+        # a key the default algorithm (oscar) lacks: Hydra composes the sweep's base config with it and
+        # would refuse the key there, before any callback, with "Could not override"
+        (
+            ["algo=cql,td3bc", "td3bc.alpha=1"],
+            "td3bc.alpha is a setting of algo=td3bc only (cql has no such key)",
+        ),
+    ],
+)
+def test_a_sweep_over_algorithms_with_one_algorithms_key_stops_before_any_job(
+    tmp_path, files, sweep, message
+):
     sweep_dir = tmp_path / "sweep"
     result = train(
-        "-m", *for_algo("cql", TINY), f"dataset.path={files['good']}", "algo=oscar,cql", "ood.alpha=0.1",
+        "-m", "env=hopper", "dataset=medium", f"dataset.path={files['good']}", *sweep,
         f"hydra.sweep.dir={sweep_dir}",
     )  # fmt: skip
     assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]
     errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
-    assert len(errors) == 1 and "ood.alpha is a setting of algo=oscar only (cql has no such key)" in errors[0]
+    assert len(errors) == 1 and message in errors[0], result.stderr[-2000:]
+    assert "Could not override" not in result.stderr
     assert not sweep_dir.exists()  # no job ran, nothing was written
