@@ -159,7 +159,7 @@ def test_a_leaf_may_set_its_attributes_after_super_init():
             self.state_key = state_key
 
         @property
-        def conservative_state_keys(self):
+        def penalty_state_keys(self):
             return [self.state_key]
 
         def conservative_inputs(self, batch):
@@ -372,13 +372,26 @@ def test_beta_positive_without_ood_states_is_a_clear_error():
         loss(data)
 
 
-def test_beta_zero_runs_on_plain_sac_data_and_still_reports_q_conservative():
-    loss = make_loss(beta=0.0)
-    out = loss(make_batch())
-    assert "q_conservative" in out.keys()
+def test_beta_zero_measures_eq8_at_the_samples_a_positive_beta_takes():
+    """At beta = 0 the diagnostics are Eq. 8's, from the very samples a loss at beta > 0 draws at the
+    same point of the random stream (which beta = 0 leaves as it was): only the weight differs."""
+    outs = []
+    for beta in (0.0, 1.0):
+        loss = make_loss(beta=beta)
+        torch.manual_seed(3)
+        outs.append(loss(make_batch()))
+    at_zero, at_one = outs
+    assert set(at_zero.keys()) == set(at_one.keys())
+    for key in ("q_data", "q_conservative", "q_gap", "conservative_term"):
+        torch.testing.assert_close(at_zero[key], at_one[key], msg=key)
+    assert at_zero["loss_conservative"] == 0 and not at_zero["loss_conservative"].requires_grad
+    torch.testing.assert_close(
+        at_one["loss_conservative"], loss.num_qvalue_nets * at_one["conservative_term"]
+    )
     data = make_batch()
     del data["ood"]
-    assert "q_conservative" not in loss(data).keys()
+    with pytest.raises(KeyError, match=r"needs the key\(s\) \('ood', 'observation'\)"):
+        make_loss(beta=0.0)(data)
 
 
 @pytest.mark.parametrize(
@@ -633,7 +646,7 @@ def test_dtype_and_dim_errors_are_one_line_naming_the_key_and_the_fix():
 
 def test_ood_states_read_for_the_beta_zero_diagnostic_are_checked_like_the_observation():
     loss = make_loss(beta=0.0)
-    assert ("ood", "observation") not in loss.in_keys  # optional at beta = 0
+    assert ("ood", "observation") in loss.in_keys  # read at every beta: for Eq. 8, or its diagnostics
     wrong_dim = make_batch()
     wrong_dim["ood", "observation"] = torch.randn(B, OBS + 1)
     with pytest.raises(ValueError, match=r"\('ood', 'observation'\) has dim 5 but 'observation' has dim 4"):
@@ -642,7 +655,8 @@ def test_ood_states_read_for_the_beta_zero_diagnostic_are_checked_like_the_obser
     wrong_dtype["ood", "observation"] = wrong_dtype["ood", "observation"].double()
     with pytest.raises(TypeError, match=r"\('ood', 'observation'\) is torch.float64 but the networks"):
         loss(wrong_dtype)
-    assert "q_conservative" not in loss(make_batch().exclude("ood"))
+    with pytest.raises(KeyError, match=r"needs the key\(s\) \('ood', 'observation'\)"):
+        loss(make_batch().exclude("ood"))
 
 
 def test_priorities_reach_a_multi_dimensional_caller():

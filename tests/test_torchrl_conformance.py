@@ -645,7 +645,8 @@ def test_keyword_calls_at_beta_zero(name):
     data = make_data()
     kwargs = {"_".join(k) if isinstance(k, tuple) else k: data.get(k) for k in loss.in_keys}
     values = loss(**kwargs)
-    assert len(values) == len(loss.out_keys) and "q_conservative" not in loss.out_keys
+    assert len(values) == len(loss.out_keys) and "q_conservative" in loss.out_keys
+    assert set(loss.out_keys) == set(make_loss(name, beta=1.0).out_keys)  # the same entries at every beta
 
 
 @pytest.mark.parametrize("name", CONSERVATIVE)
@@ -656,8 +657,7 @@ def test_a_conservative_leaf_at_beta_zero_is_sacnloss(name):
     sacn = make_loss("sacn", critic=fused_critic())
     torch.manual_seed(0)
     leaf = make_loss(name, critic=fused_critic(), beta=0.0)
-    data = make_data()
-    data.pop("ood")  # SACNLoss's batches: no OOD states
+    data = make_data()  # with OOD states, which SACNLoss does not read
     outs = []
     for loss in (sacn, leaf):
         torch.manual_seed(1)

@@ -10,7 +10,6 @@ import math
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import set_composite_lp_aggregate
-from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 
@@ -41,12 +40,12 @@ class ConservativeLoss(SACNLoss):
     conservative terms come from one evaluation of the critic ensemble. Diagnostics, detached:
     ``q_conservative`` (Q at the conservative states with policy actions), ``q_gap``
     (``q_data - q_conservative``), ``conservative_term`` (Eq. 8, averaged over critics, without beta).
-    At beta = 0 this is SACNLoss, with ``loss_conservative`` = 0 and ``q_conservative`` still reported
-    when the batch has conservative states.
+    At beta = 0 (the paper's ablation) it trains as SACNLoss, from the same draws, with
+    ``loss_conservative`` = 0; the diagnostics are still Eq. 8's, measured without gradient.
 
     Eq. 8 enters through SACNLoss's critic-loss seam (:meth:`critic_penalty`). A leaf implements
     :meth:`conservative_inputs`, the one abstract method (and, where those states come from keys
-    of their own, :attr:`conservative_state_keys`); it may add samples by overriding
+    of their own, :attr:`penalty_state_keys`); it may add samples by overriding
     :meth:`penalty_samples`. CQL's options beyond Eq. 8 live here too: ``max_q_backup`` and the
     behaviour-cloning warm-up :meth:`actor_bc_loss`.
 
@@ -129,11 +128,8 @@ class ConservativeLoss(SACNLoss):
         # log U(a) for the uniform distribution over the action box
         log_volume = (self.action_high.cpu() - self.action_low.cpu()).log().sum()
         self.register_buffer("uniform_log_prob", -log_volume.to(self.action_low.device))
-        # forward's entries: the multiplier's only with it, Eq. 8's diagnostics only where it is taken
-        absent = set() if with_lagrange else {"loss_alpha_prime", "alpha_prime"}
-        if self.beta == 0:  # the OOD diagnostics then only with OOD states in the batch
-            absent |= {"q_conservative", "q_gap", "conservative_term"}
-        self.out_keys = [key for key in self.out_keys if key not in absent]
+        if not with_lagrange:  # forward's entries: the multiplier's only with it
+            self.out_keys = [key for key in self.out_keys if key not in ("loss_alpha_prime", "alpha_prime")]
 
     def extra_repr(self) -> str:
         return f"beta={self.beta:g}"
@@ -141,20 +137,10 @@ class ConservativeLoss(SACNLoss):
     # ---- the states to be conservative at, and their samples ------------------------------
 
     @abc.abstractmethod
-    def conservative_inputs(self, batch: TensorDictBase) -> TensorDictBase | None:
+    def conservative_inputs(self, batch: TensorDictBase) -> TensorDictBase:
         """The actor's and critic's inputs (:meth:`state_inputs`) at the states where Eq. 8 pushes
-        Q down, for the flattened ``batch``; None where the batch has none (then beta must be 0)."""
-
-    @property
-    def conservative_state_keys(self) -> list[NestedKey]:
-        """The batch keys of the states :meth:`conservative_inputs` reads beyond SAC's, checked like
-        the observation (dtype and dim) and added to ``in_keys`` where beta > 0; none by default."""
-        return []
-
-    @property
-    def penalty_state_keys(self) -> list[NestedKey]:
-        """:attr:`conservative_state_keys`, needed only where Eq. 8 is taken (beta > 0)."""
-        return self.conservative_state_keys if self.beta > 0 else []
+        Q down, for the flattened ``batch``. The batch keys they are read from beyond SAC's are
+        :attr:`penalty_state_keys` (none by default)."""
 
     def inputs_at(self, batch: TensorDictBase, observation: Tensor) -> TensorDictBase:
         """The batch's inputs (:meth:`state_inputs`) with ``observation`` (B_s, S) for the observation:
@@ -287,31 +273,25 @@ class ConservativeLoss(SACNLoss):
         return out
 
     def critic_penalty(self, tensordict, batch, data_inputs, action) -> tuple[Tensor, dict]:
-        """Q on the pairs and Eq. 8's samples in one evaluation, and Eq. 8's terms (SACNLoss's seam);
-        at beta = 0 Q on the pairs, ``loss_conservative`` = 0 and, where the batch has conservative
-        states, ``q_conservative`` with one policy action each, drawn without changing the random
-        stream (so that the training is SACNLoss's)."""
-        if self.beta == 0:
-            q_data = self.critic_values(data_inputs, action)
-            out = {
-                "loss_conservative": q_data.new_zeros(tensordict.shape if self.reduction == "none" else ())
-            }
-            present = [k for k in self.conservative_state_keys if tensordict.get(k, None) is not None]
-            if present:  # optional at beta = 0, read for the diagnostic (the caller checked the observation)
-                self.check_batch(tensordict, present, state_keys=present)
-            inputs = self.conservative_inputs(batch)
-            if inputs is not None:
-                with torch.no_grad(), self._random_stream_kept():
-                    policy_action, _ = self.policy_sample(inputs)
-                    out["q_conservative"] = self.critic_values(inputs, policy_action).mean()
-        else:
+        """Q on the pairs and Eq. 8's samples in one evaluation, and Eq. 8's terms (SACNLoss's seam).
+
+        At beta = 0, the paper's ablation, Q on the pairs alone carries the gradient and
+        ``loss_conservative`` is 0: Eq. 8 is measured without gradient, from samples drawn without
+        changing the random stream, so that the training is SACNLoss's."""
+        if self.beta > 0:
             inputs, sample_actions, log_weight = self.penalty_samples(batch)
             q_data, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
             out = self._conservative_terms(tensordict, q_data, q_samples, log_weight)
-            policy_samples = q_samples[:, self.num_random : 2 * self.num_random]  # rows N..2N: the policy's
-            out["q_conservative"] = policy_samples.detach().mean()
-        if "q_conservative" in out:
-            out["q_gap"] = q_data.detach().mean() - out["q_conservative"]
+        else:
+            q_data = self.critic_values(data_inputs, action)
+            with torch.no_grad(), self._random_stream_kept():
+                inputs, sample_actions, log_weight = self.penalty_samples(batch)
+                _, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
+                out = self._conservative_terms(tensordict, q_data, q_samples, log_weight)
+            out["loss_conservative"] = torch.zeros_like(out["loss_conservative"])
+        policy_samples = q_samples[:, self.num_random : 2 * self.num_random]  # rows N..2N: the policy's
+        out["q_conservative"] = policy_samples.detach().mean()
+        out["q_gap"] = q_data.detach().mean() - out["q_conservative"]
         return q_data, out
 
     def _random_stream_kept(self):

@@ -64,7 +64,7 @@ class CQLHLoss(ConservativeLoss):
         self.next_state_actions = bool(next_state_actions)
 
     @property
-    def conservative_state_keys(self) -> list[NestedKey]:
+    def penalty_state_keys(self) -> list[NestedKey]:
         """The next states, with ``next_state_actions``; the dataset's own states are SAC's."""
         return [("next", self.tensor_keys.observation)] if self.next_state_actions else []
 

@@ -19,8 +19,8 @@ class OSCARLoss(ConservativeLoss):
     The conservative states are the batch's ``("ood", "observation")`` (``ood_observation``,
     e.g. written by an :class:`~oscar_torchrl.OODStateTransform`), in the batch's other inputs
     (a goal, ...). With ``beta=0`` the losses are exactly TorchRL's ``SACLoss(loss_function="l2")``
-    with ``num_qvalue_nets`` critics (the paper's beta = 0 ablation), the OOD states are not
-    needed, and ``q_conservative`` is still reported when the batch carries them. Every argument is
+    with ``num_qvalue_nets`` critics (the paper's beta = 0 ablation), and the OOD states are still
+    read, for Eq. 8's diagnostics. Every argument is
     :class:`ConservativeLoss`'s and :class:`SACNLoss`'s (Table A1: 3 critics, beta = 0.5, N = 10).
 
     Examples:
@@ -77,13 +77,11 @@ class OSCARLoss(ConservativeLoss):
     tensor_keys: _AcceptedKeys
 
     @property
-    def conservative_state_keys(self) -> list[NestedKey]:
+    def penalty_state_keys(self) -> list[NestedKey]:
         """``ood_observation``."""
         return [self.tensor_keys.ood_observation]
 
-    def conservative_inputs(self, batch: TensorDictBase) -> TensorDictBase | None:
+    def conservative_inputs(self, batch: TensorDictBase) -> TensorDictBase:
         """The inputs at which Eq. 8 pushes Q down: D_ood's states in the batch's other inputs."""
-        ood = batch.get(self.tensor_keys.ood_observation, None)
-        if ood is None:
-            return None
+        ood = batch.get(self.tensor_keys.ood_observation)
         return self.inputs_at(batch, ood.reshape(-1, ood.shape[-1]))

@@ -259,19 +259,16 @@ class SACNLoss(LossModule):
             self.log_alpha.data.clamp_(self.min_log_alpha, self.max_log_alpha)
         return self.log_alpha.detach().exp()
 
-    def check_batch(
-        self, tensordict: TensorDictBase, keys: list[NestedKey] | None = None, state_keys: tuple = ()
-    ) -> None:
+    def check_batch(self, tensordict: TensorDictBase, keys: list[NestedKey] | None = None) -> None:
         """Raises one clear error for missing ``keys`` (default: ``in_keys``), wrong dtypes or a wrong
-        state or action dim in ``tensordict`` (:func:`~oscar_torchrl.objectives.checks.check_batch`);
-        ``state_keys``: keys of states beyond the next observation and :attr:`penalty_state_keys`."""
+        state or action dim in ``tensordict`` (:func:`~oscar_torchrl.objectives.checks.check_batch`)."""
         checks.check_batch(
             tensordict,
             self.in_keys if keys is None else keys,
             tensor_keys=self.tensor_keys,
             name=type(self).__name__,
             described_as=self._description,
-            state_keys=[("next", self.tensor_keys.observation), *self.penalty_state_keys, *state_keys],
+            state_keys=[("next", self.tensor_keys.observation), *self.penalty_state_keys],
             action_box=self.action_low,
             critic_in_keys=self.qvalue_network.in_keys,
             critic_in_features=self.critic_ensemble.in_features(self.qvalue_network_params),
