@@ -69,9 +69,9 @@ class LossConfig:
     """The ``loss`` node of an algorithm whose loss is TorchRL's (td3bc, iql): what the trainer passes
     it. The SAC family's node is the library's own loss config (oscar_torchrl.configs)."""
 
-    num_qvalue_nets: int = 3
+    num_qvalue_nets: int = 2  # the twin critics of TD3+BC and IQL
     gamma: float = GAMMA
-    loss_function: str = "l2"
+    loss_function: str = "l2"  # the papers' squared error (TorchRL's default is smooth_l1)
 
 
 @dataclass
@@ -104,7 +104,8 @@ class CheckpointConfig:
 @dataclass
 class RunConfig:
     """The nodes every run has. An algorithm's run config (``Algorithm.run_config``) extends it with
-    its own ``loss`` node and any nodes of its own, so a run's config.yaml holds no other algorithm's."""
+    any nodes of its own, and the SAC family's with its own ``loss`` node, so a run's config.yaml
+    holds no other algorithm's."""
 
     algo: AlgoConfig = field(default_factory=AlgoConfig)
     env: EnvConfig = field(default_factory=EnvConfig)

@@ -15,7 +15,6 @@ from oscar_torchrl.train.algorithms.base import Agent, Algorithm, parameters
 from oscar_torchrl.train.config import (
     AlgoConfig,
     ConfigError,
-    LossConfig,
     RunConfig,
     check_rates,
     finite_positive,
@@ -35,7 +34,6 @@ class IQLConfig:
 @dataclass
 class IQLRunConfig(RunConfig):
     algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="iql"))
-    loss: LossConfig = field(default_factory=lambda: LossConfig(num_qvalue_nets=2))
     iql: IQLConfig = field(default_factory=IQLConfig)
 
 
