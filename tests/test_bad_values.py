@@ -121,6 +121,10 @@ def test_sweeps_whose_keys_every_algorithm_has_pass(overrides):
         # Hydra's parser refuses --cfg jobs, and says so itself
         (["-m", "--cfg", "jobs", "algo=cql,td3bc", "td3bc.alpha=1"], False),
         (["-m", "algo=td3bc", "seed=0,1", "td3bc.alpha=1"], False),
+        (["hydra.mode=MULTIRUN", "algo=oscar,cql", "ood.alpha=0.1"], True),  # a multirun without -m
+        (["hydra.mode=RUN", "algo=oscar,cql", "ood.alpha=0.1"], False),
+        # an override Hydra's grammar refuses, left to Hydra's one line
+        (["-m", "seed=0,1", "loss.beta=[1"], False),
     ],
 )
 def test_the_command_line_is_checked_only_for_a_multirun_hydras_parser_takes(argv, refused):

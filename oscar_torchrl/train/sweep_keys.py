@@ -3,7 +3,8 @@
 Hydra composes a multirun's base config with the default algorithm before any callback runs, so
 ``-m algo=cql,td3bc td3bc.alpha=1`` would fail there with "Could not override", naming neither
 the algorithms nor where such a setting goes. :func:`check_command_line` reads the overrides
-with Hydra's own parser and refuses such a sweep first.
+with Hydra's own parser and refuses such a sweep first. It knows the package's algorithms: a
+preset of a user's own in ``--config-dir`` is left to Hydra.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import io
 from hydra._internal.utils import get_args_parser
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import ValueType
+from hydra.errors import OverrideParseException
 from omegaconf import DictConfig, OmegaConf
 
 from oscar_torchrl.train.algorithms import ALGORITHMS
@@ -57,12 +59,18 @@ def check_sweep_keys(task_overrides: list[str]) -> None:
 
 
 def check_command_line(argv: list[str]) -> None:
-    """:func:`check_sweep_keys` on a multirun's overrides (``argv`` without the program). A command
-    line Hydra's parser refuses is left to Hydra, which says why."""
+    """:func:`check_sweep_keys` on a multirun's overrides (``argv`` without the program; a multirun
+    by ``-m`` or by ``hydra.mode=MULTIRUN``). A command line or an override Hydra's parsers refuse
+    is left to Hydra, which says why."""
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         try:
             args = get_args_parser().parse_args(argv)
         except SystemExit:
             return
-    if args.multirun:
+    try:
+        overrides = OverridesParser.create().parse_overrides(args.overrides)
+    except OverrideParseException:
+        return
+    mode = next((o.value() for o in overrides if o.key_or_group == "hydra.mode"), None)
+    if args.multirun or mode == "MULTIRUN":
         check_sweep_keys(args.overrides)
