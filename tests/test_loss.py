@@ -133,8 +133,8 @@ def beta_zero_beside_sacloss(alpha_init=1.0, name="oscar"):
 
 
 def test_beta_zero_trains_as_sacn_step_after_step_with_ood_states_in_the_batch():
-    """At beta = 0 the OOD diagnostic (q_conservative) is drawn without touching the random stream, so
-    OSCARLoss trains exactly as SACNLoss: the same outputs on every one of several steps, not just the first."""
+    """At beta = 0 Eq. 8's diagnostics are drawn without touching the random stream, so OSCARLoss
+    trains exactly as SACNLoss: the same outputs on every one of several steps, not just the first."""
     oscar, sacn = make_loss(beta=0.0), make_sacn()
     oscar.load_state_dict(sacn.state_dict(), strict=False)  # the same networks; OSCAR's extra buffer stays
     torch.manual_seed(11)
@@ -173,6 +173,20 @@ def test_a_leaf_may_set_its_attributes_after_super_init():
         loss(batch)
     batch["negatives"] = batch["ood", "observation"]
     assert torch.isfinite(loss(batch)["loss_conservative"])
+
+
+def test_a_leaf_naming_its_states_under_the_old_property_is_refused_at_its_definition():
+    with pytest.raises(
+        TypeError, match="AtOldName.conservative_state_keys is not read: .* penalty_state_keys"
+    ):
+
+        class AtOldName(ConservativeLoss):
+            @property
+            def conservative_state_keys(self):
+                return ["negatives"]
+
+            def conservative_inputs(self, batch):
+                return self.inputs_at(batch, batch.get("negatives"))
 
 
 def test_sacn_is_sac_with_n_critics_and_nothing_more():

@@ -195,7 +195,8 @@ class JointBatchSource:
     with any sampler of D, and draws no random numbers of its own.
 
     Without ``ood_buffer`` the batch is D's alone, which is what an on-the-fly D (an
-    OODStateTransform appended to it, paired by construction) or a beta = 0 run needs.
+    OODStateTransform appended to it, paired by construction) or a SACNLoss run (algo=sac-n)
+    needs.
 
     Args:
         dataset_buffer: D, e.g. from :func:`make_dataset_buffer`.

@@ -40,8 +40,9 @@ class ConservativeLoss(SACNLoss):
     conservative terms come from one evaluation of the critic ensemble. Diagnostics, detached:
     ``q_conservative`` (Q at the conservative states with policy actions), ``q_gap``
     (``q_data - q_conservative``), ``conservative_term`` (Eq. 8, averaged over critics, without beta).
-    At beta = 0 (the paper's ablation) it trains as SACNLoss, from the same draws, with
-    ``loss_conservative`` = 0; the diagnostics are still Eq. 8's, measured without gradient.
+    At beta = 0 (the paper's ablation) it trains as SACNLoss, from the same draws (but inside a
+    CUDA graph's capture, whose random stream cannot be forked), with ``loss_conservative`` = 0;
+    the diagnostics are still Eq. 8's, measured without gradient.
 
     Eq. 8 enters through SACNLoss's critic-loss seam (:meth:`critic_penalty`). A leaf implements
     :meth:`conservative_inputs`, the one abstract method (and, where those states come from keys
@@ -130,6 +131,14 @@ class ConservativeLoss(SACNLoss):
         self.register_buffer("uniform_log_prob", -log_volume.to(self.action_low.device))
         if not with_lagrange:  # forward's entries: the multiplier's only with it
             self.out_keys = [key for key in self.out_keys if key not in ("loss_alpha_prime", "alpha_prime")]
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        if "conservative_state_keys" in vars(cls):  # the name before penalty_state_keys
+            raise TypeError(
+                f"{cls.__name__}.conservative_state_keys is not read: name the batch keys of its "
+                "conservative states in penalty_state_keys"
+            )
 
     def extra_repr(self) -> str:
         return f"beta={self.beta:g}"
@@ -286,7 +295,8 @@ class ConservativeLoss(SACNLoss):
             q_data = self.critic_values(data_inputs, action)
             with torch.no_grad(), self._random_stream_kept():
                 inputs, sample_actions, log_weight = self.penalty_samples(batch)
-                _, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
+                no_pairs = data_inputs[:0], action[:0]  # the samples alone: Q on the pairs is above
+                _, q_samples = self._data_and_sample_values(*no_pairs, inputs, sample_actions)
                 out = self._conservative_terms(tensordict, q_data, q_samples, log_weight)
             out["loss_conservative"] = torch.zeros_like(out["loss_conservative"])
         policy_samples = q_samples[:, self.num_random : 2 * self.num_random]  # rows N..2N: the policy's

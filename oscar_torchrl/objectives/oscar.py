@@ -20,7 +20,7 @@ class OSCARLoss(ConservativeLoss):
     e.g. written by an :class:`~oscar_torchrl.OODStateTransform`), in the batch's other inputs
     (a goal, ...). With ``beta=0`` the losses are exactly TorchRL's ``SACLoss(loss_function="l2")``
     with ``num_qvalue_nets`` critics (the paper's beta = 0 ablation), and the OOD states are still
-    read, for Eq. 8's diagnostics. Every argument is :class:`ConservativeLoss`'s and
+    required, for Eq. 8's diagnostics. Every argument is :class:`ConservativeLoss`'s and
     :class:`SACNLoss`'s (Table A1: 3 critics, beta = 0.5, N = 10).
 
     Examples:
