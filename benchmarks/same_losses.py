@@ -43,7 +43,7 @@ def make_batch() -> TensorDict:
 
 
 def configurations():
-    """(name, loss class name, kwargs) for the grid."""
+    """(loss name, kwargs) for the grid."""
     reductions = ("mean", "sum", "none")
     for reduction, deterministic in itertools.product(reductions, (False, True)):
         yield "sacn", {"reduction": reduction, "deterministic_backup": deterministic}
@@ -57,7 +57,7 @@ def configurations():
             if lagrange:
                 kw["lagrange_thresh"] = 1.0
             yield leaf, kw
-            if leaf == "cqlh" and beta > 0 and not lagrange:
+            if leaf == "cqlh" and not lagrange:
                 yield leaf, {**kw, "next_state_actions": True}
 
 
@@ -107,7 +107,7 @@ def write(path: str) -> None:
 def compare(a: str, b: str, renames: dict[str, str]) -> int:
     """Prints each configuration that differs and how; ``renames`` maps a's entry names to b's."""
     first, second = torch.load(a), torch.load(b)
-    differing = 0
+    identical = differing = 0
     for label in sorted(first["results"].keys() | second["results"].keys()):
         x, y = first["results"].get(label), second["results"].get(label)
         if x is not None:
@@ -121,8 +121,9 @@ def compare(a: str, b: str, renames: dict[str, str]) -> int:
         if notes:
             differing += 1
             print(f"{label}: differs in {', '.join(notes)}")
-    same = len(first["results"].keys() & second["results"].keys()) - differing
-    print(f"{same} configurations identical bit for bit, {differing} differing or missing")
+        else:
+            identical += 1
+    print(f"{identical} configurations identical bit for bit, {differing} differing or missing")
     return 1 if differing else 0
 
 
