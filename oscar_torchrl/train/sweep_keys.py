@@ -14,7 +14,7 @@ import io
 
 from hydra._internal.utils import get_args_parser
 from hydra.core.override_parser.overrides_parser import OverridesParser
-from hydra.core.override_parser.types import ValueType
+from hydra.core.override_parser.types import Override, ValueType
 from hydra.errors import OverrideParseException
 from omegaconf import DictConfig, OmegaConf
 
@@ -37,7 +37,10 @@ def _has_key(schema: DictConfig, key: str) -> bool:
 def check_sweep_keys(task_overrides: list[str]) -> None:
     """Raises ConfigError for a sweep over algorithms (``algo=oscar,cql``) that sets a key some of
     them lack (``ood.alpha``). A key no algorithm has is left to Hydra (a typo)."""
-    overrides = OverridesParser.create().parse_overrides(task_overrides)
+    _check_parsed(OverridesParser.create().parse_overrides(task_overrides))
+
+
+def _check_parsed(overrides: list[Override]) -> None:
     algo = next((o for o in overrides if o.key_or_group == "algo" and o.is_sweep_override()), None)
     if algo is None or algo.value_type == ValueType.GLOB_CHOICE_SWEEP:
         return  # one algorithm, or a glob over the group (its choices need Hydra's config loader)
@@ -73,4 +76,4 @@ def check_command_line(argv: list[str]) -> None:
         return
     mode = next((o.value() for o in overrides if o.key_or_group == "hydra.mode"), None)
     if args.multirun or mode == "MULTIRUN":
-        check_sweep_keys(args.overrides)
+        _check_parsed(overrides)
