@@ -1,5 +1,6 @@
 """The state manifold: a VAE over dataset states, its decoder Jacobian (Eq. 1) and
-the null-space perturbation that pushes states off the manifold (Eq. 2).
+the null-space perturbation that pushes states off the manifold (Eq. 2), and its ablation, an
+isotropic direction in the whole state space at the same distance.
 
 Everything below the VAE class is a pure tensor function: it takes tensors (and a
 module to differentiate) and returns tensors, with all randomness drawn from an
@@ -23,12 +24,19 @@ __all__ = [
     "decoder_jacobian",
     "relu_mlp_jacobian",
     "null_space_directions",
+    "isotropic_directions",
+    "DIRECTIONS",
     "perturb_states",
     "reconstruction_error",
     "check_states",
 ]
 
 LOG_STD_MIN, LOG_STD_MAX = -4.0, 15.0  # d3rlpy's VAE clamps log sigma to this range
+
+#: the directions :func:`perturb_states` pushes a state along: ``null_space``, uniform in N(s), the
+#: null space of J(s)^T (Eq. 2, the paper's); ``isotropic``, uniform in the whole state space (an
+#: ablation: part of it lies in the tangent space)
+DIRECTIONS = ("null_space", "isotropic")
 
 
 def default_latent_dim(state_dim: int) -> int:
@@ -341,6 +349,21 @@ def null_space_directions(jacobian: Tensor, generator: torch.Generator | None = 
     return (residual / norm.clamp_min(torch.finfo(torch.float64).tiny)).to(jacobian.dtype)
 
 
+def isotropic_directions(
+    batch: int, state_dim: int, generator: torch.Generator | None = None, device=None
+) -> Tensor:
+    """Uniformly random unit vectors in the whole state space: g / ||g||, g ~ N(0, I), in float64.
+
+    The ablation of :func:`null_space_directions`: a share latent_dim / state_dim of the squared
+    norm lies in the tangent space on average, so the state moves partly along the manifold.
+
+    Returns:
+        (batch, state_dim) unit vectors, float64.
+    """
+    gaussian = torch.randn((batch, state_dim), generator=generator, device=device, dtype=torch.float64)
+    return gaussian / gaussian.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(torch.float64).tiny)
+
+
 @torch.no_grad()
 def perturb_states(
     vae: StateVAE,
@@ -349,13 +372,15 @@ def perturb_states(
     generator: torch.Generator | None = None,
     chunk_size: int = 4096,
     compile: bool = False,
+    direction: str = "null_space",
 ) -> Tensor:
     """OOD states s + alpha * v(s) (Eq. 2), v(s) uniform on the unit sphere of N(s).
 
     ``||s_ood - s|| = alpha`` for every state up to float32 rounding of the sum.
     The result is a function of the generator's state and of ``chunk_size`` (the
     random draws are made chunk by chunk). The output is data: no gradient
-    flows through it.
+    flows through it. ``direction="isotropic"`` draws v(s) uniform on the whole
+    state space's unit sphere instead (:func:`isotropic_directions`; no Jacobian).
 
     Args:
         vae: the fitted :class:`StateVAE` whose manifold the states leave.
@@ -366,25 +391,32 @@ def perturb_states(
             drawn from; torch's global RNG when None.
         chunk_size: states per chunk; bounds the memory used.
         compile: :func:`decoder_jacobian`'s.
+        direction: one of :data:`DIRECTIONS`.
 
     Returns:
         The OOD states, shaped, typed and placed like ``states``.
 
     Raises:
-        ValueError, TypeError: alpha <= 0, states of another dim, or integer states.
+        ValueError, TypeError: alpha <= 0, an unknown direction, states of another dim, or integer states.
     """
     if not alpha > 0:
         raise ValueError(f"alpha must be > 0, got {alpha}")
+    if direction not in DIRECTIONS:
+        raise ValueError(f"direction must be one of {', '.join(DIRECTIONS)}, got {direction!r}")
     check_states(vae, states, "perturb_states")
     vae_param = next(vae.parameters())
     flat = states.reshape(-1, states.shape[-1])
     out = torch.empty_like(flat)
     for start in range(0, flat.shape[0], chunk_size):
         chunk = flat[start : start + chunk_size]
-        jacobian = decoder_jacobian(
-            vae, chunk.to(device=vae_param.device, dtype=vae_param.dtype), chunk_size, compile
-        )
-        directions = null_space_directions(jacobian, generator).to(device=flat.device, dtype=torch.float64)
+        if direction == "isotropic":
+            directions = isotropic_directions(chunk.shape[0], vae.state_dim, generator, vae_param.device)
+        else:
+            jacobian = decoder_jacobian(
+                vae, chunk.to(device=vae_param.device, dtype=vae_param.dtype), chunk_size, compile
+            )
+            directions = null_space_directions(jacobian, generator)
+        directions = directions.to(device=flat.device, dtype=torch.float64)
         out[start : start + chunk_size] = chunk.to(torch.float64) + alpha * directions
     return out.reshape(states.shape)
 

@@ -13,7 +13,7 @@ from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _set_missing_tolerance
 
 from oscar_torchrl.data.buffers import OOD_KEY
-from oscar_torchrl.manifold import StateVAE, check_states, perturb_states
+from oscar_torchrl.manifold import DIRECTIONS, StateVAE, check_states, perturb_states
 
 __all__ = ["OODStateTransform"]
 
@@ -42,6 +42,8 @@ class OODStateTransform(Transform):
             replace the states in place.
         chunk_size: states per Jacobian and null-space projection chunk; bounds the memory used.
         generator: a ``torch.Generator`` on the VAE's device, or None.
+        direction: ``"null_space"`` (Eq. 2) or ``"isotropic"``, a uniform direction in the whole
+            state space at the same distance (an ablation; :data:`~oscar_torchrl.manifold.DIRECTIONS`).
 
     States must be floating point with the VAE's state dim (integer states would
     lose the perturbation to rounding, so they are refused with the key named).
@@ -65,9 +67,12 @@ class OODStateTransform(Transform):
         out_keys: Sequence[NestedKey] | None = (OOD_KEY,),
         chunk_size: int = 4096,
         generator: torch.Generator | None = None,
+        direction: str = "null_space",
     ) -> None:
         if not alpha > 0:
             raise ValueError(f"alpha must be > 0, got {alpha}")
+        if direction not in DIRECTIONS:
+            raise ValueError(f"direction must be one of {', '.join(DIRECTIONS)}, got {direction!r}")
         in_keys = list(in_keys)
         out_keys = list(out_keys) if out_keys is not None else list(in_keys)
         if len(in_keys) != len(out_keys):
@@ -77,6 +82,7 @@ class OODStateTransform(Transform):
         self.alpha = float(alpha)
         self.chunk_size = int(chunk_size)
         self.generator = generator
+        self.direction = direction
 
     def train(self, mode: bool = True) -> OODStateTransform:
         super().train(mode)
@@ -99,7 +105,12 @@ class OODStateTransform(Transform):
 
     def _apply_transform(self, states: Tensor) -> Tensor:
         return perturb_states(
-            self.vae, states, self.alpha, generator=self.generator, chunk_size=self.chunk_size
+            self.vae,
+            states,
+            self.alpha,
+            generator=self.generator,
+            chunk_size=self.chunk_size,
+            direction=self.direction,
         )
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -124,6 +135,6 @@ class OODStateTransform(Transform):
 
     def __repr__(self) -> str:
         return (
-            f"{type(self).__name__}(alpha={self.alpha}, in_keys={self.in_keys}, "
+            f"{type(self).__name__}(alpha={self.alpha}, direction={self.direction!r}, in_keys={self.in_keys}, "
             f"out_keys={self.out_keys}, latent_dim={self.vae.latent_dim})"
         )

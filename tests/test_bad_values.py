@@ -24,6 +24,10 @@ REFUSED = {
     "temperature lr < 0": (["algo=sac-n", "train.alpha_lr=-1"], "train.alpha_lr must be finite and > 0"),
     "lagrange lr nan": (["train.alpha_prime_lr=nan"], "train.alpha_prime_lr must be finite and > 0, got nan"),
     "vae lr 0": (["vae.lr=0"], "vae.lr must be finite and > 0, got 0"),
+    "ood direction": (
+        ["ood.direction=normal"],
+        "ood.direction must be one of null_space, isotropic, got 'normal'",
+    ),
     "td3bc weight < 0": (["algo=td3bc", "td3bc.alpha=-1"], "td3bc.alpha must be finite and >= 0, got -1"),
     "td3bc weight inf": (["algo=td3bc", "td3bc.alpha=inf"], "td3bc.alpha must be finite and >= 0, got inf"),
     "td3bc noise < 0": (

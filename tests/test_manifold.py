@@ -6,7 +6,13 @@ import pytest
 import torch
 
 from oscar_torchrl import StateVAE, decoder_jacobian, fit_state_vae, null_space_directions, perturb_states
-from oscar_torchrl.manifold import _has_closed_form_jacobian, relu_mlp_jacobian, vae_loss
+from oscar_torchrl.manifold import (
+    DIRECTIONS,
+    _has_closed_form_jacobian,
+    reconstruction_error,
+    relu_mlp_jacobian,
+    vae_loss,
+)
 
 STATE_DIM, SUBSPACE_DIM = 8, 3
 
@@ -26,10 +32,11 @@ def distance_to_subspace(points, basis):
     return (points - (points @ basis) @ basis.T).norm(dim=-1)
 
 
-def test_ood_states_are_at_distance_alpha(linear_manifold):
+@pytest.mark.parametrize("direction", DIRECTIONS)
+def test_ood_states_are_at_distance_alpha(linear_manifold, direction):
     _, states, vae = linear_manifold
     alpha = 0.05
-    ood = perturb_states(vae, states, alpha, generator=torch.Generator().manual_seed(1))
+    ood = perturb_states(vae, states, alpha, generator=torch.Generator().manual_seed(1), direction=direction)
     distance = (ood - states).norm(dim=-1)
     # float32 rounding of s + alpha * v, relative to the size of s
     tol = 4 * torch.finfo(torch.float32).eps * states.abs().max().item() * math.sqrt(STATE_DIM)
@@ -43,6 +50,71 @@ def test_ood_states_leave_the_true_subspace(linear_manifold):
     alpha = 0.05
     ood = perturb_states(vae, states, alpha, generator=torch.Generator().manual_seed(2))
     assert distance_to_subspace(ood, basis).min().item() >= 0.9 * alpha
+
+
+def tangent_share(vae, states, ood):
+    """Each displacement's share of its squared norm in the decoder's tangent space, J(s)'s columns."""
+    tangent_basis, _ = torch.linalg.qr(decoder_jacobian(vae, states).double())
+    displacement = (ood - states).double().unsqueeze(-1)
+    tangent = tangent_basis.transpose(1, 2) @ displacement
+    return (tangent.square().sum((1, 2)) / displacement.square().sum((1, 2))).float()
+
+
+def test_null_space_displacement_has_no_tangent_part_and_isotropic_has_its_share(linear_manifold):
+    """E||P_T v||^2 = latent_dim / state_dim for v uniform on the unit sphere; 0 in N(s) (Eq. 2)."""
+    _, states, vae = linear_manifold
+    null_space, isotropic = (
+        perturb_states(vae, states, 0.05, generator=torch.Generator().manual_seed(4), direction=direction)
+        for direction in ("null_space", "isotropic")
+    )
+    assert tangent_share(vae, states, null_space).mean().item() < 1e-4
+    # 4000 draws of a Beta(3/2, 5/2) share: its mean's SD is about 0.0035
+    assert tangent_share(vae, states, isotropic).mean().item() == pytest.approx(
+        SUBSPACE_DIM / STATE_DIM, abs=0.015
+    )
+
+
+def test_isotropic_reconstruction_error_lies_between_the_datas_and_the_null_spaces(linear_manifold):
+    """Table 2's statistic: a tangent step is reconstructed, so isotropic D_ood (a share
+    latent/state_dim of it tangent) sits nearer the manifold than null-space D_ood at the same alpha."""
+    _, states, vae = linear_manifold
+    alpha = 0.2
+    errors = {"data": reconstruction_error(vae, states).mean().item()}
+    for direction in DIRECTIONS:
+        ood = perturb_states(
+            vae, states, alpha, generator=torch.Generator().manual_seed(5), direction=direction
+        )
+        errors[direction] = reconstruction_error(vae, ood).mean().item()
+    assert errors["data"] < errors["isotropic"] < errors["null_space"]
+    # about the normal share, 1 - 3/8, of the null space's excess
+    excess = (errors["isotropic"] - errors["data"]) / (errors["null_space"] - errors["data"])
+    assert 0.45 < excess < 0.8
+
+
+def test_null_space_is_the_default_and_draws_eq_2s_states():
+    """ood.direction=null_space keeps every run's D_ood: s + alpha v, v from the generator's first draws."""
+    torch.manual_seed(0)
+    vae, states = StateVAE(9), torch.randn(50, 9)
+    default = perturb_states(vae, states, 0.1, generator=torch.Generator().manual_seed(3))
+    named = perturb_states(
+        vae, states, 0.1, generator=torch.Generator().manual_seed(3), direction="null_space"
+    )
+    v = null_space_directions(decoder_jacobian(vae, states), torch.Generator().manual_seed(3))
+    assert torch.equal(default, named)
+    assert torch.equal(default, (states.double() + 0.1 * v.double()).float())
+
+
+def test_isotropic_directions_are_uniform_on_the_sphere():
+    ood = perturb_states(
+        StateVAE(5), torch.zeros(40_000, 5), 1.0, torch.Generator().manual_seed(1), direction="isotropic"
+    )
+    torch.testing.assert_close(ood.T @ ood / ood.shape[0], torch.eye(5) / 5, atol=0.01, rtol=0)
+    assert ood.mean(0).abs().max().item() < 0.01
+
+
+def test_unknown_direction_is_a_clear_error():
+    with pytest.raises(ValueError, match="direction must be one of null_space, isotropic, got 'normal'"):
+        perturb_states(StateVAE(6), torch.randn(4, 6), 0.1, direction="normal")
 
 
 def test_a_step_along_the_decoders_jacobian_stays_on_the_subspace(linear_manifold):

@@ -87,6 +87,7 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
 
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["steps"] == 200 and summary["ood_pairing"] == "independent"
+    assert summary["ood_direction"] == "null_space"
     assert (summary["ood_alpha"], summary["beta"]) == (0.01, 0.5) and "alpha" not in summary
     assert set(summary["ood_distance"]) == {"min", "mean", "median", "max"}
     for value in summary["ood_distance"].values():
@@ -266,13 +267,14 @@ def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins(
 @pytest.mark.parametrize(
     "options",
     [
-        ["ood.pairing=paired"],
+        ["ood.pairing=paired", "ood.direction=isotropic"],
         ["train.sampler=prioritized", "loss.with_lagrange=true", "loss.lagrange_thresh=1"],
     ],
-    ids=["paired", "prioritized-lagrange"],
+    ids=["paired-isotropic", "prioritized-lagrange"],
 )
 def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file, options):
-    # paired draws, and the prioritized sampler's priorities and the Lagrange multiplier, survive a kill;
+    # paired draws from an isotropic D_ood (rebuilt with its direction), and the prioritized sampler's
+    # priorities and the Lagrange multiplier, survive a kill;
     # the independent draw's resumes are tested in test_preemption and test_reliability
     overrides = [
         *TINY,
@@ -309,7 +311,7 @@ def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file, opt
     b = json.loads((killed / "summary.json").read_text())
     for key in ("final_return", "final_normalized_score", "best_normalized_score", "steps", "ood_distance"):
         assert a[key] == b[key], key
-    for key in ("ood_pairing", "sampler", "with_lagrange"):
+    for key in ("ood_pairing", "ood_direction", "sampler", "with_lagrange"):
         assert a[key] == b[key], key
 
     def evals(d):
@@ -773,6 +775,24 @@ def test_a_run_dir_of_the_schema_before_is_read_in_the_current_one_for_resume_an
     assert "loss.next_state_actions=False, not True" in str(refused.value) and "\n" not in str(refused.value)
     (job,) = collect_jobs(old)
     assert (job.algo, job.beta, job.task) == ("cql", 5.0, "halfcheetah-medium-replay") and job.done
+
+
+def test_a_config_without_ood_direction_reads_as_null_space_for_resume_and_the_tools(tmp_path):
+    """A run written before ood.direction drew its D_ood in the null space: its config.yaml reads so,
+    resume with the same command line is allowed, and with ood.direction=isotropic refused."""
+    from test_baselines import compose_cfg
+
+    from oscar_torchrl.train.config import ConfigError, check_resumable
+    from oscar_torchrl.train.saved_config import read_run_config
+
+    saved = OmegaConf.create(OmegaConf.to_container(compose_cfg(), resolve=True))
+    del saved.ood["direction"]
+    OmegaConf.save(saved, tmp_path / "config.yaml")
+    cfg = read_run_config(tmp_path / "config.yaml")
+    assert cfg.ood.direction == "null_space"
+    check_resumable(cfg, compose_cfg(), tmp_path)
+    with pytest.raises(ConfigError, match="ood.direction='null_space', not 'isotropic'"):
+        check_resumable(cfg, compose_cfg("ood.direction=isotropic"), tmp_path)
 
 
 def test_every_algorithms_config_of_the_schema_before_builds_its_algorithm_in_the_current_one():

@@ -16,6 +16,31 @@ def test_any_batch_shape_writes_states_at_distance_alpha():
         torch.testing.assert_close(distance, torch.full(shape, 0.03))
 
 
+def test_isotropic_direction_draws_the_same_distance_and_anywhere():
+    vae, obs = StateVAE(6), torch.randn(500, 6)
+    transforms = {
+        direction: OODStateTransform(
+            vae, alpha=0.1, generator=torch.Generator().manual_seed(0), direction=direction
+        )
+        for direction in ("null_space", "isotropic")
+    }
+    ood = {
+        name: t(TensorDict({"observation": obs}, [500]))["ood", "observation"]
+        for name, t in transforms.items()
+    }
+    for states in ood.values():
+        torch.testing.assert_close((states - obs).norm(dim=-1), torch.full((500,), 0.1))
+    # isotropic directions have a tangent part: they are not the null space's
+    jac_t = torch.func.vmap(torch.func.jacfwd(vae.decode))(vae.encode(obs)[0]).transpose(1, 2)
+    tangent = {
+        name: (jac_t @ (states - obs).unsqueeze(-1)).abs().max().item() for name, states in ood.items()
+    }
+    assert tangent["null_space"] < 1e-6 < 1e-3 < tangent["isotropic"]
+    assert "direction='isotropic'" in repr(transforms["isotropic"])
+    with pytest.raises(ValueError, match="direction must be one of null_space, isotropic"):
+        OODStateTransform(vae, direction="tangent")
+
+
 def test_in_place_replacement():
     obs = torch.randn(10, 6)
     t = OODStateTransform(StateVAE(6), alpha=0.1, out_keys=["observation"])

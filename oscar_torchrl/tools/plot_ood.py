@@ -63,7 +63,15 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     states = load_dataset(cfg.dataset, cfg.env.name, cfg.progress).data.get("observation").to(device)
     alpha = cfg.ood.alpha if alpha is None else alpha
     # the whole of D_ood from its seed, so that each drawn pair is the run's own (v scaled to alpha)
-    ood = draw_ood_states(vae, states, alpha, fields["ood_seed"], device, chunk_size=cfg.ood.chunk_size).cpu()
+    ood = draw_ood_states(
+        vae,
+        states,
+        alpha,
+        fields["ood_seed"],
+        device,
+        chunk_size=cfg.ood.chunk_size,
+        direction=cfg.ood.direction,
+    ).cpu()
     states, vae = states.cpu(), vae.cpu()
     pick = torch.randperm(states.shape[0], generator=torch.Generator().manual_seed(seed))[
         : min(samples, states.shape[0])
@@ -74,6 +82,7 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     return {
         "task": f"{cfg.env.name}-{cfg.dataset.name}",
         "ood_alpha": alpha,
+        "ood_direction": cfg.ood.direction,
         "data": data,
         "ood": ood,
         "data_2d": data_2d,
@@ -94,7 +103,13 @@ def plot(embedding: dict, out: Path) -> Path:
     for (x0, y0), (x1, y1) in zip(d, o):
         left.plot([x0, x1], [y0, y1], color="grey", linewidth=0.3, alpha=0.5)
     left.scatter(d[:, 0], d[:, 1], s=6, label="D", color="tab:blue")
-    left.scatter(o[:, 0], o[:, 1], s=6, label=f"D_ood (alpha={embedding['ood_alpha']:g})", color="tab:orange")
+    left.scatter(
+        o[:, 0],
+        o[:, 1],
+        s=6,
+        label=f"D_ood (alpha={embedding['ood_alpha']:g}, {embedding['ood_direction']})",
+        color="tab:orange",
+    )
     left.set_title(f"{embedding['task']}: PCA of {len(d)} states", fontsize="medium")
     left.set_xlabel("PC 1 (of D)")
     left.set_ylabel("PC 2 (of D)")
@@ -138,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USER_ERROR
     out = plot(embedding, args.out or args.run_dir / run_files.OOD_EMBEDDING)
     print(
-        f"{embedding['task']}: {len(embedding['data'])} states, D_ood at alpha={embedding['ood_alpha']:g}; "
+        f"{embedding['task']}: {len(embedding['data'])} states, D_ood at alpha={embedding['ood_alpha']:g} "
+        f"({embedding['ood_direction']}); "
         f"mean reconstruction error D {embedding['error_data'].mean():.4g} vs D_ood {embedding['error_ood'].mean():.4g}"
     )
     print(f"wrote {out}")

@@ -96,10 +96,10 @@ def checkpoint_step(name: str) -> int | None:
 
 # ---- summary.json --------------------------------------------------------------------------------
 
-#: summary.json's fields that say which OOD distance, conservative weight and pairing gave the
+#: summary.json's fields that say which OOD distance, conservative weight, pairing and direction gave the
 #: scores (None where the algorithm has no such knob: Algorithm.summary_fields), which the report
 #: splits and labels jobs by; written by trainer.write_summary
-SUMMARY_KNOBS = ("ood_alpha", "beta", "ood_pairing", "with_lagrange", "lagrange_thresh")
+SUMMARY_KNOBS = ("ood_alpha", "beta", "ood_pairing", "ood_direction", "with_lagrange", "lagrange_thresh")
 #: summary.json's statistics of an algorithm's own phases (None where it has none): D_ood's Table 2
 #: statistics, the l2 distance to D (min, mean, median, max) and the VAE's reconstruction error
 #: of D and D_ood, which the report prints; every run's summary.json has the same fields

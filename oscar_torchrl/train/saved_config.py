@@ -7,6 +7,10 @@ becomes ``"auto"``, and the keys the schema added take their defaults. Other alg
 and keys (an older config.yaml held every algorithm's) are dropped; so are the keys SAC-N no
 longer has (CQL's options, now the conservative algorithms') where they were off, and a run
 where one was on is refused in one line.
+
+A config.yaml of the current schema that lacks a key the schema added since (:data:`ADDED`) reads it
+at the schema's default, the behaviour of the version that wrote it: ``ood.direction`` is
+``null_space``.
 """
 
 from __future__ import annotations
@@ -18,12 +22,15 @@ from omegaconf import DictConfig, OmegaConf
 from oscar_torchrl.train.algorithms import ALGORITHMS
 from oscar_torchrl.train.config import ConfigError
 
-__all__ = ["LEGACY_KEY", "read_run_config", "upgrade_config"]
+__all__ = ["ADDED", "LEGACY_KEY", "read_run_config", "upgrade_config"]
 
 #: the key that marks a config.yaml of the schema before
 LEGACY_KEY = "loss.tau"
 #: keys of the schema before that the current one lacks, with the value that did nothing (None: any)
 DROPPED = {"loss.num_random": None, "loss.max_q_backup": False, "train.bc_steps": 0}
+#: keys the current schema added after run dirs were written under it, each of whose defaults is what
+#: the version before did (a run from before ood.direction drew its D_ood in the null space)
+ADDED = ("ood.direction",)
 
 
 def read_run_config(path: Path) -> DictConfig:
@@ -35,7 +42,7 @@ def upgrade_config(saved: DictConfig, source: Path | str = "config.yaml") -> Dic
     """``saved`` as the current schema of its algorithm holds it; a config of the current schema is
     returned as it is. Raises ConfigError naming ``source`` for a setting the schema cannot hold."""
     if OmegaConf.select(saved, LEGACY_KEY) is None:
-        return saved
+        return _with_added_keys(saved)
     config = OmegaConf.to_container(saved)
     loss, train = config["loss"], config["train"]
     train["tau"] = loss.pop("tau")
@@ -58,3 +65,21 @@ def upgrade_config(saved: DictConfig, source: Path | str = "config.yaml") -> Dic
                         f"more (it is oscar's and cql's): this run cannot be continued or rebuilt"
                     )
     return OmegaConf.merge(schema, config)
+
+
+def _with_added_keys(saved: DictConfig) -> DictConfig:
+    """``saved`` with each key of :data:`ADDED` that its node lacks set to the schema's default."""
+    missing = [key for key in ADDED if _has_node_without(saved, key)]
+    if not missing:
+        return saved
+    schema = OmegaConf.structured(ALGORITHMS[saved.algo.name].run_config)
+    filled = saved.copy()
+    for key in missing:
+        OmegaConf.update(filled, key, OmegaConf.select(schema, key), force_add=True)
+    return filled
+
+
+def _has_node_without(config: DictConfig, key: str) -> bool:
+    node, name = key.rsplit(".", 1)
+    parent = OmegaConf.select(config, node)
+    return isinstance(parent, DictConfig) and name not in parent

@@ -16,6 +16,7 @@ from oscar_torchrl.data import JointBatchSource, make_ood_buffer
 from oscar_torchrl.data.buffers import OOD_PAIRINGS
 from oscar_torchrl.loss_configs import OSCARLossConfig
 from oscar_torchrl.manifold import (
+    DIRECTIONS,
     StateVAE,
     default_latent_dim,
     fit_state_vae,
@@ -73,6 +74,8 @@ class OODConfig:
     # independent: each step's OOD states are drawn apart from its transitions (Algorithm 1);
     # paired: each transition's OOD state is its own state's perturbation (data.buffers.JointBatchSource)
     pairing: str = "independent"
+    # null_space: v(s) in the null space of J(s)^T (Eq. 2); isotropic: anywhere (manifold.DIRECTIONS)
+    direction: str = "null_space"
     chunk_size: int = 4096
 
 
@@ -146,12 +149,16 @@ def draw_ood_states(
     device,
     *,
     chunk_size: int,
+    direction: str = "null_space",
     compile: bool = False,
 ) -> torch.Tensor:
-    """D_ood's states, one per state of ``states``, drawn from ``ood_seed`` on ``device``: the same
-    seed, device and chunk size give the same states (a resume and tools/plot_ood rebuild a run's)."""
+    """D_ood's states, one per state of ``states``, drawn along ``direction`` from ``ood_seed`` on
+    ``device``: the same seed, direction, device and chunk size give the same states (a resume and
+    tools/plot_ood rebuild a run's)."""
     generator = torch.Generator(device=device).manual_seed(ood_seed)
-    return perturb_states(vae, states, alpha, generator=generator, chunk_size=chunk_size, compile=compile)
+    return perturb_states(
+        vae, states, alpha, generator=generator, chunk_size=chunk_size, compile=compile, direction=direction
+    )
 
 
 def build_ood(
@@ -164,11 +171,12 @@ def build_ood(
     batch_size: int,
     compile: bool = False,
 ):
-    """D_ood at the ``ood`` node's alpha, drawn from ``ood_seed``, and the paper's Table 2 statistics
-    (l2 distance; VAE reconstruction error of D and D_ood)."""
+    """D_ood at the ``ood`` node's alpha and direction, drawn from ``ood_seed``, and the paper's Table 2
+    statistics (l2 distance; VAE reconstruction error of D and D_ood)."""
     ood_states = draw_ood_states(
-        vae, states, ood_cfg.alpha, ood_seed, device, chunk_size=ood_cfg.chunk_size, compile=compile
-    )
+        vae, states, ood_cfg.alpha, ood_seed, device,
+        chunk_size=ood_cfg.chunk_size, direction=ood_cfg.direction, compile=compile,
+    )  # fmt: skip
     d_ood = make_ood_buffer(ood_states, batch_size, device=device)
     distance = (ood_states - states).norm(dim=-1)
     stats = {
@@ -180,9 +188,10 @@ def build_ood(
         "recon_error_ood": reconstruction_error(vae, ood_states, ood_cfg.chunk_size).mean().item(),
     }
     log.info(
-        "D_ood: %d states at l2 distance min %.6g / mean %.6g / median %.6g / max %.6g; "
+        "D_ood: %d states (%s directions) at l2 distance min %.6g / mean %.6g / median %.6g / max %.6g; "
         "VAE reconstruction error D %.4g vs D_ood %.4g",
         len(d_ood),
+        ood_cfg.direction,
         stats["min"],
         stats["mean"],
         stats["median"],
@@ -263,6 +272,10 @@ class OSCAR(ConservativeSAC):
                 f"ood.pairing must be one of {', '.join(OOD_PAIRINGS)}, got {cfg.ood.pairing!r}",
             ),
             (
+                cfg.ood.direction in DIRECTIONS,
+                f"ood.direction must be one of {', '.join(DIRECTIONS)}, got {cfg.ood.direction!r}",
+            ),
+            (
                 cfg.vae.latent_dim is None or cfg.vae.latent_dim >= 1,
                 f"vae.latent_dim must be >= 1, got {cfg.vae.latent_dim}",
             ),
@@ -296,6 +309,7 @@ class OSCAR(ConservativeSAC):
             **super().summary_fields(),
             "ood_alpha": self.cfg.ood.alpha,
             "ood_pairing": self.cfg.ood.pairing,
+            "ood_direction": self.cfg.ood.direction,
         }
         stats = self.ood_stats
         if stats is not None:  # D_ood is built (build_states)
