@@ -10,7 +10,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from oscar_torchrl.tasks import ENVIRONMENTS
 
-__all__ = ["gym_id", "make_env", "deterministic_rollouts", "evaluate_policy"]
+__all__ = ["gym_id", "make_env", "deterministic_rollouts", "stochastic_rollouts", "evaluate_policy"]
 
 
 def gym_id(env_name: str) -> str:
@@ -50,6 +50,15 @@ def make_env(
 
 
 @torch.no_grad()
+def _rollouts(actor, env: EnvBase, episodes: int, exploration: ExplorationType, max_steps: int, seed: int):
+    env.set_seed(seed)
+    with set_exploration_type(exploration):
+        return [
+            env.rollout(max_steps, actor, break_when_any_done=True, auto_cast_to_device=True)
+            for _ in range(episodes)
+        ]
+
+
 def deterministic_rollouts(
     actor: TensorDictModuleBase, env: EnvBase, episodes: int, *, max_steps: int = 1000, seed: int = 0
 ) -> list[TensorDictBase]:
@@ -59,12 +68,22 @@ def deterministic_rollouts(
     most ``max_steps`` steps. The env is seeded with ``seed`` first, so the same
     policy gives the same episodes.
     """
-    env.set_seed(seed)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        return [
-            env.rollout(max_steps, actor, break_when_any_done=True, auto_cast_to_device=True)
-            for _ in range(episodes)
-        ]
+    return _rollouts(actor, env, episodes, ExplorationType.DETERMINISTIC, max_steps, seed)
+
+
+def stochastic_rollouts(
+    actor: TensorDictModuleBase, env: EnvBase, episodes: int, *, max_steps: int = 1000, seed: int = 0
+) -> list[TensorDictBase]:
+    """``episodes`` episodes of the stochastic policy (actions sampled), as :func:`deterministic_rollouts`.
+
+    The actions are drawn from torch's RNG seeded with ``seed`` inside ``torch.random.fork_rng``
+    (on the actor's device too), so the same policy gives the same episodes and the caller's
+    random stream is left as it was.
+    """
+    device = next(iter(actor.parameters()), torch.empty(0)).device
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(seed)
+        return _rollouts(actor, env, episodes, ExplorationType.RANDOM, max_steps, seed)
 
 
 def evaluate_policy(

@@ -94,6 +94,7 @@ def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
         assert value == pytest.approx(0.01, rel=1e-4)
     last_eval = [r for r in rows if r["kind"] == "eval"][-1]
     assert float(last_eval["normalized_score"]) == pytest.approx(summary["final_normalized_score"], rel=1e-5)
+    assert int(last_eval["bias_states"]) > 0 and math.isfinite(float(last_eval["q_bias"]))
 
     # the score comes from real GymEnv episodes: replaying the final policy gives the same return
     from oscar_torchrl import OSCARLoss, make_actor, make_critic
@@ -326,6 +327,32 @@ def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file, opt
 
     assert evals(straight) == evals(killed)
     assert losses(straight) == losses(killed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["oscar", "sac-n"])
+def test_the_estimation_check_leaves_training_and_the_scores_as_they_are(tmp_path, hopper_file, algo):
+    """The stochastic episodes draw from a seed of their own: with and without them, every train
+    metric and every score is the same, and only the run with them has the q_bias columns."""
+    runs = {}
+    for episodes in (0, 3):
+        run_dir = tmp_path / f"bias-{episodes}"
+        overrides = for_algo(algo, [*TINY, f"algo={algo}", f"dataset.path={hopper_file}", "progress=false"])
+        result = train(*overrides, f"eval.bias_episodes={episodes}", f"hydra.run.dir={run_dir}")
+        assert result.returncode == 0, result.stderr[-3000:]
+        runs[episodes] = read_csv(run_dir / "metrics.csv")
+
+    bias_columns = ("q_bias", "q_bias_std", "soft_return", "bias_states")
+
+    def without_bias(rows):
+        return [{k: v for k, v in r.items() if k not in (*bias_columns, "steps_per_s")} for r in rows]
+
+    assert without_bias(runs[0]) == without_bias(runs[3])
+    evals = [r for r in runs[3] if r["kind"] == "eval"]
+    assert len(evals) == 2 and all(
+        int(r["bias_states"]) > 0 and math.isfinite(float(r["q_bias"])) for r in evals
+    )
+    assert all(r["q_bias"] == "" for r in runs[0])
 
 
 @pytest.mark.slow

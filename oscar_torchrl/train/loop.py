@@ -53,7 +53,7 @@ def train(
     )
     interval_start, interval_steps = time.perf_counter(), 0
     if state.step == cfg.train.steps == 0:
-        evaluate(cfg, agent, env, recorder, state)
+        evaluate(algorithm, agent, env, recorder, state)
     while state.step < cfg.train.steps:
         step = state.step + 1
         batch = batches.sample()
@@ -79,7 +79,7 @@ def train(
             interval_start, interval_steps = time.perf_counter(), 0
         state.step = step
         if step % cfg.eval.every == 0 or step == cfg.train.steps:
-            evaluate(cfg, agent, env, recorder, state)
+            evaluate(algorithm, agent, env, recorder, state)
             bar.set_postfix(score=f"{state.last_score:.1f}")
         signum = stop.signum  # read once: a signal from here on waits for the next step
         if step % cfg.checkpoint.every == 0 or step == cfg.train.steps or signum is not None:

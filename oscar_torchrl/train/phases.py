@@ -1,7 +1,8 @@
 """The phases every algorithm shares: D before the training loop, and the evaluation the loop calls.
 
 - :func:`load_dataset`   D, in TorchRL's TED layout (optionally standardized);
-- :func:`evaluate`       the deterministic policy's return and normalized score.
+- :func:`evaluate`       the deterministic policy's return and normalized score, and the
+                         algorithm's estimation check (the SAC family's Q against the soft return).
 
 OSCAR's own phases, the state VAE and D_ood (Alg. 1 lines 2-6), are its algorithm's
 (:mod:`oscar_torchrl.train.algorithms.oscar`).
@@ -106,26 +107,27 @@ def evaluation_seed(cfg: DictConfig, step: int) -> int:
     return cfg.seed + step
 
 
-def evaluate(cfg: DictConfig, agent, env, recorder: MetricsRecorder, state: RunState) -> None:
-    """``eval.episodes`` episodes of the deterministic policy at ``state.step``: recorded, kept in
-    ``state`` and printed."""
+def evaluate(algorithm, agent, env, recorder: MetricsRecorder, state: RunState) -> None:
+    """``eval.episodes`` episodes of the deterministic policy at ``state.step``, then the algorithm's
+    estimation check (``Algorithm.estimation_check``, its episodes after the scored ones, from the
+    same seed): recorded, the score kept in ``state`` and printed."""
+    cfg = algorithm.cfg
     hooks.current().evaluation_starting(state.step)
+    seed = evaluation_seed(cfg, state.step)
     returns = torch.tensor(
-        evaluate_policy(
-            agent.policy,
-            env,
-            cfg.eval.episodes,
-            max_steps=cfg.env.max_episode_steps,
-            seed=evaluation_seed(cfg, state.step),
-        )
+        evaluate_policy(agent.policy, env, cfg.eval.episodes, max_steps=cfg.env.max_episode_steps, seed=seed)
     )
     mean = returns.mean().item()
     score = normalize_return(mean, *state.ref_scores)
     std = returns.std().item() if returns.numel() > 1 else 0.0
-    recorder.record(state.step, run_files.EVAL, dict(zip(run_files.EVAL_COLUMNS, (mean, std, score))))
+    estimation = algorithm.estimation_check(agent, env, seed)
+    recorder.record(
+        state.step, run_files.EVAL, {**dict(zip(run_files.EVAL_COLUMNS, (mean, std, score))), **estimation}
+    )
     state.record_evaluation(mean, score)
+    bias = f", Q bias {estimation['q_bias']:+.3f}" if "q_bias" in estimation else ""
     tqdm.write(
         f"[eval] step {state.step:,}: return {mean:.1f} ± {std:.1f} over {returns.numel()} episodes, "
-        f"normalized score {score:.1f} (best {state.best_score:.1f})",
+        f"normalized score {score:.1f} (best {state.best_score:.1f}){bias}",
         file=sys.stderr,
     )

@@ -26,6 +26,8 @@ import re
 from collections.abc import Sequence
 from pathlib import Path
 
+from oscar_torchrl.estimation import BIAS_KEYS
+
 __all__ = [
     "CONFIG",
     "METRICS",
@@ -118,6 +120,9 @@ KEY_COLUMNS = ("step", "kind")  # every row's
 TRAIN_KNOB_COLUMNS = ("ood_alpha", "beta")
 STEPS_PER_S = "steps_per_s"
 EVAL_COLUMNS = ("return", "return_std", "normalized_score")
+#: an eval row's estimation check, SAC-family runs only (Algorithm.estimation_check): REDQ's normalized
+#: bias of Q against the soft return on the stochastic policy's episodes (oscar_torchrl.estimation)
+BIAS_COLUMNS = BIAS_KEYS
 VAE_PREFIX = "vae_"  # a vae row's columns: the VAE's losses (manifold.vae_loss), prefixed
 VAE_COLUMNS = tuple(f"{VAE_PREFIX}{name}" for name in ("loss", "reconstruction", "kl"))
 
@@ -129,6 +134,7 @@ def metric_columns(train_metrics: Sequence[str]) -> list[str]:
         *train_metrics,
         *TRAIN_KNOB_COLUMNS,
         *EVAL_COLUMNS,
+        *BIAS_COLUMNS,
         STEPS_PER_S,
         *VAE_COLUMNS,
     ]

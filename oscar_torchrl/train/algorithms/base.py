@@ -117,6 +117,12 @@ class Algorithm:
         algorithm has no such knob, or no phases of its own)."""
         return dict.fromkeys(run_files.SUMMARY_KNOBS + run_files.SUMMARY_STATISTICS)
 
+    def estimation_check(self, agent: Agent, env, seed: int) -> dict[str, float]:
+        """An evaluation's ``run_files.BIAS_COLUMNS``: how far the critics' Q lies from the return it
+        estimates, on episodes drawn from ``seed`` apart from training's random stream; {} (none) by
+        default."""
+        return {}
+
     def build_states(self, states: torch.Tensor, recorder, device, resumed, stop) -> None:
         """The algorithm's own phases between D (``states``, its observations) and the agent, from
         ``resumed``'s :meth:`checkpoint_fields` on resume; none by default."""

@@ -26,7 +26,8 @@ from oscar_torchrl.manifold import (
 from oscar_torchrl.objectives import OSCARLoss
 from oscar_torchrl.train import hooks, run_files
 from oscar_torchrl.train.algorithms.conservative import ConservativeSAC, ConservativeTrainNode
-from oscar_torchrl.train.config import GAMMA, AlgoConfig, ConfigError, RunConfig, check_rates, finite_positive
+from oscar_torchrl.train.algorithms.sac_n import SACNRunConfig
+from oscar_torchrl.train.config import GAMMA, AlgoConfig, ConfigError, check_rates, finite_positive
 
 __all__ = [
     "APPENDIX_B",
@@ -80,7 +81,7 @@ class OODConfig:
 
 
 @dataclass
-class OSCARRunConfig(RunConfig):
+class OSCARRunConfig(SACNRunConfig):
     algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="oscar"))
     # OSCARLoss's defaults, but beta: the dataset's APPENDIX_B preset
     loss: OSCARLossConfig = field(

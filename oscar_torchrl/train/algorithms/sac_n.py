@@ -7,13 +7,23 @@ from dataclasses import dataclass, field
 from hydra.utils import instantiate
 
 from oscar_torchrl.data.buffers import SAMPLERS
+from oscar_torchrl.envs import stochastic_rollouts
+from oscar_torchrl.estimation import estimation_bias
 from oscar_torchrl.loss_configs import SACNLossConfig
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.objectives import SACNLoss
 from oscar_torchrl.train.algorithms.base import Agent, Algorithm, UpdateStep
-from oscar_torchrl.train.config import GAMMA, AlgoConfig, ConfigError, RunConfig, TrainConfig, check_rates
+from oscar_torchrl.train.config import (
+    GAMMA,
+    AlgoConfig,
+    ConfigError,
+    EvalConfig,
+    RunConfig,
+    TrainConfig,
+    check_rates,
+)
 
-__all__ = ["SACN", "SACNRunConfig", "SACNTrainNode"]
+__all__ = ["SACN", "SACNEvalNode", "SACNRunConfig", "SACNTrainNode"]
 
 #: the loss node's keys the trainer fills itself (from train.actor_hidden, train.critic_hidden and the actor)
 BUILT_BY_THE_TRAINER = ("actor_network", "qvalue_network", "action_spec")
@@ -32,11 +42,23 @@ class SACNTrainNode(TrainConfig):
 
 
 @dataclass
+class SACNEvalNode(EvalConfig):
+    """SAC's ``eval`` node: the estimation check's episodes beside the scored ones."""
+
+    # episodes of the stochastic policy per evaluation, unscored, on which Q is compared with the soft
+    # return (metrics.csv's q_bias columns; oscar_torchrl.estimation); 0: no check
+    bias_episodes: int = 3
+
+
+@dataclass
 class SACNRunConfig(RunConfig):
+    """The SAC family's run: oscar and cql extend it with their own loss and train nodes."""
+
     algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="sac-n"))
     # the library's config of the loss (each default its constructor's), with Table A1's discount
     loss: SACNLossConfig = field(default_factory=lambda: SACNLossConfig(gamma=GAMMA))
     train: SACNTrainNode = field(default_factory=SACNTrainNode)
+    eval: SACNEvalNode = field(default_factory=SACNEvalNode)
 
 
 class SACN(Algorithm):
@@ -75,6 +97,10 @@ class SACN(Algorithm):
             ),
             (train.priority_alpha >= 0, f"train.priority_alpha must be >= 0, got {train.priority_alpha}"),
             (
+                self.cfg.eval.bias_episodes >= 0,
+                f"eval.bias_episodes must be >= 0, got {self.cfg.eval.bias_episodes}",
+            ),
+            (
                 0 <= train.priority_beta <= 1,
                 f"train.priority_beta must be in [0, 1], got {train.priority_beta}",
             ),
@@ -110,6 +136,17 @@ class SACN(Algorithm):
     def summary_fields(self) -> dict:
         # the conservative weight of the paper's beta = 0 ablation, which SAC-N is
         return {**super().summary_fields(), "beta": 0.0, "with_lagrange": False}
+
+    def estimation_check(self, agent: Agent, env, seed: int) -> dict[str, float]:
+        """REDQ's normalized bias of the critics against the soft return, on ``eval.bias_episodes``
+        episodes of the stochastic policy (:func:`~oscar_torchrl.estimation.estimation_bias`)."""
+        episodes = self.cfg.eval.bias_episodes
+        if episodes == 0:
+            return {}
+        rollouts = stochastic_rollouts(
+            agent.policy, env, episodes, max_steps=self.cfg.env.max_episode_steps, seed=seed
+        )
+        return estimation_bias(agent.loss, rollouts)
 
     def make_agent(self, obs_dim: int, action_spec, device) -> Agent:
         train = self.cfg.train
