@@ -41,3 +41,14 @@ def test_a_renamed_column_is_compared_under_its_new_name_and_a_missing_job_fails
         same_metrics.main([str(tmp_path / "a"), str(tmp_path / "b"), "--rename", "q_ood=q_conservative"]) == 1
     )
     assert "cql: in " in capsys.readouterr().out
+
+
+def test_a_column_the_newer_tree_adds_is_left_out_only_when_named(tmp_path, capsys):
+    write_run(tmp_path / "a", "oscar")
+    write_run(tmp_path / "b", "oscar")
+    (tmp_path / "b" / "oscar" / "metrics.csv").write_text(
+        "step,kind,q_data,q_bias,normalized_score,steps_per_s\n50,train,1.5,,,30.1\n50,eval,,-0.2,2.3,\n"
+    )
+    assert same_metrics.main([str(tmp_path / "a"), str(tmp_path / "b")]) == 1
+    assert "step 50 eval q_bias: None != -0.2" in capsys.readouterr().out
+    assert same_metrics.main([str(tmp_path / "a"), str(tmp_path / "b"), "--added", "q_bias"]) == 0
