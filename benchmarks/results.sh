@@ -53,6 +53,14 @@
 #   long-report
 #             the study's report from the run files kept in benchmarks/runs/, and q_data against the
 #             data's discounted return
+#   ood-<direction>-<alpha>
+#             "Is it the OOD states?": OSCAR at beta 0.5 (the paper's draw) with ood.direction=<direction>
+#             (null_space or isotropic) at ood.alpha=<alpha> on halfcheetah-medium-replay, as the long
+#             run's parts run (100k steps, 10 evaluation episodes every 5k), seeds ${seeds} (default
+#             0-4), into a sweep dir named after the part and the seeds (ood-isotropic-1-s0); its
+#             halfcheetah-medium groups are long-oscar-, long-cql- and long-control-halfcheetah-medium
+#   ood-report
+#             that study's report from the run files kept in benchmarks/runs/
 #   identity  the five algorithms for 300 steps (+experiment=quick, halfcheetah-medium-replay, seed 0, one
 #             thread, a train row every 50 steps, an evaluation of one episode every 150, OSCAR's VAE
 #             300 steps), into $out/identity/<algo>: benchmarks/same_metrics.py compares two trees'
@@ -169,6 +177,13 @@ for part in "${parts[@]}"; do
       esac
       python train.py -m "${long[@]}" +task="$long_task" "${algo_args[@]}" "seed=${seeds:-0,1,2,3,4}" \
         hydra.sweep.dir="$(seed_sweep)" ;;
+    ood-null_space-* | ood-isotropic-*)
+      direction="${part#ood-}" && direction="${direction%%-*}" && alpha="${part#ood-"$direction"-}"
+      python train.py -m "${long[@]}" +task=halfcheetah-medium-replay algo=oscar ood.direction="$direction" \
+        ood.alpha="$alpha" "seed=${seeds:-0,1,2,3,4}" hydra.sweep.dir="$(seed_sweep)" ;;
+    ood-report)
+      oscar-report benchmarks/runs/ood-* benchmarks/runs/long-*-halfcheetah-medium-replay-* \
+        benchmarks/runs/long-*-halfcheetah-medium-s* --out benchmarks/results/ood ;;
     long-report)
       oscar-report benchmarks/runs/long-* --out benchmarks/results/long
       python benchmarks/q_trajectories.py benchmarks/runs/long-* --steps 5000,25000,50000,75000,100000 \
