@@ -22,11 +22,16 @@ from tensordict import TensorDictBase
 from torch import Tensor
 from torchrl.objectives.value.functional import reward2go
 
-__all__ = ["BIAS_KEYS", "soft_returns", "truncation_margin", "estimation_bias"]
+__all__ = ["BIAS_KEYS", "Q_BIAS", "soft_returns", "truncation_margin", "estimation_bias"]
 
 #: :func:`estimation_bias`'s results: the mean normalized bias, its spread over the states, the mean
 #: soft return and the number of states kept
-BIAS_KEYS = ("q_bias", "q_bias_std", "soft_return", "bias_states")
+Q_BIAS, Q_BIAS_STD, SOFT_RETURN, BIAS_STATES = BIAS_KEYS = (
+    "q_bias",
+    "q_bias_std",
+    "soft_return",
+    "bias_states",
+)
 
 
 def soft_returns(rewards: Tensor, log_probs: Tensor, temperature: float, gamma: float) -> Tensor:

@@ -7,7 +7,7 @@ import pytest
 import yaml
 from conftest import run_report
 
-from oscar_torchrl.report.plots import aggregate_bar_labels
+from oscar_torchrl.report.plots import aggregate_bar_labels, plot_report, profiled_scores
 from oscar_torchrl.report.runs import collect_jobs
 from oscar_torchrl.report.statistics import (
     aggregate,
@@ -80,8 +80,9 @@ def test_the_seed_pair_test_by_hand():
 
 
 def write_job(
-    root, name, algo, task, seed, last, best=None, curve=(), overrides=(), error=None, ood=False, beta=0.5
-):
+    root, name, algo, task, seed, last, best=None, curve=(), overrides=(), error=None, ood=False, beta=0.5,
+    bias=None,
+):  # fmt: skip
     job = root / name
     (job / ".hydra").mkdir(parents=True)
     env, dataset = task.split("-", 1)
@@ -107,7 +108,11 @@ def write_job(
             ood_reconstruction_error={"data": 1.0, "ood": 1.5},
         )
     (job / "summary.json").write_text(json.dumps(summary))
-    rows = ["step,kind,normalized_score"] + [f"{s},eval,{v}" for s, v in curve]
+    # bias: one q_bias per curve point (None: a row without the estimation check)
+    biases = bias if bias is not None else [None] * len(curve)
+    rows = ["step,kind,normalized_score,q_bias"] + [
+        f"{s},eval,{v},{'' if b is None else b}" for (s, v), b in zip(curve, biases)
+    ]
     (job / "metrics.csv").write_text("\n".join(rows) + "\n")
 
 
@@ -249,6 +254,60 @@ def test_an_ablations_iqm_bar_names_the_one_task_it_covers(sweep):
     labels = dict(zip((r.label for r in results), aggregate_bar_labels(results)))
     assert labels["oscar"] == "oscar" and labels["cql"] == "cql"
     assert labels["oscar loss.beta=5"] == "oscar loss.beta=5\n(hopper-medium only)"
+
+
+def test_the_estimation_checks_last_bias_is_tabled_per_group_and_plotted(tmp_path):
+    """The last evaluation's q_bias per seed, its mean and interval; a run without the check (an older
+    run dir, or td3bc) has no row; q_bias.png is drawn only where some run has the check."""
+    curve = [(5000, 10.0), (10000, 20.0)]
+    for seed, last in enumerate((0.5, 0.25, 1.0)):
+        write_job(
+            tmp_path, f"oscar-{seed}", "oscar", "hopper-medium", seed, 20.0, curve=curve, bias=[9.0, last]
+        )
+    write_job(tmp_path, "cql-0", "cql", "hopper-medium", 0, 20.0, curve=curve)
+    jobs = collect_jobs(tmp_path)
+    table = format_table(jobs, resamples=200)
+    lines = table.split("estimation check, last evaluation")[1].splitlines()[1:]
+    block = lines[: lines.index("")] if "" in lines else lines
+    assert len(block) == 1 and block[0].split()[:3] == ["hopper-medium", "oscar", "+0.583"]
+    assert block[0].endswith("0: +0.500  1: +0.250  2: +1.000") and "[+0.250, +1.000]*" in block[0]
+    written = {
+        p.name for p in plot_report(jobs, aggregate(jobs, resamples=200), tmp_path / "plots", resamples=200)
+    }
+    assert "q_bias.png" in written
+    old = tmp_path / "old"
+    write_job(old, "cql-0", "cql", "hopper-medium", 0, 20.0, curve=curve)
+    assert "estimation check" not in format_table(collect_jobs(old), resamples=200)
+    assert "q_bias.png" not in {
+        p.name for p in plot_report(collect_jobs(old), [], old / "plots", resamples=200)
+    }
+
+
+def test_an_ablation_over_the_compared_tasks_is_labelled_one_and_drawn_in_the_profile(sweep, tmp_path):
+    """The long run's control (cql loss.beta=0.5) ran the same tasks as the algorithms: its bar says
+    "ablation", not "(2 tasks only)", and the performance profile draws it."""
+    for task in ("hopper-medium", "walker2d-medium"):
+        for seed in range(3):
+            write_job(
+                sweep, f"c-{task}-{seed}", "cql", task, seed, 30.0, overrides=["loss.beta=0.5"], beta=0.5
+            )
+    jobs = collect_jobs(sweep)
+    results = {r.label: r for r in aggregate(jobs, resamples=200)}
+    control = results["cql loss.beta=0.5"]
+    assert (
+        control.tasks == ["hopper-medium", "walker2d-medium"] and not control.own_tasks and control.ablation
+    )
+    assert not results["oscar"].ablation
+    assert aggregate_bar_labels([control, results["cql"]]) == ["cql loss.beta=0.5\n(ablation)", "cql"]
+    profiled = profiled_scores(jobs)
+    assert sorted(profiled) == ["cql", "cql loss.beta=0.5 (ablation)", "oscar"]
+    assert profiled["cql loss.beta=0.5 (ablation)"] == {
+        "hopper-medium": [30.0] * 3,
+        "walker2d-medium": [30.0] * 3,
+    }
+    assert "performance_profile.png" in {
+        p.name for p in plot_report(jobs, list(results.values()), tmp_path, resamples=200)
+    }
 
 
 def test_an_ablation_over_two_tasks_leaves_the_algorithms_aggregate_over_all_of_theirs(sweep):

@@ -19,12 +19,15 @@ stratified-bootstrap CI, and the probability that OSCAR improves on each baselin
 computed as rliable computes them (below).
 
 Where OSCAR's D_ood was built, its Table 2 statistics (l2 distance to D, the
-VAE's reconstruction error on D and D_ood) are printed too. The plots, as PNGs
-in ``--out`` (default: the first directory): learning_curves.png (one panel per
-task, a thin line per seed and the mean per algorithm with its band),
+VAE's reconstruction error on D and D_ood) are printed too, and where a SAC-family
+run has the estimation check, the last evaluation's normalized Q bias per group.
+The plots, as PNGs in ``--out`` (default: the first directory): learning_curves.png
+(one panel per task, a thin line per seed and the mean per algorithm with its band),
+q_bias.png (the same for the Q bias),
 aggregate_iqm.png (IQM per algorithm with its CI), performance_profile.png (the
 fraction of runs above each score, over the tasks compared, with a stratified
-bootstrap band) and, when beta varies, score_vs_beta.png.
+bootstrap band; ablations over the same tasks dashed) and, when beta varies,
+score_vs_beta.png.
 """
 
 from __future__ import annotations

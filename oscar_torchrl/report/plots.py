@@ -1,5 +1,5 @@
-"""The report's plots: learning curves, the aggregate IQM, the performance profile, and the score
-against beta."""
+"""The report's plots: learning curves, the estimation check's Q bias, the aggregate IQM, the
+performance profile, and the score against beta."""
 
 from __future__ import annotations
 
@@ -24,16 +24,16 @@ from oscar_torchrl.report.statistics import (
     seed_interval,
 )
 
-__all__ = ["aggregate_bar_labels", "learning_curve", "plot_report", "profile_taus"]
+__all__ = ["aggregate_bar_labels", "learning_curve", "plot_report", "profile_taus", "profiled_scores"]
 
 PROFILE_POINTS = 101  # the performance profile's taus
 
 
-def learning_curve(group: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0):
-    """A group's curves, of its finished runs (those the table counts): (seed lines as (steps,
-    scores) per run, the steps every run evaluated, the mean over runs there, and its interval's
-    low and high (:func:`seed_interval`))."""
-    curves = [dict(job.curve) for job in group if job.done and job.curve]
+def learning_curve(group: Sequence[Job], *, reading: str = "curve", resamples=DEFAULT_RESAMPLES, seed=0):
+    """A group's curves of ``reading`` (a Job's ``curve``, the scores, or ``bias_curve``), of its finished
+    runs (those the table counts): (seed lines as (steps, values) per run, the steps every run
+    evaluated, the mean over runs there, and its interval's low and high (:func:`seed_interval`))."""
+    curves = [dict(getattr(job, reading)) for job in group if job.done and getattr(job, reading)]
     lines = [(sorted(c), [c[s] for s in sorted(c)]) for c in curves]
     steps = sorted(set.intersection(*(set(c) for c in curves))) if curves else []
     values = [[c[s] for c in curves] for s in steps]
@@ -49,14 +49,80 @@ def profile_taus(scores: dict[str, dict[str, list[float]]]) -> np.ndarray:
     return np.linspace(min(0.0, values.min()), values.max(), PROFILE_POINTS)
 
 
+ABLATION_SUFFIX = " (ablation)"  # a profile's legend label of an ablation
+
+
+def profiled_scores(jobs: Sequence[Job]) -> dict[str, dict[str, list[float]]]:
+    """The performance profile's runs, legend label -> task -> last scores: the algorithms over the
+    tasks they share, and each ablation that ran those tasks, labelled with :data:`ABLATION_SUFFIX`."""
+    scores, own_tasks, ablations = compared_scores(jobs)
+    return {
+        f"{name}{ABLATION_SUFFIX}" if name in ablations else name: by_task
+        for name, by_task in scores.items()
+        if name not in own_tasks
+    }
+
+
 def aggregate_bar_labels(results: Sequence[Aggregate]) -> list[str]:
-    """The IQM bars' labels; an ablation, aggregated over the tasks it ran, says so (the table names them)."""
+    """The IQM bars' labels: one aggregated over other tasks than the compared ones says which (the
+    table names them), an ablation over the compared tasks says it is one."""
     return [
         f"{r.label}\n({r.tasks[0] if len(r.tasks) == 1 else f'{len(r.tasks)} tasks'} only)"
         if r.own_tasks
+        else f"{r.label}\n(ablation)"
+        if r.ablation
         else r.label
         for r in results
     ]
+
+
+def _curve_panels(
+    plt, groups, tasks, colors, reading, ylabel, title, path, *, resamples, seed, zero_line=False
+):
+    """One panel per task of every group's :func:`learning_curve` of ``reading``, the legend below: ``path``."""
+    names = sorted({name for _, name in groups})
+    columns = min(len(tasks), 2)
+    rows = math.ceil(len(tasks) / columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 3.2 * rows), squeeze=False)
+    for ax, task in zip(axes.flat, tasks):
+        for name in names:
+            lines, steps, means, lows, highs = learning_curve(
+                groups.get((task, name), []), reading=reading, resamples=resamples, seed=seed
+            )
+            if not lines:
+                continue
+            for seed_steps, seed_values in lines:
+                ax.plot(seed_steps, seed_values, color=colors[name], linewidth=0.6, alpha=0.45)
+            ax.plot(steps, means, marker=".", color=colors[name], linewidth=1.8, label=name)
+            if len(lines) > 1:
+                ax.fill_between(steps, lows, highs, color=colors[name], alpha=0.2)
+        if zero_line:
+            ax.axhline(0.0, color="black", linewidth=0.6)
+        ax.set_title(task, fontsize="medium")
+        ax.set_xlabel("gradient step")
+        ax.set_ylabel(ylabel)
+    for ax in list(axes.flat)[len(tasks) :]:
+        ax.axis("off")
+    legend = {}  # every group once, whichever panels it appears in
+    for ax in axes.flat:
+        for handle, name in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(name, handle)
+    handles, labels = list(legend.values()), list(legend)
+    # as many legend columns as fit the figure's width at about 0.07 inch a character, below the
+    # panels; the saved image's bounding box takes in the whole legend (bbox_inches="tight")
+    per_column = 0.07 * max((len(label) for label in labels), default=0) + 0.6
+    ncol = max(1, min(len(labels), int(fig.get_figwidth() // per_column)))
+    fig.suptitle(
+        f"{title}\n(with fewer than {MIN_SEEDS} seeds the band is the seeds' range)", fontsize="medium"
+    )
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    if labels:  # none while every job of the dirs is unfinished: empty panels, no legend
+        fig.legend(
+            handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol, fontsize="small"
+        )
+    fig.savefig(path, dpi=80, bbox_inches="tight")
+    plt.close(fig)
+    return path
 
 
 def plot_report(
@@ -67,9 +133,9 @@ def plot_report(
     resamples=DEFAULT_RESAMPLES,
     seed=0,
 ) -> list[Path]:
-    """learning_curves.png, aggregate_iqm.png (of ``results``, :func:`aggregate`'s),
-    performance_profile.png and, when beta varies, score_vs_beta.png in ``out_dir``; ``resamples``
-    for the curves', the profile's and beta's intervals."""
+    """learning_curves.png, q_bias.png (where a run has the estimation check), aggregate_iqm.png (of
+    ``results``, :func:`aggregate`'s), performance_profile.png and, when beta varies,
+    score_vs_beta.png in ``out_dir``; ``resamples`` for the curves', the profile's and beta's intervals."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -82,48 +148,20 @@ def plot_report(
     colors = {name: plt.cm.tab10(i % 10) for i, name in enumerate(names)}
     written = []
 
-    columns = min(len(tasks), 2)
-    rows = math.ceil(len(tasks) / columns)
-    fig, axes = plt.subplots(rows, columns, figsize=(5 * columns, 3.2 * rows), squeeze=False)
-    for ax, task in zip(axes.flat, tasks):
-        for name in names:
-            lines, steps, means, lows, highs = learning_curve(
-                groups.get((task, name), []), resamples=resamples, seed=seed
-            )
-            if not lines:
-                continue
-            for seed_steps, seed_scores in lines:
-                ax.plot(seed_steps, seed_scores, color=colors[name], linewidth=0.6, alpha=0.45)
-            ax.plot(steps, means, marker=".", color=colors[name], linewidth=1.8, label=name)
-            if len(lines) > 1:
-                ax.fill_between(steps, lows, highs, color=colors[name], alpha=0.2)
-        ax.set_title(task, fontsize="medium")
-        ax.set_xlabel("gradient step")
-        ax.set_ylabel("normalized score")
-    for ax in list(axes.flat)[len(tasks) :]:
-        ax.axis("off")
-    legend = {}  # every algorithm once, whichever panels it appears in
-    for ax in axes.flat:
-        for handle, name in zip(*ax.get_legend_handles_labels()):
-            legend.setdefault(name, handle)
-    handles, labels = list(legend.values()), list(legend)
-    # as many legend columns as fit the figure's width at about 0.07 inch a character, below the
-    # panels; the saved image's bounding box takes in the whole legend (bbox_inches="tight")
-    per_column = 0.07 * max((len(label) for label in labels), default=0) + 0.6
-    ncol = max(1, min(len(labels), int(fig.get_figwidth() // per_column)))
-    fig.suptitle(
-        "learning curves: each seed (thin), the mean over seeds with its 95% bootstrap CI\n"
-        f"(with fewer than {MIN_SEEDS} seeds the band is the seeds' range)",
-        fontsize="medium",
-    )
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
-    if labels:  # none while every job of the dirs is unfinished: empty panels, no legend
-        fig.legend(
-            handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=ncol, fontsize="small"
+    scores_title = "learning curves: each seed (thin), the mean over seeds with its 95% bootstrap CI"
+    written.append(
+        _curve_panels(plt, groups, tasks, colors, "curve", "normalized score", scores_title, out_dir / "learning_curves.png",
+                      resamples=resamples, seed=seed)
+    )  # fmt: skip
+    if any(job.bias_curve for job in jobs):
+        bias_title = (
+            "estimation check: normalized Q bias (Q - soft return) / mean |soft return|, stochastic policy;\n"
+            "each seed (thin), the mean over seeds with its 95% bootstrap CI"
         )
-    written.append(out_dir / "learning_curves.png")
-    fig.savefig(written[-1], dpi=80, bbox_inches="tight")
-    plt.close(fig)
+        written.append(
+            _curve_panels(plt, groups, tasks, colors, "bias_curve", "normalized Q bias", bias_title, out_dir / "q_bias.png",
+                          resamples=resamples, seed=seed, zero_line=True)
+        )  # fmt: skip
 
     if results:
         fig, ax = plt.subplots(figsize=(7.5, 0.5 * len(results) + 1.5))
@@ -144,16 +182,22 @@ def plot_report(
         fig.savefig(written[-1], dpi=80, bbox_inches="tight")
         plt.close(fig)
 
-    scores, own_tasks = compared_scores(jobs)
-    profiled = {name: by_task for name, by_task in scores.items() if name not in own_tasks}
+    profiled = profiled_scores(jobs)
     if profiled:
         taus = profile_taus(profiled)
         fig, ax = plt.subplots(figsize=(6.5, 4))
         for name, by_task in sorted(profiled.items()):
             samples = list(by_task.values())
             low, high = performance_profile_band(samples, taus, resamples=resamples, seed=seed)
-            ax.plot(taus, performance_profile(samples, taus), color=colors.get(name, "grey"), label=name)
-            ax.fill_between(taus, low, high, color=colors.get(name, "grey"), alpha=0.2)
+            group = name.removesuffix(ABLATION_SUFFIX)
+            ax.plot(
+                taus,
+                performance_profile(samples, taus),
+                color=colors.get(group, "grey"),
+                linestyle="--" if group != name else "-",
+                label=name,
+            )
+            ax.fill_between(taus, low, high, color=colors.get(group, "grey"), alpha=0.2)
         shared = sorted({task for by_task in profiled.values() for task in by_task})
         runs = ", ".join(
             f"{name} {sum(map(len, by_task.values()))}" for name, by_task in sorted(profiled.items())

@@ -2,7 +2,8 @@
 
 A job dir is one holding .hydra/config.yaml; its config is the resolved config.yaml the run
 wrote once its inputs were checked (Hydra's own, unresolved, for a job that failed before),
-its outcome summary.json, error.txt or interrupted.txt, its learning curve metrics.csv
+its outcome summary.json, error.txt or interrupted.txt, its learning curve and (SAC family) its
+estimation check's bias metrics.csv
 (file names in :mod:`oscar_torchrl.train.run_files`). Jobs are grouped by task (env, dataset), algorithm
 and any swept key (an override whose value differs between jobs).
 """
@@ -44,6 +45,8 @@ class Job:
     error: str | None = None
     curve: list[tuple[int, float]] = field(default_factory=list)
     interrupted: str | None = None  # the line of a job stopped by a signal and not yet resumed
+    #: (step, q_bias) of each evaluation with an estimation check (none before the check existed)
+    bias_curve: list[tuple[int, float]] = field(default_factory=list)
 
     @property
     def failed(self) -> bool:
@@ -94,10 +97,17 @@ class Job:
     def best_score(self) -> float:
         return float(self.summary["best_normalized_score"])
 
+    @property
+    def last_bias(self) -> float:
+        """The normalized Q bias of the last evaluation's estimation check; nan where it has none."""
+        return self.bias_curve[-1][1] if self.bias_curve else math.nan
 
-def _read_curve(path: Path) -> list[tuple[int, float]]:
+
+def _read_curves(path: Path) -> tuple[list[tuple[int, float]], list[tuple[int, float]]]:
+    """The eval rows' (step, normalized score) and (step, q_bias), the latter where the row has one."""
     rows = run_files.read_metrics(path, kinds=(run_files.EVAL,))
-    return [(int(r["step"]), float(r["normalized_score"])) for r in rows]
+    scores = [(int(r["step"]), float(r["normalized_score"])) for r in rows]
+    return scores, [(int(r["step"]), float(r[run_files.Q_BIAS])) for r in rows if r.get(run_files.Q_BIAS)]
 
 
 def _read_overrides(path: Path) -> dict[str, str]:
@@ -125,6 +135,7 @@ def collect_jobs(*directories: Path) -> list[Job]:
                     error = error_path.read_text().strip().splitlines()[0]
                 else:
                     error = f"no {run_files.SUMMARY} (the job did not finish)"
+            curve, bias_curve = _read_curves(job_dir / run_files.METRICS)
             jobs.append(
                 Job(
                     directory=job_dir,
@@ -135,7 +146,8 @@ def collect_jobs(*directories: Path) -> list[Job]:
                     summary=summary,
                     error=error,
                     interrupted=interrupted,
-                    curve=_read_curve(job_dir / run_files.METRICS),
+                    curve=curve,
+                    bias_curve=bias_curve,
                 )
             )
     return jobs

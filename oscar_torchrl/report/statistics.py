@@ -179,7 +179,10 @@ class Aggregate:
     iqm_ci: tuple[float, float]
     improvement: float | None = None  # P(OSCAR > this), over the tasks both ran
     improvement_ci: tuple[float, float] | None = None
-    own_tasks: bool = False  # an ablation, or an algorithm that ran one task: over the tasks it ran
+    own_tasks: bool = (
+        False  # over the tasks it ran, not the compared ones (an ablation or algorithm that ran others)
+    )
+    ablation: bool = False  # a label with a swept key (``cql loss.beta=0.5``), beside the bare algorithms
     fewest_seeds: int = 0  # the fewest finished runs on any of its tasks
     #: the fewest on any task of the two compared by P(improvement), this and the reference
     fewest_compared_seeds: int = 0
@@ -190,9 +193,10 @@ def compared_tasks(results: Sequence[Aggregate]) -> list[str]:
     return next((r.tasks for r in results if not r.own_tasks), results[0].tasks)
 
 
-def compared_scores(jobs: Sequence[Job]) -> tuple[dict[str, dict[str, list[float]]], set[str]]:
-    """label -> task -> last scores, over the tasks each label is compared on, and the labels
-    taken over their own tasks (see :func:`aggregate`)."""
+def compared_scores(jobs: Sequence[Job]) -> tuple[dict[str, dict[str, list[float]]], set[str], set[str]]:
+    """label -> task -> last scores, over the tasks each label is compared on; the labels taken over
+    their own tasks, other than the compared ones (see :func:`aggregate`); and the ablations, the
+    labels with a swept key where some label has none."""
     scores: dict[str, dict[str, list[float]]] = defaultdict(dict)
     bare: set[str] = set()
     for (task, name), group in group_jobs(jobs).items():
@@ -203,15 +207,16 @@ def compared_scores(jobs: Sequence[Job]) -> tuple[dict[str, dict[str, list[float
                 bare.add(name)
     compared = [name for name in (bare or scores) if len(scores[name]) > 1]
     own_tasks: set[str] = set()
+    ablations = set(scores) - bare if bare else set()
     if compared:
-        own_tasks = set(scores) - set(compared)
         shared = set.intersection(*(set(scores[name]) for name in compared))
+        own_tasks = {name for name in set(scores) - set(compared) if set(scores[name]) != shared}
         scores = {
             name: {t: v for t, v in by_task.items() if t in shared} if name in compared else by_task
             for name, by_task in scores.items()
         }
         scores = {name: by_task for name, by_task in scores.items() if by_task}
-    return dict(scores), own_tasks
+    return dict(scores), own_tasks, ablations
 
 
 def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> list[Aggregate]:
@@ -220,10 +225,11 @@ def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> li
     The algorithms (labels without a swept key) that ran more than one task are
     compared over the tasks all of them ran: an aggregate over different task sets
     compares nothing. An ablation (``oscar loss.beta=5``), or an algorithm that ran
-    one task only, is taken over the tasks it ran. Where no label is a bare
-    algorithm, every label that ran more than one task counts as one.
+    one task only, is taken over the tasks it ran (``own_tasks`` where they are not the
+    compared ones). Where no label is a bare algorithm, every label that ran more than
+    one task counts as one.
     """
-    scores, own_tasks = compared_scores(jobs)
+    scores, own_tasks, ablations = compared_scores(jobs)
     results = []
     for name, by_task in scores.items():
         samples = list(by_task.values())
@@ -235,6 +241,7 @@ def aggregate(jobs: Sequence[Job], *, resamples=DEFAULT_RESAMPLES, seed=0) -> li
                 float(iqm(np.concatenate(samples))),
                 bootstrap_ci(samples, _pooled_iqm, resamples=resamples, seed=seed),
                 own_tasks=name in own_tasks,
+                ablation=name in ablations,
                 fewest_seeds=min(map(len, samples)),
             )
         )

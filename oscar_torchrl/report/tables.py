@@ -64,6 +64,34 @@ def _versus_reference(groups: dict[tuple[str, str], list[Job]], task_width: int,
     ]
 
 
+def _bias_rows(
+    groups: dict[tuple[str, str], list[Job]], task_width: int, width: int, **bootstrap
+) -> list[str]:
+    """Per group with an estimation check: the last evaluation's normalized Q bias, mean over seeds
+    with its interval, and each seed's."""
+    rows = []
+    for (task, name), group in groups.items():
+        done = sorted((job for job in group if job.done and job.bias_curve), key=lambda job: job.seed)
+        if not done:
+            continue
+        values = [job.last_bias for job in done]
+        low, high = seed_interval(values, **bootstrap)
+        mark = RANGE_MARK if is_seed_range(len(values)) else " "
+        interval = f"[{'n/a':^14}]" if math.isnan(low) else f"[{low:+.3f}, {high:+.3f}]"
+        seeds = "  ".join(f"{job.seed}: {job.last_bias:+.3f}" for job in done)
+        rows.append(
+            f"{task:<{task_width}}  {name:<{width}}  {np.mean(values):+7.3f} {interval}{mark}  {seeds}"
+        )
+    if not rows:
+        return []
+    return [
+        "",
+        "estimation check, last evaluation: REDQ's normalized bias (Q - soft return) / mean |soft return| on the "
+        "stochastic policy's episodes (> 0: overestimation); mean over seeds [95% CI], then per seed",
+        *rows,
+    ]
+
+
 def format_table(
     jobs: Sequence[Job], results: Sequence[Aggregate] | None = None, *, resamples=DEFAULT_RESAMPLES, seed=0
 ) -> str:
@@ -117,6 +145,7 @@ def format_table(
             lines.append(f"{task:<{task_width}}  {name:<{width}}  {cells}")
 
     lines += _versus_reference(groups, task_width, width)
+    lines += _bias_rows(groups, task_width, width, resamples=resamples, seed=seed)
 
     if results is None:
         results = aggregate(jobs, resamples=resamples, seed=seed)

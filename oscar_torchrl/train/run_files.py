@@ -26,7 +26,7 @@ import re
 from collections.abc import Sequence
 from pathlib import Path
 
-from oscar_torchrl.estimation import BIAS_KEYS
+from oscar_torchrl.estimation import BIAS_KEYS, Q_BIAS
 
 __all__ = [
     "CONFIG",
@@ -48,6 +48,8 @@ __all__ = [
     "checkpoint_step",
     "CHECKPOINT_NAMES",
     "KINDS",
+    "BIAS_COLUMNS",
+    "Q_BIAS",
     "metric_columns",
     "read_metrics",
     "current_metric_name",
