@@ -185,8 +185,8 @@ for part in "${parts[@]}"; do
       oscar-report benchmarks/runs/ood-* benchmarks/runs/long-*-halfcheetah-medium-replay-* \
         benchmarks/runs/long-*-halfcheetah-medium-s* --out benchmarks/results/ood ;;
     long-report)
-      oscar-report benchmarks/runs/long-* --out benchmarks/results/long
-      python benchmarks/q_trajectories.py benchmarks/runs/long-* --steps 5000,25000,50000,75000,100000 \
+      oscar-report benchmarks/runs/long-*-medium-replay-* --out benchmarks/results/long
+      python benchmarks/q_trajectories.py benchmarks/runs/long-*-medium-replay-* --steps 5000,25000,50000,75000,100000 \
         --data-return --plot benchmarks/results/long/q_data.png ;;
     *) echo "unknown part: $part" >&2; exit 2 ;;
   esac

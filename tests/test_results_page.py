@@ -24,9 +24,11 @@ def report_blocks() -> dict[str, list[str]]:
 
 
 def test_the_studies_blocks_are_found():
-    assert {"benchmarks/runs/pairing-*", "benchmarks/runs/size-*", "benchmarks/runs/long-*"} <= set(
-        report_blocks()
-    )
+    assert {
+        "benchmarks/runs/pairing-*",
+        "benchmarks/runs/size-*",
+        "benchmarks/runs/long-*-medium-replay-*",
+    } <= set(report_blocks())
 
 
 @pytest.mark.slow
