@@ -76,12 +76,11 @@ def stochastic_rollouts(
 ) -> list[TensorDictBase]:
     """``episodes`` episodes of the stochastic policy (actions sampled), as :func:`deterministic_rollouts`.
 
-    The actions are drawn from torch's RNG seeded with ``seed`` inside ``torch.random.fork_rng``
-    (on the actor's device too), so the same policy gives the same episodes and the caller's
-    random stream is left as it was.
+    The actions are drawn from torch's RNG seeded with ``seed`` inside ``torch.random.fork_rng``,
+    which restores the CPU's and every CUDA device's generator after (``manual_seed`` reseeds them
+    all), so the same policy gives the same episodes and the caller's random stream is left as it was.
     """
-    device = next(iter(actor.parameters()), torch.empty(0)).device
-    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+    with torch.random.fork_rng(devices=list(range(torch.cuda.device_count()))):
         torch.manual_seed(seed)
         return _rollouts(actor, env, episodes, ExplorationType.RANDOM, max_steps, seed)
 

@@ -8,8 +8,9 @@ a' ~ pi. Unrolled along an episode of the stochastic policy, its Monte Carlo est
 
 with no bonus at the first step (a_t is given) and G = 0 after a termination. Comparing Q with G, not
 with the data's return, keeps the temperature out of the comparison: both carry the same entropy part.
-A truncated episode (the time limit) lacks its tail, so its last :func:`truncation_margin` states,
-whose returns it would change by more than ``tolerance`` of a step's value, are left out.
+A truncated episode (the time limit) of T steps lacks its tail, gamma^(T-t) V(s_T) in G_t, so only
+its states with gamma^(T-t) <= ``tolerance`` (t <= T - :func:`truncation_margin`) are kept: their
+returns miss at most ``tolerance`` times a state's value.
 """
 
 from __future__ import annotations
@@ -55,8 +56,8 @@ def soft_returns(rewards: Tensor, log_probs: Tensor, temperature: float, gamma: 
 
 
 def truncation_margin(gamma: float, tolerance: float = 0.01) -> int:
-    """The steps before a truncation whose soft returns miss a tail weighing more than ``tolerance``
-    (gamma^k > tolerance): 459 at gamma 0.99."""
+    """The fewest steps k between a state and a truncation for which its return's missing tail is
+    discounted by gamma^k <= ``tolerance``: 459 at gamma 0.99."""
     return math.ceil(math.log(tolerance) / math.log(gamma))
 
 
@@ -65,9 +66,12 @@ def estimation_bias(loss, episodes: Sequence[TensorDictBase], *, tolerance: floa
     """REDQ's normalized bias of ``loss``'s critics on ``episodes`` of its stochastic policy.
 
     At each kept (s_t, a_t), (Q(s_t, a_t) - G_t) / mean |G| with Q the mean over the critics (as REDQ
-    reports an ensemble) and G from :func:`soft_returns` at the loss's temperature (0 with
-    ``deterministic_backup``) and discount. A terminated episode keeps every state; a truncated
-    one drops its last :func:`truncation_margin` states.
+    reports an ensemble) and G from :func:`soft_returns` at the temperature and discount of the
+    loss's target (``target_temperature``: 0 with ``deterministic_backup``, or with ``max_q_backup``,
+    whose max over actions makes the critic no estimate of Q^pi: its bias then holds the max's
+    optimism). A terminated episode keeps every state; a truncated one of T steps its first
+    T - :func:`truncation_margin` + 1. The episodes may be on another device than the loss (an
+    evaluation env on the CPU): each is moved to the loss's.
 
     Args:
         loss: a :class:`~oscar_torchrl.objectives.SACNLoss` (or subclass) with its value estimator made.
@@ -81,19 +85,21 @@ def estimation_bias(loss, episodes: Sequence[TensorDictBase], *, tolerance: floa
     """
     keys = loss.tensor_keys
     gamma = float(loss.value_estimator.gamma)
-    temperature = 0.0 if loss.deterministic_backup else loss.alpha.item()
+    temperature = loss.target_temperature.item()
     margin = truncation_margin(gamma, tolerance)
+    device = loss.log_alpha.device
     q_values, returns = [], []
     for episode in episodes:
         rewards = episode.get(("next", keys.reward)).reshape(-1).double()
         log_probs = episode.get(keys.log_prob).reshape(-1).double()
-        kept = len(rewards) if episode.get(("next", keys.terminated))[-1].item() else len(rewards) - margin
+        terminated = episode.get(("next", keys.terminated))[-1].item()
+        kept = len(rewards) if terminated else len(rewards) - margin + 1
         if kept <= 0:
             continue
         returns.append(soft_returns(rewards, log_probs, temperature, gamma)[:kept])
-        head = episode[:kept]
+        head = episode[:kept].to(device)
         q = loss.critic_values(loss.state_inputs(head), head.get(keys.action))
-        q_values.append(q.mean(0).reshape(-1).double())
+        q_values.append(q.mean(0).reshape(-1).double().cpu())
     if not returns:
         return {"bias_states": 0}
     q, g = torch.cat(q_values), torch.cat(returns)

@@ -118,19 +118,41 @@ def test_a_deterministic_backup_compares_with_the_plain_return():
 
 
 def test_a_truncated_episode_keeps_only_the_states_its_missing_tail_cannot_move():
-    """At gamma 0.9 the margin is 44 steps: a 50-step truncated episode keeps its first 6 states, a
-    terminated one all 50, and a truncated one shorter than the margin none."""
+    """At gamma 0.9 the margin is 44 steps (0.9^44 <= 0.01 < 0.9^43): a 50-step truncated episode
+    keeps t = 0..6, whose tails are discounted by 0.9^50..0.9^44, a terminated one all 50, and a
+    truncated one shorter than the margin none."""
     margin = truncation_margin(GAMMA)
     assert margin == 44
     loss = constant_critic_loss(5.0)
     truncated, terminated = episode(50, terminated=False), episode(50, terminated=True)
-    assert estimation_bias(loss, [truncated])["bias_states"] == 50 - margin
+    assert estimation_bias(loss, [truncated])["bias_states"] == 7
     assert estimation_bias(loss, [terminated])["bias_states"] == 50
-    assert estimation_bias(loss, [truncated, terminated])["bias_states"] == 56
-    assert estimation_bias(loss, [episode(30, terminated=False)]) == {"bias_states": 0}
-    # the kept states' returns are the whole episode's, to the tolerance
+    assert estimation_bias(loss, [truncated, terminated])["bias_states"] == 57
+    assert estimation_bias(loss, [episode(43, terminated=False)]) == {"bias_states": 0}
+    assert estimation_bias(loss, [episode(44, terminated=False)])["bias_states"] == 1
+    # each kept state's return is within the tolerance of the infinite episode's (the value's scale)
+    for t in range(7):
+        assert math.isclose(closed_form(50 - t), closed_form(100_000), rel_tol=0.01)
+    assert not math.isclose(closed_form(50 - 7), closed_form(100_000), rel_tol=0.01)
     kept = estimation_bias(loss, [truncated])["soft_return"]
-    whole = sum(closed_form(50 - t) for t in range(50 - margin)) / (50 - margin)
-    infinite = sum(closed_form(10_000) for _ in range(50 - margin)) / (50 - margin)
-    assert kept == pytest.approx(whole, rel=1e-6)
-    assert math.isclose(kept, infinite, rel_tol=0.01)
+    assert kept == pytest.approx(sum(closed_form(50 - t) for t in range(7)) / 7, rel=1e-6)
+
+
+def test_a_max_q_backup_target_has_no_entropy_term():
+    """CQL's max backup drops the entropy term, so the check compares with the plain return."""
+    from oscar_torchrl import CQLHLoss
+
+    spec = Bounded(-1, 1, shape=(2,))
+    kwargs = dict(num_qvalue_nets=2, alpha_init=TEMPERATURE)
+    soft = CQLHLoss(make_actor(3, spec, (8,)), make_critic(3, 2, (8,)), **kwargs)
+    hard = CQLHLoss(make_actor(3, spec, (8,)), make_critic(3, 2, (8,)), max_q_backup=True, **kwargs)
+    assert soft.target_temperature.item() == pytest.approx(TEMPERATURE)
+    assert hard.target_temperature.item() == 0.0
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
+def test_episodes_on_the_cpu_are_checked_against_a_loss_on_the_gpu():
+    """The evaluation env is on the CPU, the agent on the GPU: the same result as on the CPU."""
+    on_cpu = estimation_bias(constant_critic_loss(10.0), [episode(20, True)])
+    on_gpu = estimation_bias(constant_critic_loss(10.0).cuda(), [episode(20, True)])
+    assert on_gpu == pytest.approx(on_cpu, rel=1e-5)

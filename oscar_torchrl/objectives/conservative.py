@@ -323,6 +323,11 @@ class ConservativeLoss(SACNLoss):
 
     # ---- CQL's options beyond Eq. 8 ----------------------------------------------------------
 
+    @property
+    def target_temperature(self) -> Tensor:
+        """SAC's, or 0 with ``max_q_backup``, whose target has no entropy term."""
+        return torch.zeros_like(self.alpha) if self.max_q_backup else super().target_temperature
+
     def next_state_value(self, next_inputs: TensorDictBase) -> Tensor:
         """SAC's V(s'), or with ``max_q_backup`` CQL's min_k max_j Q'_k(s', a'_j) over N policy
         actions a'_j ~ pi(s') (without the entropy term)."""

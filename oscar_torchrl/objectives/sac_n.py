@@ -259,6 +259,12 @@ class SACNLoss(LossModule):
             self.log_alpha.data.clamp_(self.min_log_alpha, self.max_log_alpha)
         return self.log_alpha.detach().exp()
 
+    @property
+    def target_temperature(self) -> Tensor:
+        """The temperature at which Eq. 3's target subtracts log pi(a'|s'): :attr:`alpha`, or 0 with
+        ``deterministic_backup``."""
+        return torch.zeros_like(self.alpha) if self.deterministic_backup else self.alpha
+
     def check_batch(self, tensordict: TensorDictBase, keys: list[NestedKey] | None = None) -> None:
         """Raises one clear error for missing ``keys`` (default: ``in_keys``), wrong dtypes or a wrong
         state or action dim in ``tensordict`` (:func:`~oscar_torchrl.objectives.checks.check_batch`)."""
