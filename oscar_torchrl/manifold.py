@@ -26,6 +26,9 @@ __all__ = [
     "null_space_directions",
     "isotropic_directions",
     "DIRECTIONS",
+    "NULL_SPACE",
+    "ISOTROPIC",
+    "check_direction",
     "perturb_states",
     "reconstruction_error",
     "check_states",
@@ -36,7 +39,13 @@ LOG_STD_MIN, LOG_STD_MAX = -4.0, 15.0  # d3rlpy's VAE clamps log sigma to this r
 #: the directions :func:`perturb_states` pushes a state along: ``null_space``, uniform in N(s), the
 #: null space of J(s)^T (Eq. 2, the paper's); ``isotropic``, uniform in the whole state space (an
 #: ablation: part of it lies in the tangent space)
-DIRECTIONS = ("null_space", "isotropic")
+DIRECTIONS = (NULL_SPACE, ISOTROPIC) = ("null_space", "isotropic")
+
+
+def check_direction(direction: str) -> None:
+    """Raises ValueError naming :data:`DIRECTIONS` for any other ``direction``."""
+    if direction not in DIRECTIONS:
+        raise ValueError(f"direction must be one of {', '.join(DIRECTIONS)}, got {direction!r}")
 
 
 def default_latent_dim(state_dim: int) -> int:
@@ -372,7 +381,7 @@ def perturb_states(
     generator: torch.Generator | None = None,
     chunk_size: int = 4096,
     compile: bool = False,
-    direction: str = "null_space",
+    direction: str = NULL_SPACE,
 ) -> Tensor:
     """OOD states s + alpha * v(s) (Eq. 2), v(s) uniform on the unit sphere of N(s).
 
@@ -401,15 +410,14 @@ def perturb_states(
     """
     if not alpha > 0:
         raise ValueError(f"alpha must be > 0, got {alpha}")
-    if direction not in DIRECTIONS:
-        raise ValueError(f"direction must be one of {', '.join(DIRECTIONS)}, got {direction!r}")
+    check_direction(direction)
     check_states(vae, states, "perturb_states")
     vae_param = next(vae.parameters())
     flat = states.reshape(-1, states.shape[-1])
     out = torch.empty_like(flat)
     for start in range(0, flat.shape[0], chunk_size):
         chunk = flat[start : start + chunk_size]
-        if direction == "isotropic":
+        if direction == ISOTROPIC:
             directions = isotropic_directions(chunk.shape[0], vae.state_dim, generator, vae_param.device)
         else:
             jacobian = decoder_jacobian(

@@ -13,7 +13,7 @@ from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _set_missing_tolerance
 
 from oscar_torchrl.data.buffers import OOD_KEY
-from oscar_torchrl.manifold import DIRECTIONS, StateVAE, check_states, perturb_states
+from oscar_torchrl.manifold import NULL_SPACE, StateVAE, check_direction, check_states, perturb_states
 
 __all__ = ["OODStateTransform"]
 
@@ -67,12 +67,11 @@ class OODStateTransform(Transform):
         out_keys: Sequence[NestedKey] | None = (OOD_KEY,),
         chunk_size: int = 4096,
         generator: torch.Generator | None = None,
-        direction: str = "null_space",
+        direction: str = NULL_SPACE,
     ) -> None:
         if not alpha > 0:
             raise ValueError(f"alpha must be > 0, got {alpha}")
-        if direction not in DIRECTIONS:
-            raise ValueError(f"direction must be one of {', '.join(DIRECTIONS)}, got {direction!r}")
+        check_direction(direction)
         in_keys = list(in_keys)
         out_keys = list(out_keys) if out_keys is not None else list(in_keys)
         if len(in_keys) != len(out_keys):

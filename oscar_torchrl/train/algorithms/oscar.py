@@ -16,8 +16,9 @@ from oscar_torchrl.data import JointBatchSource, make_ood_buffer
 from oscar_torchrl.data.buffers import OOD_PAIRINGS
 from oscar_torchrl.loss_configs import OSCARLossConfig
 from oscar_torchrl.manifold import (
-    DIRECTIONS,
+    NULL_SPACE,
     StateVAE,
+    check_direction,
     default_latent_dim,
     fit_state_vae,
     perturb_states,
@@ -76,7 +77,7 @@ class OODConfig:
     # paired: each transition's OOD state is its own state's perturbation (data.buffers.JointBatchSource)
     pairing: str = "independent"
     # null_space: v(s) in the null space of J(s)^T (Eq. 2); isotropic: anywhere (manifold.DIRECTIONS)
-    direction: str = "null_space"
+    direction: str = NULL_SPACE
     chunk_size: int = 4096
 
 
@@ -150,7 +151,7 @@ def draw_ood_states(
     device,
     *,
     chunk_size: int,
-    direction: str = "null_space",
+    direction: str,
     compile: bool = False,
 ) -> torch.Tensor:
     """D_ood's states, one per state of ``states``, drawn along ``direction`` from ``ood_seed`` on
@@ -273,10 +274,6 @@ class OSCAR(ConservativeSAC):
                 f"ood.pairing must be one of {', '.join(OOD_PAIRINGS)}, got {cfg.ood.pairing!r}",
             ),
             (
-                cfg.ood.direction in DIRECTIONS,
-                f"ood.direction must be one of {', '.join(DIRECTIONS)}, got {cfg.ood.direction!r}",
-            ),
-            (
                 cfg.vae.latent_dim is None or cfg.vae.latent_dim >= 1,
                 f"vae.latent_dim must be >= 1, got {cfg.vae.latent_dim}",
             ),
@@ -286,6 +283,10 @@ class OSCAR(ConservativeSAC):
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)
+        try:
+            check_direction(cfg.ood.direction)
+        except ValueError as error:
+            raise ConfigError(f"ood.{error}") from None
         check_rates(cfg.vae, "vae", "lr")
         super().check()
 
