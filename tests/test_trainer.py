@@ -342,10 +342,11 @@ def test_the_estimation_check_leaves_training_and_the_scores_as_they_are(tmp_pat
         assert result.returncode == 0, result.stderr[-3000:]
         runs[episodes] = read_csv(run_dir / "metrics.csv")
 
-    bias_columns = ("q_bias", "q_bias_std", "soft_return", "bias_states")
+    from oscar_torchrl.train import run_files
 
     def without_bias(rows):
-        return [{k: v for k, v in r.items() if k not in (*bias_columns, "steps_per_s")} for r in rows]
+        left_out = (*run_files.BIAS_COLUMNS, run_files.STEPS_PER_S)
+        return [{k: v for k, v in r.items() if k not in left_out} for r in rows]
 
     assert without_bias(runs[0]) == without_bias(runs[3])
     evals = [r for r in runs[3] if r["kind"] == "eval"]

@@ -49,7 +49,8 @@ def profile_taus(scores: dict[str, dict[str, list[float]]]) -> np.ndarray:
     return np.linspace(min(0.0, values.min()), values.max(), PROFILE_POINTS)
 
 
-ABLATION_SUFFIX = " (ablation)"  # a profile's legend label of an ablation
+ABLATION = "ablation"
+ABLATION_SUFFIX = f" ({ABLATION})"  # a profile's legend label of an ablation
 
 
 def profiled_scores(jobs: Sequence[Job]) -> dict[str, dict[str, list[float]]]:
@@ -69,7 +70,7 @@ def aggregate_bar_labels(results: Sequence[Aggregate]) -> list[str]:
     return [
         f"{r.label}\n({r.tasks[0] if len(r.tasks) == 1 else f'{len(r.tasks)} tasks'} only)"
         if r.own_tasks
-        else f"{r.label}\n(ablation)"
+        else f"{r.label}\n({ABLATION})"
         if r.ablation
         else r.label
         for r in results
@@ -153,7 +154,7 @@ def plot_report(
         _curve_panels(plt, groups, tasks, colors, "curve", "normalized score", scores_title, out_dir / "learning_curves.png",
                       resamples=resamples, seed=seed)
     )  # fmt: skip
-    if any(job.bias_curve for job in jobs):
+    if any(job.done and job.bias_curve for job in jobs):
         bias_title = (
             "estimation check: normalized Q bias (Q - soft return) / mean |soft return|, stochastic policy;\n"
             "each seed (thin), the mean over seeds with its 95% bootstrap CI"

@@ -99,8 +99,11 @@ class Job:
 
     @property
     def last_bias(self) -> float:
-        """The normalized Q bias of the last evaluation's estimation check; nan where it has none."""
-        return self.bias_curve[-1][1] if self.bias_curve else math.nan
+        """The normalized Q bias of the last evaluation's estimation check; nan where that evaluation
+        has none (no check, or no state kept)."""
+        if not (self.bias_curve and self.curve) or self.bias_curve[-1][0] != self.curve[-1][0]:
+            return math.nan
+        return self.bias_curve[-1][1]
 
 
 def _read_curves(path: Path) -> tuple[list[tuple[int, float]], list[tuple[int, float]]]:

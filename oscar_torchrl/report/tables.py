@@ -71,7 +71,9 @@ def _bias_rows(
     with its interval, and each seed's."""
     rows = []
     for (task, name), group in groups.items():
-        done = sorted((job for job in group if job.done and job.bias_curve), key=lambda job: job.seed)
+        done = sorted(
+            (job for job in group if job.done and not math.isnan(job.last_bias)), key=lambda job: job.seed
+        )
         if not done:
             continue
         values = [job.last_bias for job in done]
