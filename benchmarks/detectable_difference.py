@@ -64,9 +64,12 @@ def compare(groups, task: str, label_a: str, label_b: str, **simulation) -> list
     picked = []
     for label in (label_a, label_b):
         jobs = [job for job in groups.get((task, label), []) if job.done]
-        if not jobs:
+        if len(jobs) < 2:
             known = ", ".join(repr(name) for t, name in groups if t == task) or "none"
-            raise SystemExit(f"error: no finished group {label!r} on {task} (its groups: {known})")
+            raise SystemExit(
+                f"error: {label!r} on {task} has {len(jobs)} finished seeds, fewer than the 2 an SD needs "
+                f"(the task's groups: {known})"
+            )
         picked.append(jobs)
     lines = [f"{task}: {label_a}  against  {label_b}"]
     for reading in READINGS:
