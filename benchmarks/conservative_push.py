@@ -108,7 +108,10 @@ def run_pushes(run_dir: Path, *, batches: int = 16, probes: int = 512, seed: int
             grad = torch.autograd.grad(td_loss, params)
             td_pushes.append(-_directional_change(value, params, grad).detach())
             for pairing, source in (("paired", index), ("independent", other)):
-                batch.set(OOD_KEY, perturb_states(vae, states[source], cfg.ood.alpha, generator=draws))
+                ood = perturb_states(
+                    vae, states[source], cfg.ood.alpha, generator=draws, direction=cfg.ood.direction
+                )
+                batch.set(OOD_KEY, ood)
                 conservative, _ = loss.conservative_loss(batch)
                 grad = torch.autograd.grad(conservative, params)
                 pushes[pairing].append(-_directional_change(value, params, grad).detach())
