@@ -61,6 +61,9 @@
 #             halfcheetah-medium groups are long-oscar-, long-cql- and long-control-halfcheetah-medium
 #   ood-report
 #             that study's report from the run files kept in benchmarks/runs/
+#   ood-detectable
+#             that study's comparisons with the smallest difference their seeds detect
+#             (benchmarks/detectable_difference.py): distance, direction, the control, and the medium data
 #   identity  the five algorithms for 300 steps (+experiment=quick, halfcheetah-medium-replay, seed 0, one
 #             thread, a train row every 50 steps, an evaluation of one episode every 150, OSCAR's VAE
 #             300 steps), into $out/identity/<algo>: benchmarks/same_metrics.py compares two trees'
@@ -184,6 +187,16 @@ for part in "${parts[@]}"; do
     ood-report)
       oscar-report benchmarks/runs/ood-* benchmarks/runs/long-*-halfcheetah-medium-replay-* \
         benchmarks/runs/long-*-halfcheetah-medium-s* --out benchmarks/results/ood ;;
+    ood-detectable)
+      null1="oscar ood.alpha=1 ood.direction=null_space" iso1="oscar ood.alpha=1 ood.direction=isotropic"
+      null01="oscar ood.alpha=0.1 ood.direction=null_space" iso01="oscar ood.alpha=0.1 ood.direction=isotropic"
+      replay=halfcheetah-medium-replay medium=halfcheetah-medium
+      python benchmarks/detectable_difference.py benchmarks/runs/ood-* benchmarks/runs/long-*-halfcheetah-medium-replay-* \
+        benchmarks/runs/long-*-halfcheetah-medium-s* \
+        --pair $replay oscar "$null01" --pair $replay oscar "$null1" --pair $replay "$null01" "$null1" \
+        --pair $replay "$null1" "$iso1" --pair $replay "$null01" "$iso01" \
+        --pair $replay "$null1" "cql loss.beta=0.5" --pair $replay "$null01" "cql loss.beta=0.5" \
+        --pair $medium oscar cql --pair $medium oscar "cql loss.beta=0.5" ;;
     long-report)
       oscar-report benchmarks/runs/long-*-medium-replay-* --out benchmarks/results/long
       python benchmarks/q_trajectories.py benchmarks/runs/long-*-medium-replay-* --steps 5000,25000,50000,75000,100000 \
