@@ -315,8 +315,10 @@ def test_killed_run_resumes_to_the_same_final_metrics(tmp_path, hopper_file, opt
     for key in ("ood_pairing", "ood_direction", "sampler", "with_lagrange"):
         assert a[key] == b[key], key
 
-    def evals(d):
-        return [(r["step"], r["return"]) for r in read_csv(d / "metrics.csv") if r["kind"] == "eval"]
+    def evals(d):  # the score and the estimation check's bias
+        return [
+            (r["step"], r["return"], r["q_bias"]) for r in read_csv(d / "metrics.csv") if r["kind"] == "eval"
+        ]
 
     def losses(d):
         return [
