@@ -1,12 +1,15 @@
 """Whether two sweeps' runs give the same metrics, cell for cell: the check that two trees train alike.
 
     python benchmarks/same_metrics.py <sweep dir A> <sweep dir B> [--rename OLD=NEW ...] [--added NAME ...]
+        [--dropped NAME ...]
 
 Pairs the job dirs of A and B by name (Hydra's job number) and compares each pair's
 metrics.csv (every row, every column but steps/s) and summary.json (every key but the wall
 time and the peak GPU memory) as the files' text holds them: equal means bit for bit. A
 ``--rename`` maps a column or key of A to B's name for it (a renamed diagnostic); an ``--added``
-column or key, one that B's tree adds (a new diagnostic), is left out of the comparison. Prints
+column or key, one that B's tree adds (a new diagnostic), is left out of the comparison. A
+``--dropped`` column or key, one that B's tree no longer writes, is left out of A's cells only
+where it holds no value (empty, zero, false or null): a dropped value is a difference. Prints
 one line per job and exits 1 if any cell differs, or if a job is in one sweep only.
 """
 
@@ -21,18 +24,27 @@ from pathlib import Path
 from oscar_torchrl.train import run_files
 
 IGNORED = {run_files.STEPS_PER_S, "wall_time_s", "peak_gpu_memory_mb"}  # timings, not results
+NO_VALUE = ("", "0", None, False, 0)  # what a dropped column or key may hold (0 == 0.0)
 
 
-def _rows(path: Path, rename: dict[str, str], added: set[str]) -> list[dict[str, str]]:
+def _rows(path: Path, rename: dict[str, str], added: set[str], dropped: set[str]) -> list[dict[str, str]]:
     with path.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
     # an empty cell and a column a tree does not write are the same thing: no value
     left_out = IGNORED | added
-    return [{rename.get(k, k): v for k, v in row.items() if k not in left_out and v != ""} for row in rows]
+
+    def kept(k: str, v: str) -> bool:
+        return k not in left_out and v != "" and not (k in dropped and float(v) == 0)
+
+    return [{rename.get(k, k): v for k, v in row.items() if kept(k, v)} for row in rows]
 
 
-def _summary(path: Path, rename: dict[str, str], added: set[str]) -> dict:
-    return {rename.get(k, k): v for k, v in json.loads(path.read_text()).items() if k not in IGNORED | added}
+def _summary(path: Path, rename: dict[str, str], added: set[str], dropped: set[str]) -> dict:
+    return {
+        rename.get(k, k): v
+        for k, v in json.loads(path.read_text()).items()
+        if k not in IGNORED | added and not (k in dropped and v in NO_VALUE)
+    }
 
 
 def _differing(a: dict, b: dict, where: str) -> list[str]:
@@ -44,16 +56,17 @@ def _differing(a: dict, b: dict, where: str) -> list[str]:
 
 
 def differences(
-    a: Path, b: Path, rename: dict[str, str], added: set[str] = frozenset()
+    a: Path, b: Path, rename: dict[str, str], added: set[str] = frozenset(), dropped: set[str] = frozenset()
 ) -> tuple[list[str], int]:
-    """The cells in which job dir ``a`` and ``b`` differ (none: the same run), but ``added``'s, and
-    how many metrics cells ``a`` holds."""
-    rows_a, rows_b = _rows(a / run_files.METRICS, rename, added), _rows(b / run_files.METRICS, {}, added)
+    """The cells in which job dir ``a`` and ``b`` differ (none: the same run), but ``added``'s and
+    ``dropped``'s empty ones, and how many metrics cells ``a`` holds."""
+    rows_a = _rows(a / run_files.METRICS, rename, added, dropped)
+    rows_b = _rows(b / run_files.METRICS, {}, added, frozenset())
     found = [] if len(rows_a) == len(rows_b) else [f"{len(rows_a)} metrics rows against {len(rows_b)}"]
     for row_a, row_b in zip(rows_a, rows_b):
         found += _differing(row_a, row_b, f"step {row_a.get('step')} {row_a.get('kind')} ")
-    summary_a = _summary(a / run_files.SUMMARY, rename, added)
-    summary_b = _summary(b / run_files.SUMMARY, {}, added)
+    summary_a = _summary(a / run_files.SUMMARY, rename, added, dropped)
+    summary_b = _summary(b / run_files.SUMMARY, {}, added, frozenset())
     found += _differing(summary_a, summary_b, "summary ")
     return found, sum(map(len, rows_a))
 
@@ -64,9 +77,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("b", type=Path)
     parser.add_argument("--rename", action="append", default=[], metavar="OLD=NEW")
     parser.add_argument("--added", action="append", default=[], metavar="NAME")
+    parser.add_argument("--dropped", action="append", default=[], metavar="NAME")
     args = parser.parse_args(argv)
     rename = dict(item.split("=", 1) for item in args.rename)
-    added = set(args.added)
+    added, dropped = set(args.added), set(args.dropped)
     jobs_a = {p.parent.name for p in args.a.glob(f"*/{run_files.SUMMARY}")}
     jobs_b = {p.parent.name for p in args.b.glob(f"*/{run_files.SUMMARY}")}
     if not jobs_a | jobs_b:
@@ -78,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{job}: in {args.a if job in jobs_a else args.b} only")
             same = False
             continue
-        found, cells = differences(args.a / job, args.b / job, rename, added)
+        found, cells = differences(args.a / job, args.b / job, rename, added, dropped)
         print(
             f"{job}: "
             + ("identical" + f" ({cells} metrics cells)" if not found else f"{len(found)} differ: {found[0]}")

@@ -52,3 +52,18 @@ def test_a_column_the_newer_tree_adds_is_left_out_only_when_named(tmp_path, caps
     assert same_metrics.main([str(tmp_path / "a"), str(tmp_path / "b")]) == 1
     assert "step 50 eval q_bias: None != -0.2" in capsys.readouterr().out
     assert same_metrics.main([str(tmp_path / "a"), str(tmp_path / "b"), "--added", "q_bias"]) == 0
+
+
+def test_a_column_the_newer_tree_drops_is_left_out_only_where_it_held_no_value(tmp_path, capsys):
+    write_run(tmp_path / "a", "sac-n", column="beta", q_data="0.0")
+    (tmp_path / "a" / "sac-n" / "summary.json").write_text(
+        json.dumps({"final_normalized_score": 2.3, "beta": 0.0, "with_lagrange": False, "ood_alpha": None})
+    )
+    write_run(tmp_path / "b", "sac-n", column="q_other", q_data="")
+    dirs = [str(tmp_path / "a"), str(tmp_path / "b")]
+    assert same_metrics.main(dirs) == 1
+    assert "step 50 train beta: 0.0 != None" in capsys.readouterr().out
+    assert same_metrics.main([*dirs, "--dropped", "beta", "--dropped", "with_lagrange"]) == 0
+    write_run(tmp_path / "c", "sac-n", column="beta", q_data="0.5")  # a value that is lost
+    assert same_metrics.main([str(tmp_path / "c"), dirs[1], "--dropped", "beta"]) == 1
+    assert "step 50 train beta: 0.5 != None" in capsys.readouterr().out
