@@ -137,7 +137,8 @@ def test_sac_n_is_sacloss_with_n_critics():
     cfg = compose_cfg("algo=sac-n", "train.actor_hidden=[16,16]", "train.critic_hidden=[16,16]")
     algorithm = make_algorithm(cfg)
     assert "beta" not in cfg.loss and cfg.loss.num_qvalue_nets == 3 and algorithm.checkpoint_keys == ()
-    assert algorithm.summary_fields()["beta"] == 0.0  # SAC-N is the paper's beta = 0
+    # SAC-N is the paper's beta = 0, which it has no knob for: no beta in its run files
+    assert algorithm.summary_fields() == {} and algorithm.train_knobs() == {}
     torch.manual_seed(0)
     agent = algorithm.make_agent(OBS, SPEC, "cpu")
     assert type(agent.loss) is SACNLoss
@@ -264,8 +265,33 @@ def test_iql_episodes_also_end_where_the_next_state_does_not_follow():
 
 
 def test_oscars_own_fields_are_there_before_its_phases_have_run():
-    """summary_fields and checkpoint keys of an OSCAR whose build_states has not run: the knobs,
-    no D_ood statistics yet (summary.json's schema is every algorithm's)."""
-    fields = make_algorithm(compose_cfg()).summary_fields()
+    """summary_fields of an OSCAR whose build_states has not run: the knobs, no D_ood statistics yet;
+    OSCAR's fields are CQL's (the conservative family's) and its own."""
+    oscar = make_algorithm(compose_cfg())
+    fields = oscar.summary_fields()
     assert fields["ood_alpha"] == 0.01 and fields["ood_distance"] is None
-    assert set(fields) == set(make_algorithm(compose_cfg("algo=cql")).summary_fields())
+    cql = make_algorithm(compose_cfg("algo=cql")).summary_fields()
+    assert set(cql) == {"beta", "with_lagrange", "lagrange_thresh"}
+    assert set(fields) - set(cql) == {
+        "ood_alpha", "ood_pairing", "ood_direction", "ood_distance", "ood_reconstruction_error"
+    }  # fmt: skip
+    assert oscar.train_knobs() == {"ood_alpha": 0.01, "beta": 0.5}
+
+
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
+def test_each_algorithms_metrics_header_is_its_own(algo):
+    """metrics.csv's header names the algorithm's own metrics, knobs and row kinds' columns, and no
+    other algorithm's: adding an algorithm changes no other run's metrics.csv."""
+    algorithm = make_algorithm(compose_cfg(f"algo={algo}"))
+    columns = algorithm.metric_columns()
+    others = {
+        name
+        for other in ALGORITHMS.values()
+        if other is not type(algorithm)
+        for name in other.train_metrics()
+    }
+    assert set(algorithm.train_metrics()) <= set(columns)
+    assert not (others - set(algorithm.train_metrics())) & set(columns)
+    assert ("vae_loss" in columns) == ("ood_alpha" in columns) == (algo == "oscar")
+    assert ("beta" in columns) == (algo in ("oscar", "cql"))
+    assert ("q_bias" in columns) == (algo in ("oscar", "cql", "sac-n"))

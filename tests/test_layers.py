@@ -8,9 +8,13 @@
 """
 
 import ast
+import re
 from pathlib import Path
 
+import pytest
+
 import oscar_torchrl
+from oscar_torchrl.train import run_files
 
 PACKAGE = Path(oscar_torchrl.__file__).parent
 
@@ -145,10 +149,40 @@ def identifiers(name: str) -> set[str]:
     return found
 
 
-def test_the_generic_trainer_knows_nothing_of_oscars_vae_and_d_ood():
-    # OSCAR's phases 2-3 are its algorithm's (build_states, batch_source, checkpoint_fields)
-    for module in ("trainer", "preflight", "run_state", "loop", "checkpoint", "entry"):
-        name = f"oscar_torchrl.train.{module}"
-        named = {i for i in identifiers(name) if "vae" in i.lower() or "ood" in i.lower()}
-        assert not named, f"{name} names {sorted(named)}"
-    assert {"fit_vae", "build_ood", "vae"} <= identifiers("oscar_torchrl.train.algorithms.oscar")
+def strings(name: str) -> set[str]:
+    """Every string constant in module ``name``'s code, docstrings left out."""
+    tree = ast.parse(MODULES[name].read_text())
+    docstrings = {
+        id(node.body[0].value)
+        for node in ast.walk(tree)
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef)) and ast.get_docstring(node)
+    }
+    return {
+        node.value
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docstrings
+    }
+
+
+GENERIC_TRAINER = (
+    "trainer", "preflight", "run_state", "loop", "checkpoint", "entry", "run_files", "hooks", "recording",
+    "phases", "algorithms.base",
+)  # fmt: skip
+
+
+@pytest.mark.parametrize("module", GENERIC_TRAINER)
+def test_the_generic_trainer_knows_nothing_of_oscars_vae_d_ood_and_knobs(module):
+    # OSCAR's phases 2-3 are its algorithm's (build_states, batch_source, checkpoint_fields), and so
+    # are its columns, row kinds, summary fields and fault points (Algorithm.train_knobs, row_kinds,
+    # summary_fields; hooks.RunHooks.phase_step)
+    name = f"oscar_torchrl.train.{module}"
+    # the columns earlier versions wrote, which run_files reads under their names now, are history
+    found = identifiers(name) | strings(name) - set(run_files.RENAMED_METRICS)
+    named = {i for i in found if {"vae", "ood", "beta"} & set(re.split(r"[^a-z]+", i.lower()))}
+    assert not named, f"{name} names {sorted(named)}"
+
+
+def test_oscars_phases_are_its_own():
+    assert {"fit_vae", "build_ood", "vae", "VAE_COLUMNS"} <= identifiers(
+        "oscar_torchrl.train.algorithms.oscar"
+    )

@@ -15,7 +15,6 @@ from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
 from oscar_torchrl.train.preemption import EXIT_INTERRUPTED, StopSignals
-from oscar_torchrl.train.recording import METRIC_FIELDS
 
 TINY = [
     "env=hopper", "dataset=medium", "vae.steps=40", "train.steps=120", "eval.every=60", "eval.episodes=1",
@@ -33,10 +32,11 @@ def data_file(tmp_path_factory):
 
 def rows(run_dir):
     """metrics.csv without the wall-clock speed column."""
-    kept = []
-    for line in (run_dir / "metrics.csv").read_text().splitlines():
+    kept, lines = [], (run_dir / "metrics.csv").read_text().splitlines()
+    speed = lines[0].split(",").index("steps_per_s")
+    for line in lines:
         fields = line.split(",")
-        fields[METRIC_FIELDS.index("steps_per_s")] = ""
+        fields[speed] = ""
         kept.append(tuple(fields))
     return kept
 

@@ -12,7 +12,6 @@ from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
 from oscar_torchrl.train.entry import EXIT_USER_ERROR
-from oscar_torchrl.train.recording import METRIC_FIELDS
 
 TINY = [
     "env=hopper",
@@ -252,10 +251,11 @@ def test_a_baseline_killed_mid_interval_resumes_bit_identically(algo, tmp_path, 
     assert "resuming from step 60" in resumed.stdout + resumed.stderr
 
     def rows(run_dir):
-        kept = []
-        for line in (run_dir / "metrics.csv").read_text().splitlines():
+        kept, lines = [], (run_dir / "metrics.csv").read_text().splitlines()
+        speed = lines[0].split(",").index("steps_per_s")
+        for line in lines:
             fields = line.split(",")
-            fields[METRIC_FIELDS.index("steps_per_s")] = ""  # wall-clock speed differs
+            fields[speed] = ""  # wall-clock speed differs
             kept.append(fields)
         return kept
 

@@ -8,9 +8,14 @@ import torch
 from oscar_torchrl.atomic import atomic_path, partial_writes, remove_partial_writes
 from oscar_torchrl.manifold import StateVAE
 from oscar_torchrl.train import run_files
-from oscar_torchrl.train.algorithms.oscar import vae_checkpoint_fields, vae_from_checkpoint
+from oscar_torchrl.train.algorithms.oscar import (
+    VAE_COLUMNS,
+    VAE_ROWS,
+    vae_checkpoint_fields,
+    vae_from_checkpoint,
+)
 from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir, load_checkpoint
-from oscar_torchrl.train.recording import METRIC_FIELDS, MetricsRecorder
+from oscar_torchrl.train.recording import MetricsRecorder
 
 # the payload's keys as every checkpoint so far has them on disk: a resume reads older files
 PAYLOAD_KEYS = {
@@ -88,11 +93,16 @@ def test_checkpoint_names_and_their_partial_writes_have_one_pattern(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == [".metrics.csv.abc.tmp"]
 
 
+COLUMNS = run_files.metric_columns(
+    ["loss_qvalue", "q_data", "q_conservative", "q_gap", "beta"], ["q_bias"], VAE_COLUMNS
+)
+
+
 def test_metrics_columns_are_read_by_name(tmp_path):
-    assert METRIC_FIELDS[:2] == list(run_files.KEY_COLUMNS)
-    assert METRIC_FIELDS[-4:] == [run_files.STEPS_PER_S, *run_files.VAE_COLUMNS]
-    recorder = MetricsRecorder(tmp_path / run_files.METRICS)
-    recorder.record(10, run_files.VAE, {"vae_loss": 1.0})
+    assert COLUMNS[:2] == list(run_files.KEY_COLUMNS)
+    assert COLUMNS[-4:] == [run_files.STEPS_PER_S, *VAE_COLUMNS]
+    recorder = MetricsRecorder(tmp_path / run_files.METRICS, COLUMNS)
+    recorder.record(10, VAE_ROWS, {"vae_loss": 1.0})
     recorder.record(20, run_files.TRAIN, {"beta": 5.0, run_files.STEPS_PER_S: 100.0})
     recorder.record(20, run_files.EVAL, dict(zip(run_files.EVAL_COLUMNS, (1.0, 0.0, 2.0))))
     assert [r["kind"] for r in run_files.read_metrics(recorder.path)] == ["vae", "train", "eval"]
@@ -113,13 +123,32 @@ def test_a_run_dir_written_under_the_old_diagnostic_names_reads_under_the_new(tm
     payload = record(sums={"q_ood": 3.0, "q_data": 4.0}, counts={"q_ood": 2, "q_data": 2}).to_payload()
     resumed = Checkpoint.from_payload(payload)
     assert resumed.sums == {"q_conservative": 3.0, "q_data": 4.0} and resumed.counts["q_conservative"] == 2
-    recorder = MetricsRecorder(old)
+    recorder = MetricsRecorder(old, COLUMNS)
     recorder.truncate_after(50)  # what a resume does: the old file rewritten under today's header
     header = old.read_text().splitlines()[0].split(",")
-    assert header == METRIC_FIELDS and "q_ood" not in header
+    assert header == COLUMNS and "q_ood" not in header
     assert recorder.rows()[0]["q_conservative"] == "1.5"
     for old_name, new_name in run_files.RENAMED_METRICS.items():
-        assert new_name in METRIC_FIELDS and old_name not in METRIC_FIELDS
+        assert new_name in COLUMNS and old_name not in COLUMNS
+
+
+def test_a_resumed_run_keeps_the_columns_an_earlier_version_wrote(tmp_path):
+    """A metrics.csv under an earlier, wider header (every algorithm's columns) keeps its extra
+    columns and their values, and each row appended reads under the file's header."""
+    path = tmp_path / "metrics.csv"
+    path.write_text("step,kind,q_data,q_alien,normalized_score\n50,train,2.0,7.0,\n60,eval,,,3.0\n")
+    recorder = MetricsRecorder(path, COLUMNS)
+    assert recorder.columns == [*COLUMNS, "q_alien"]
+    recorder.truncate_after(60)
+    recorder.record(70, run_files.TRAIN, {"beta": 5.0})
+    rows = run_files.read_metrics(path)
+    assert [(r["step"], r["q_alien"], r["beta"], r["normalized_score"]) for r in rows] == [
+        ("50", "7.0", "", ""), ("60", "", "", "3.0"), ("70", "", "5", ""),
+    ]  # fmt: skip
+    with pytest.raises(KeyError, match="unknown metric"):
+        recorder.record(80, run_files.TRAIN, {"q_other": 1.0})
+    recorder.clear()  # a fresh attempt: the run's own columns only
+    assert path.read_text().splitlines() == [",".join(COLUMNS)]
 
 
 def test_file_sha256_reads_a_file_of_several_blocks_whole(tmp_path):

@@ -49,6 +49,43 @@ def read_csv(path):
         return list(csv.DictReader(handle))
 
 
+OSCARS_OWN = {"ood_alpha", "beta", "vae_loss", "vae_reconstruction", "vae_kl"}  # metrics.csv's
+OSCARS_SUMMARY = {
+    "ood_alpha",
+    "beta",
+    "ood_pairing",
+    "ood_direction",
+    "ood_distance",
+    "ood_reconstruction_error",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["sac-n", "oscar"])
+def test_a_runs_files_hold_its_algorithms_columns_and_no_others(tmp_path, hopper_file, algo):
+    """A 50-step sac-n run writes no OOD, VAE or beta column or key (SAC-N has no such knob); an oscar
+    run writes every one of OSCAR's, with values."""
+    run_dir = tmp_path / algo
+    overrides = [*TINY, "train.steps=50", "eval.every=50", "vae.steps=20", f"algo={algo}"]
+    result = train(*for_algo(algo, overrides), f"dataset.path={hopper_file}", f"hydra.run.dir={run_dir}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    rows = read_csv(run_dir / "metrics.csv")
+    header = set(rows[0])
+    summary = json.loads((run_dir / "summary.json").read_text())
+
+    def named(names):
+        return {n for n in names if {"ood", "vae", "beta"} & set(n.split("_"))}
+
+    if algo == "sac-n":
+        assert not named(header) and not named(summary), (named(header), named(summary))
+        assert {r["kind"] for r in rows} == {"train", "eval"}
+    else:
+        assert OSCARS_OWN <= header and OSCARS_SUMMARY <= set(summary)
+        assert all(summary[key] is not None for key in OSCARS_SUMMARY)
+        assert all(r["beta"] == "0.5" and r["ood_alpha"] == "0.01" for r in rows if r["kind"] == "train")
+        assert sum(r["kind"] == "vae" for r in rows) == 20
+
+
 @pytest.mark.slow
 def test_end_to_end_run_writes_every_output(tmp_path, hopper_file):
     run_dir = tmp_path / "run"
@@ -344,10 +381,11 @@ def test_the_estimation_check_leaves_training_and_the_scores_as_they_are(tmp_pat
         assert result.returncode == 0, result.stderr[-3000:]
         runs[episodes] = read_csv(run_dir / "metrics.csv")
 
+    from oscar_torchrl.estimation import BIAS_KEYS
     from oscar_torchrl.train import run_files
 
     def without_bias(rows):
-        left_out = (*run_files.BIAS_COLUMNS, run_files.STEPS_PER_S)
+        left_out = (*BIAS_KEYS, run_files.STEPS_PER_S)
         return [{k: v for k, v in r.items() if k not in left_out} for r in rows]
 
     assert without_bias(runs[0]) == without_bias(runs[3])

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from oscar_torchrl.report.runs import Job, group_jobs
+from oscar_torchrl.report.runs import BETA_ZERO_ALGO, REFERENCE_ALGO, Job, group_jobs
 from oscar_torchrl.report.statistics import (
     DEFAULT_RESAMPLES,
     MIN_SEEDS,
@@ -216,16 +216,16 @@ def plot_report(
         fig.savefig(written[-1], dpi=80, bbox_inches="tight")
         plt.close(fig)
 
-    # OSCAR's beta ablation (Table 3): sac-n is OSCAR at beta = 0, with no D_ood, so on every alpha's line
+    # OSCAR's beta ablation (Table 3): SAC-N is OSCAR at beta = 0, with no D_ood, so on every alpha's line
     done = [job for job in jobs if job.done]
     lines = defaultdict(lambda: defaultdict(list))
     for job in done:
-        if job.algo == "oscar":
+        if job.algo == REFERENCE_ALGO:
             lines[(job.task, job.ood_alpha)][job.beta].append(job.last_score)
     for job in done:
-        if job.algo == "sac-n":
+        if job.algo == BETA_ZERO_ALGO:
             for task, alpha in [key for key in lines if key[0] == job.task]:
-                lines[(task, alpha)][job.beta].append(job.last_score)
+                lines[(task, alpha)][0.0].append(job.last_score)
     lines = {key: by_beta for key, by_beta in lines.items() if len(by_beta) > 1}
     if lines:
         fig, ax = plt.subplots(figsize=(6, 4))

@@ -22,9 +22,20 @@ from omegaconf import OmegaConf
 
 from oscar_torchrl.train import run_files
 
-__all__ = ["Job", "collect_jobs", "swept_keys", "label", "group_jobs", "FINAL_WINDOW", "REFERENCE_ALGO"]
+__all__ = [
+    "Job",
+    "collect_jobs",
+    "swept_keys",
+    "label",
+    "group_jobs",
+    "FINAL_WINDOW",
+    "REFERENCE_ALGO",
+    "BETA_ZERO_ALGO",
+]
 
 REFERENCE_ALGO = "oscar"
+#: the algorithm that is Eq. 8 at beta = 0, OSCAR with no conservative term (Table 3's ablation): SAC-N
+BETA_ZERO_ALGO = "sac-n"
 FINAL_WINDOW = 3  # the evaluations a run's final window averages: its last three
 # overrides that name the task, the algorithm or the seed, or the device: never a "swept key"; nor
 # are run_files.STEERING_KEYS (a requeued job gets resume=auto; checkpoint.every may differ)
@@ -76,10 +87,8 @@ class Job:
 
     @property
     def beta(self) -> float | None:
-        """The conservative weight: the config's, or for SAC-N (which has none to set) summary.json's 0."""
+        """The conservative weight of Eq. 8 (None for an algorithm whose loss has none)."""
         beta = self.config.get("loss", {}).get("beta")
-        if beta is None and self.summary is not None:
-            beta = self.summary.get("beta")
         return None if beta is None else float(beta)
 
     @property

@@ -20,7 +20,9 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["ood_embedding", "main"]
+__all__ = ["OOD_EMBEDDING", "ood_embedding", "main"]
+
+OOD_EMBEDDING = "ood_embedding.png"  # the figure's default name, in the run dir
 
 
 def pca_2d(reference: torch.Tensor, *others: torch.Tensor) -> list[torch.Tensor]:
@@ -128,7 +130,6 @@ def plot(embedding: dict, out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from oscar_torchrl.train import run_files
     from oscar_torchrl.train.entry import EXIT_USER_ERROR, USER_ERRORS, error_line
 
     parser = argparse.ArgumentParser(
@@ -143,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seed", type=int, default=0, help="which states are drawn (default %(default)s)")
     parser.add_argument(
-        "--out", type=Path, default=None, help=f"the PNG (default: <run dir>/{run_files.OOD_EMBEDDING})"
+        "--out", type=Path, default=None, help=f"the PNG (default: <run dir>/{OOD_EMBEDDING})"
     )
     args = parser.parse_args(argv)
     try:
@@ -151,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     except USER_ERRORS as err:
         print(f"error: {error_line(err)}", file=sys.stderr)
         return EXIT_USER_ERROR
-    out = plot(embedding, args.out or args.run_dir / run_files.OOD_EMBEDDING)
+    out = plot(embedding, args.out or args.run_dir / OOD_EMBEDDING)
     print(
         f"{embedding['task']}: {len(embedding['data'])} states, D_ood at alpha={embedding['ood_alpha']:g} "
         f"({embedding['ood_direction']}); "

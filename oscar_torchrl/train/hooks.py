@@ -3,8 +3,8 @@
 The tests' fault seam (tests/seams/sitecustomize.py) installs a subclass that kills the
 process, or fails a write, at one of these points, as a scheduler or a full disk would:
 
-- :meth:`RunHooks.vae_step` after each step of the VAE fit;
-- :meth:`RunHooks.ood_built` once D_ood is built;
+- :meth:`RunHooks.phase_step` after each step of an algorithm's own phase (OSCAR's VAE fit);
+- :meth:`RunHooks.phase_done` once such a phase is done (OSCAR's D_ood built);
 - :meth:`RunHooks.train_step` after each gradient step;
 - :meth:`RunHooks.evaluation_starting` as an evaluation starts;
 - :meth:`RunHooks.checkpoint_writing` just before a checkpoint's bytes are written to its
@@ -24,11 +24,11 @@ __all__ = ["RunHooks", "current", "install"]
 class RunHooks:
     """The no-op hooks. A subclass overrides the points it needs."""
 
-    def vae_step(self, step: int, steps: int) -> None:
-        """The VAE fit's ``step`` of ``steps`` is done (and recorded)."""
+    def phase_step(self, phase: str, step: int, steps: int) -> None:
+        """``step`` of ``steps`` of the algorithm's own ``phase`` is done (and recorded)."""
 
-    def ood_built(self) -> None:
-        """D_ood is built."""
+    def phase_done(self, phase: str) -> None:
+        """The algorithm's own ``phase`` is done."""
 
     def train_step(self, step: int) -> None:
         """Gradient step ``step`` is done (its priorities not yet updated, nothing recorded yet)."""

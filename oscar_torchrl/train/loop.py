@@ -41,8 +41,7 @@ def train(
     """
     cfg = algorithm.cfg
     update = algorithm.make_update_step(agent)
-    knobs = algorithm.summary_fields()
-    knob_columns = {name: knobs[name] for name in run_files.TRAIN_KNOB_COLUMNS if knobs[name] is not None}
+    knobs = algorithm.train_knobs()
     run_hooks = hooks.current()
     bar = tqdm(
         total=cfg.train.steps,
@@ -71,7 +70,7 @@ def train(
             means = {key: float(value) / state.counts[key] for key, value in state.sums.items()}
             check_finite(algorithm, means, state.last_log_step, step, recorder)
             elapsed = time.perf_counter() - interval_start
-            row = {**means, **knob_columns, run_files.STEPS_PER_S: interval_steps / max(elapsed, 1e-9)}
+            row = {**means, **knobs, run_files.STEPS_PER_S: interval_steps / max(elapsed, 1e-9)}
             recorder.record(step, run_files.TRAIN, row)
             state.sums.clear()
             state.counts.clear()

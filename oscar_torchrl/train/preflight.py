@@ -79,14 +79,17 @@ def make_checked_eval_env(cfg: DictConfig, dataset: OfflineDataset):
     return env
 
 
-def open_outputs(cfg: DictConfig, run_dir: Path, resumed: Checkpoint | None) -> MetricsRecorder:
-    """Every input is checked: the resolved config, and metrics.csv cut back to the checkpoint resumed."""
+def open_outputs(
+    cfg: DictConfig, run_dir: Path, resumed: Checkpoint | None, columns: list[str]
+) -> MetricsRecorder:
+    """Every input is checked: the resolved config, and metrics.csv (of ``columns``, the algorithm's)
+    cut back to the checkpoint resumed."""
     logger = make_torchrl_logger(cfg.logger, run_dir, f"{cfg.algo.name}-{cfg.env.name}-{cfg.dataset.name}")
     atomic_write_text(run_dir / run_files.CONFIG, OmegaConf.to_yaml(cfg, resolve=True))
     # an earlier attempt's outcome no longer holds: this attempt writes its own
     for name in (run_files.INTERRUPTED, run_files.ERROR, run_files.SUMMARY):
         (run_dir / name).unlink(missing_ok=True)
-    recorder = MetricsRecorder(run_dir / run_files.METRICS, logger)
+    recorder = MetricsRecorder(run_dir / run_files.METRICS, columns, logger)
     if resumed is not None:
         recorder.truncate_after(resumed.step)
     else:

@@ -6,19 +6,14 @@ import csv
 import io
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from oscar_torchrl.atomic import atomic_path
 from oscar_torchrl.train import run_files
-from oscar_torchrl.train.algorithms import train_metric_names
 from oscar_torchrl.train.config import ConfigError
 
-__all__ = ["METRIC_FIELDS", "MetricsRecorder", "make_torchrl_logger"]
-
-# metrics.csv's header (run_files.metric_columns), with every algorithm's training metrics (the
-# algorithms declare them), so that all runs share it
-METRIC_FIELDS = run_files.metric_columns(train_metric_names())
+__all__ = ["MetricsRecorder", "make_torchrl_logger"]
 
 
 def make_torchrl_logger(kind: str, run_dir: Path, exp_name: str):
@@ -42,27 +37,38 @@ def make_torchrl_logger(kind: str, run_dir: Path, exp_name: str):
 
 
 class MetricsRecorder:
-    """Writes each record to ``metrics.csv`` and to a torchrl logger as ``<kind>/<name>`` scalars.
+    """Writes each record to ``metrics.csv``, under the run's ``columns`` (its algorithm's:
+    ``Algorithm.metric_columns``), and to a torchrl logger as ``<kind>/<name>`` scalars.
 
-    On resume, :meth:`truncate_after` drops the rows past the checkpoint's step,
-    so the file reads as if the run had never stopped.
+    An existing file keeps the columns it has beyond ``columns`` (a run dir an earlier version
+    wrote), so that no value in it is lost. On resume, :meth:`truncate_after` drops the rows past
+    the checkpoint's step, so the file reads as if the run had never stopped.
     """
 
-    def __init__(self, path: Path, logger=None) -> None:
+    def __init__(self, path: Path, columns: Sequence[str], logger=None) -> None:
         self.path = path
         self.logger = logger
+        self.run_columns = list(columns)
+        self.columns = list(columns)
         if not path.exists():
             with path.open("w", newline="") as handle:
-                csv.DictWriter(handle, METRIC_FIELDS).writeheader()
+                csv.DictWriter(handle, self.columns).writeheader()
+            return
+        with path.open(newline="") as handle:
+            header = next(csv.reader(handle), [])
+        kept = [run_files.current_metric_name(name) for name in header]
+        self.columns += [name for name in kept if name not in self.columns]
+        if header != self.columns:  # each row appended from here on is read under the file's header
+            self._rewrite(self.rows())
 
     def record(self, step: int, kind: str, values: Mapping[str, float]) -> None:
         row = {"step": step, "kind": kind}
         for name, value in values.items():
-            if name not in METRIC_FIELDS:
+            if name not in self.columns:
                 raise KeyError(f"unknown metric {name!r}")
             row[name] = f"{float(value):.6g}"
         line = io.StringIO()
-        csv.DictWriter(line, METRIC_FIELDS).writerow(row)
+        csv.DictWriter(line, self.columns).writerow(row)
         size = self.path.stat().st_size
         try:
             with self.path.open("a", newline="") as handle:
@@ -79,6 +85,7 @@ class MetricsRecorder:
         return run_files.read_metrics(self.path)
 
     def clear(self) -> None:
+        self.columns = list(self.run_columns)
         self._rewrite([])
 
     def truncate_after(self, step: int, kinds: tuple[str, ...] = (run_files.TRAIN, run_files.EVAL)) -> None:
@@ -86,6 +93,6 @@ class MetricsRecorder:
 
     def _rewrite(self, kept: list[dict[str, str]]) -> None:
         with atomic_path(self.path) as tmp, tmp.open("w", newline="") as handle:
-            writer = csv.DictWriter(handle, METRIC_FIELDS)
+            writer = csv.DictWriter(handle, self.columns)
             writer.writeheader()
             writer.writerows(kept)

@@ -69,7 +69,7 @@ def run_algorithm(algorithm: Algorithm, run_dir: Path, stop: StopSignals | None 
     states = dataset.data.get("observation")
     env = make_checked_eval_env(cfg, dataset)
     algorithm.check_against_data(states.shape[-1], states.shape[0])
-    recorder = open_outputs(cfg, run_dir, resumed)
+    recorder = open_outputs(cfg, run_dir, resumed, algorithm.metric_columns())
     note = algorithm.prepare_dataset(dataset.data)  # on the training copy only: evaluation stays raw
     if note:
         log.info(note)

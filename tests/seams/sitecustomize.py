@@ -41,12 +41,12 @@ def _install(hooks) -> None:
     class FaultHooks(hooks.RunHooks):
         checkpoints_written = 0
 
-        def vae_step(self, step, steps):
-            if _fault == "vae_fit" and step == steps // 2:
+        def phase_step(self, phase, step, steps):  # OSCAR's VAE fit is the phase "vae"
+            if _fault == "vae_fit" and phase == "vae" and step == steps // 2:
                 _kill()
 
-        def ood_built(self):
-            if _fault == "ood_build":
+        def phase_done(self, phase):  # and D_ood's build "ood"
+            if _fault == "ood_build" and phase == "ood":
                 _kill()
 
         def train_step(self, step):

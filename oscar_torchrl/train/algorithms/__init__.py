@@ -29,7 +29,6 @@ __all__ = [
     "Agent",
     "Algorithm",
     "make_algorithm",
-    "train_metric_names",
 ]
 
 #: the algorithms by ``algo=`` name: the one list of them (the ``algo`` config group is stored from it)
@@ -48,8 +47,3 @@ def make_algorithm(cfg: DictConfig) -> Algorithm:
             f"with algo={cfg.algo.name}"
         )
     return algorithm(cfg)
-
-
-def train_metric_names() -> list[str]:
-    """Every algorithm's training metrics, in a stable order: the columns all runs' metrics.csv share."""
-    return list(dict.fromkeys(name for algo in ALGORITHMS.values() for name in algo.train_metrics()))

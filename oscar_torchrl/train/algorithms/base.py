@@ -66,6 +66,10 @@ class Algorithm:
     diagnostics: ClassVar[tuple[str, ...]] = ()
     #: the update-step options it honours, of compile, precision (bf16) and cudagraphs
     speedups: ClassVar[tuple[str, ...]] = ("compile", "precision")
+    #: an eval row's columns beside every run's (run_files.EVAL_COLUMNS): its estimation check's
+    eval_columns: ClassVar[tuple[str, ...]] = ()
+    #: metrics.csv's row kinds of the algorithm's own phases, each with its columns (OSCAR's ``vae``)
+    row_kinds: ClassVar[dict[str, tuple[str, ...]]] = {}
 
     def __init__(self, cfg: DictConfig) -> None:
         self.cfg = cfg
@@ -73,6 +77,16 @@ class Algorithm:
     @classmethod
     def train_metrics(cls) -> tuple[str, ...]:
         return cls.loss_keys + cls.diagnostics
+
+    def train_knobs(self) -> dict:
+        """The knobs every train row records beside :meth:`train_metrics` (a conservative weight);
+        none by default."""
+        return {}
+
+    def metric_columns(self) -> list[str]:
+        """This run's metrics.csv header (run_files.metric_columns)."""
+        own = [name for columns in self.row_kinds.values() for name in columns]
+        return run_files.metric_columns([*self.train_metrics(), *self.train_knobs()], self.eval_columns, own)
 
     def check(self) -> None:
         """Raises ConfigError naming the first setting out of range for this algorithm."""
@@ -113,12 +127,12 @@ class Algorithm:
         return None
 
     def summary_fields(self) -> dict:
-        """summary.json's ``run_files.SUMMARY_KNOBS`` and ``SUMMARY_STATISTICS`` (None where the
-        algorithm has no such knob, or no phases of its own)."""
-        return dict.fromkeys(run_files.SUMMARY_KNOBS + run_files.SUMMARY_STATISTICS)
+        """summary.json's fields of the algorithm's own, beside every run's: the knobs the report
+        splits and labels jobs by, its own phases' statistics; none by default."""
+        return {}
 
     def estimation_check(self, agent: Agent, env, seed: int) -> dict[str, float]:
-        """An evaluation's ``run_files.BIAS_COLUMNS``: how far the critics' Q lies from the return it
+        """An evaluation's :attr:`eval_columns`: how far the critics' Q lies from the return it
         estimates, on episodes drawn from ``seed`` apart from training's random stream; {} (none) by
         default."""
         return {}

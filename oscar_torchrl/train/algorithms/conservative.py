@@ -38,7 +38,11 @@ class ConservativeSAC(SACN):
             groups.append({"params": [loss.log_alpha_prime], "lr": self.cfg.train.alpha_prime_lr})
         return groups
 
+    def train_knobs(self) -> dict:
+        return {**super().train_knobs(), "beta": self.cfg.loss.beta}
+
     def summary_fields(self) -> dict:
+        """The conservative weight, and whether it tunes itself (the Lagrange multiplier's threshold)."""
         node = self.cfg.loss
         lagrange = bool(node.with_lagrange)
         return {

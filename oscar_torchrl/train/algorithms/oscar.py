@@ -25,7 +25,7 @@ from oscar_torchrl.manifold import (
     reconstruction_error,
 )
 from oscar_torchrl.objectives import OSCARLoss
-from oscar_torchrl.train import hooks, run_files
+from oscar_torchrl.train import hooks
 from oscar_torchrl.train.algorithms.conservative import ConservativeSAC, ConservativeTrainNode
 from oscar_torchrl.train.algorithms.sac_n import SACNRunConfig
 from oscar_torchrl.train.config import GAMMA, AlgoConfig, ConfigError, check_rates, finite_positive
@@ -45,6 +45,14 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: metrics.csv's rows of the VAE fit, 20 of them (:func:`fit_vae`), and their columns: the VAE's
+#: losses (manifold.vae_loss), prefixed
+VAE_ROWS = "vae"
+VAE_PREFIX = "vae_"
+VAE_COLUMNS = tuple(f"{VAE_PREFIX}{name}" for name in ("loss", "reconstruction", "kl"))
+#: the phases' names at the fault points (hooks.RunHooks.phase_step, phase_done)
+VAE_PHASE, OOD_PHASE = "vae", "ood"
 
 #: Appendix B's presets, (ood.alpha, loss.beta) per dataset type: alpha 0.005 and beta 5 for
 #: medium-expert and expert, alpha 0.01 and beta 0.5 for every other dataset (None)
@@ -122,8 +130,8 @@ def fit_vae(
             stop.check(None)
         if step % every == 0 or step == vae_cfg.steps:
             bar.set_postfix(loss=f"{losses['loss']:.4g}")
-            recorder.record(step, run_files.VAE, {f"{run_files.VAE_PREFIX}{k}": v for k, v in losses.items()})
-        run_hooks.vae_step(step, vae_cfg.steps)
+            recorder.record(step, VAE_ROWS, {f"{VAE_PREFIX}{k}": v for k, v in losses.items()})
+        run_hooks.phase_step(VAE_PHASE, step, vae_cfg.steps)
 
     vae = fit_state_vae(
         states,
@@ -201,7 +209,7 @@ def build_ood(
         stats["recon_error_data"],
         stats["recon_error_ood"],
     )
-    hooks.current().ood_built()
+    hooks.current().phase_done(OOD_PHASE)
     return d_ood, stats
 
 
@@ -231,6 +239,7 @@ class OSCAR(ConservativeSAC):
     run_config = OSCARRunConfig
     loss_class = OSCARLoss
     checkpoint_keys = ("vae", "vae_config", "ood_seed")
+    row_kinds = {VAE_ROWS: VAE_COLUMNS}
     OOD_SEED_OFFSET = 10_007  # D_ood's generator seed is the run's seed plus this
 
     def __init__(self, cfg) -> None:
@@ -304,6 +313,9 @@ class OSCAR(ConservativeSAC):
                 f"vae.batch_size={vae.batch_size} is larger than the dataset ({num_transitions} transitions)"
             )
 
+    def train_knobs(self) -> dict:
+        return {"ood_alpha": self.cfg.ood.alpha, **super().train_knobs()}
+
     def summary_fields(self) -> dict:
         """The knobs and Table 2's statistics of D_ood (the l2 distance to D; the VAE's
         reconstruction error of D and D_ood)."""
@@ -313,11 +325,11 @@ class OSCAR(ConservativeSAC):
             "ood_pairing": self.cfg.ood.pairing,
             "ood_direction": self.cfg.ood.direction,
         }
-        stats = self.ood_stats
-        if stats is not None:  # D_ood is built (build_states)
-            fields["ood_distance"] = {key: stats[key] for key in ("min", "mean", "median", "max")}
-            fields["ood_reconstruction_error"] = {
-                "data": stats["recon_error_data"],
-                "ood": stats["recon_error_ood"],
-            }
+        stats = self.ood_stats or {}  # D_ood's statistics, once it is built (build_states)
+        fields["ood_distance"] = (
+            {key: stats[key] for key in ("min", "mean", "median", "max")} if stats else None
+        )
+        fields["ood_reconstruction_error"] = (
+            {"data": stats["recon_error_data"], "ood": stats["recon_error_ood"]} if stats else None
+        )
         return fields

@@ -8,7 +8,7 @@ from hydra.utils import instantiate
 
 from oscar_torchrl.data.buffers import SAMPLERS
 from oscar_torchrl.envs import stochastic_rollouts
-from oscar_torchrl.estimation import estimation_bias
+from oscar_torchrl.estimation import BIAS_KEYS, estimation_bias
 from oscar_torchrl.loss_configs import SACNLossConfig
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.objectives import SACNLoss
@@ -71,6 +71,7 @@ class SACN(Algorithm):
     loss_keys = SACNLoss.loss_keys
     diagnostics = SACNLoss.diagnostic_keys
     speedups = ("compile", "precision", "cudagraphs")
+    eval_columns = BIAS_KEYS
 
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)
@@ -132,10 +133,6 @@ class SACN(Algorithm):
         return (
             [] if self.cfg.loss.fixed_alpha else [{"params": [loss.log_alpha], "lr": self.cfg.train.alpha_lr}]
         )
-
-    def summary_fields(self) -> dict:
-        # the conservative weight of the paper's beta = 0 ablation, which SAC-N is
-        return {**super().summary_fields(), "beta": 0.0, "with_lagrange": False}
 
     def estimation_check(self, agent: Agent, env, seed: int) -> dict[str, float]:
         """REDQ's normalized bias of the critics against the soft return, on ``eval.bias_episodes``
