@@ -8,11 +8,9 @@ these; :mod:`oscar_torchrl.configs` puts them in TorchRL's config store.
 from __future__ import annotations
 
 import dataclasses
-import inspect
-import typing
-from typing import Any, Optional
 
 from oscar_torchrl.objectives import ConservativeLoss, CQLHLoss, OSCARLoss, SACNLoss
+from oscar_torchrl.signature_configs import signature_fields
 
 __all__ = [
     "CQLHLossConfig",
@@ -38,38 +36,17 @@ class LossConfig:
     _partial_: bool = False
 
 
-_PRIMITIVES = (int, float, bool, str)
-
-
-def _field_type(hint):
-    """An annotation as a structured config types it: a primitive or an optional one; else Any."""
-    if hint in _PRIMITIVES:
-        return hint
-    args = typing.get_args(hint)
-    if len(args) == 2 and type(None) in args:
-        (other,) = (arg for arg in args if arg is not type(None))
-        if other in _PRIMITIVES:
-            return Optional[other]
-    return Any
-
-
 def loss_config(loss_class: type, base: type, target: str, doc: str) -> type:
     """The Hydra configuration of ``loss_class``: ``base`` (its parent loss's config) with one field
     for each argument of ``loss_class``'s own constructor that ``base`` lacks or defaults otherwise,
     typed from its annotation and defaulting to its default (an argument with none, a network, to
     None), and ``_target_``. So each default is written once, in the constructor."""
-    signature = inspect.signature(loss_class.__init__)
-    hints = typing.get_type_hints(loss_class.__init__)
     inherited = {f.name: f.default for f in dataclasses.fields(base)}
-    fields = []
-    for name, parameter in signature.parameters.items():
-        if name == "self" or parameter.kind in (parameter.VAR_KEYWORD, parameter.VAR_POSITIONAL):
-            continue
-        default = None if parameter.default is parameter.empty else parameter.default
-        if name in inherited and inherited[name] == default:
-            continue
-        hint = Any if parameter.default is parameter.empty else _field_type(hints.get(name))
-        fields.append((name, hint, dataclasses.field(default=default)))
+    fields = [
+        (name, hint, field)
+        for name, hint, field in signature_fields(loss_class.__init__)
+        if not (name in inherited and inherited[name] == field.default)
+    ]
     fields.append(("_target_", str, dataclasses.field(default=target)))
     return dataclasses.make_dataclass(
         f"{loss_class.__name__}Config",

@@ -32,7 +32,13 @@ __all__ = [
     "perturb_states",
     "reconstruction_error",
     "check_states",
+    "VAE_HIDDEN",
+    "CHUNK_SIZE",
 ]
+
+VAE_HIDDEN = (128, 128)  # Table A1's hidden widths of the VAE's encoder and decoder
+#: the states per vmapped Jacobian call: a function's result does not depend on it, but its memory does
+CHUNK_SIZE = 4096
 
 LOG_STD_MIN, LOG_STD_MAX = -4.0, 15.0  # d3rlpy's VAE clamps log sigma to this range
 
@@ -81,7 +87,7 @@ class StateVAE(nn.Module):
         self,
         state_dim: int,
         latent_dim: int | None = None,
-        hidden: Sequence[int] = (128, 128),
+        hidden: Sequence[int] = VAE_HIDDEN,
     ) -> None:
         super().__init__()
         if latent_dim is None:
@@ -134,7 +140,7 @@ def fit_state_vae(
     device: torch.device | str | None = None,
     callback: Callable[[int, dict[str, float]], None] | None = None,
     latent_dim: int | None = None,
-    hidden: Sequence[int] = (128, 128),
+    hidden: Sequence[int] = VAE_HIDDEN,
 ) -> StateVAE:
     """Fits a :class:`StateVAE` to dataset states (Algorithm 1, lines 2-5).
 
@@ -270,7 +276,9 @@ def check_states(vae: StateVAE, states: Tensor, where: str, *, same_dtype: bool 
         )
 
 
-def decoder_jacobian(vae: StateVAE, states: Tensor, chunk_size: int = 4096, compile: bool = False) -> Tensor:
+def decoder_jacobian(
+    vae: StateVAE, states: Tensor, chunk_size: int = CHUNK_SIZE, compile: bool = False
+) -> Tensor:
     """J(s) = dD(z)/dz at z = mu(E(s)) (Eq. 1), for a batch of states.
 
     A ReLU-MLP decoder (StateVAE's) goes through :func:`relu_mlp_jacobian`; any
@@ -379,7 +387,7 @@ def perturb_states(
     states: Tensor,
     alpha: float,
     generator: torch.Generator | None = None,
-    chunk_size: int = 4096,
+    chunk_size: int = CHUNK_SIZE,
     compile: bool = False,
     direction: str = NULL_SPACE,
 ) -> Tensor:
@@ -430,7 +438,7 @@ def perturb_states(
 
 
 @torch.no_grad()
-def reconstruction_error(vae: StateVAE, states: Tensor, chunk_size: int = 4096) -> Tensor:
+def reconstruction_error(vae: StateVAE, states: Tensor, chunk_size: int = CHUNK_SIZE) -> Tensor:
     """Each state's squared distance from the VAE's manifold, ||s - D(mu(E(s)))||^2 (the paper's
     Table 2 compares its mean over D and over D_ood).
 

@@ -13,7 +13,15 @@ from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _set_missing_tolerance
 
 from oscar_torchrl.data.buffers import OOD_KEY
-from oscar_torchrl.manifold import NULL_SPACE, StateVAE, check_direction, check_states, perturb_states
+from oscar_torchrl.manifold import (
+    CHUNK_SIZE,
+    NULL_SPACE,
+    StateVAE,
+    check_direction,
+    check_states,
+    perturb_states,
+)
+from oscar_torchrl.objectives.oscar import APPENDIX_B
 
 __all__ = ["OODStateTransform"]
 
@@ -62,10 +70,10 @@ class OODStateTransform(Transform):
     def __init__(
         self,
         vae: StateVAE,
-        alpha: float = 0.01,
+        alpha: float = APPENDIX_B[None].alpha,
         in_keys: Sequence[NestedKey] = ("observation",),
         out_keys: Sequence[NestedKey] | None = (OOD_KEY,),
-        chunk_size: int = 4096,
+        chunk_size: int = CHUNK_SIZE,
         generator: torch.Generator | None = None,
         direction: str = NULL_SPACE,
     ) -> None:

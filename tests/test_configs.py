@@ -161,3 +161,96 @@ def test_the_base_config_is_torchrls_loss_config_field_for_field():
         (n, d) for n, _, d in described(TorchRLLossConfig)
     ]
     assert issubclass(SACNLossConfig, LossConfig)
+
+
+# ---- the trainer's own nodes: each default from a signature, or from Appendix B's table ----------
+
+
+def trainer_config(*overrides):
+    from pathlib import Path
+
+    from hydra import initialize_config_dir
+
+    from oscar_torchrl.train.config_groups import register_configs
+
+    register_configs()
+    conf = Path(__file__).resolve().parents[1] / "oscar_torchrl" / "train" / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def defaults_of(function, names):
+    parameters = inspect.signature(function).parameters
+    return {name: parameters[name].default for name in names}
+
+
+def test_the_vae_and_ood_nodes_default_to_their_functions_signatures():
+    from omegaconf import OmegaConf
+
+    from oscar_torchrl.data import JointBatchSource
+    from oscar_torchrl.manifold import fit_state_vae, perturb_states
+
+    cfg = trainer_config("algo=oscar", "dataset=medium-replay")
+    vae = OmegaConf.to_container(cfg.vae)
+    expected = defaults_of(fit_state_vae, ("steps", "batch_size", "lr", "latent_dim", "hidden"))
+    assert vae == {**expected, "hidden": list(expected["hidden"])}
+    ood = OmegaConf.to_container(cfg.ood, resolve=True)
+    assert {k: ood[k] for k in ("chunk_size", "direction")} == defaults_of(
+        perturb_states, ("chunk_size", "direction")
+    )
+    assert ood["pairing"] == defaults_of(JointBatchSource.__init__, ("pairing",))["pairing"]
+    assert set(ood) == {"alpha", "chunk_size", "direction", "pairing"}
+
+
+def test_appendix_b_has_one_home_in_the_library(monkeypatch):
+    """The trainer's ood.alpha and loss.beta, OSCARLoss's beta and OODStateTransform's alpha all read
+    objectives.oscar.APPENDIX_B: a preset changed there reaches every one of them."""
+    from oscar_torchrl import OODStateTransform
+    from oscar_torchrl.objectives import oscar
+    from oscar_torchrl.tasks import DATASET_TYPES
+
+    assert set(oscar.APPENDIX_B) - {None} <= set(DATASET_TYPES)  # a misspelt key would never match
+    for dataset in DATASET_TYPES:
+        cfg = trainer_config("algo=oscar", f"dataset={dataset}")
+        assert (cfg.ood.alpha, cfg.loss.beta) == oscar.appendix_b(dataset)
+    default = oscar.APPENDIX_B[None]
+    assert defaults_of(OSCARLoss.__init__, ("beta",))["beta"] == default.beta
+    assert defaults_of(OODStateTransform.__init__, ("alpha",))["alpha"] == default.alpha
+    monkeypatch.setitem(oscar.APPENDIX_B, "medium", oscar.Preset(alpha=0.2, beta=2.0))
+    cfg = trainer_config("algo=oscar", "dataset=medium")
+    assert (cfg.ood.alpha, cfg.loss.beta) == (0.2, 2.0)
+
+
+def test_the_network_widths_have_one_home():
+    from oscar_torchrl.modules.actor_critic import HIDDEN, make_actor, make_critic
+
+    cfg = trainer_config("algo=sac-n")
+    assert list(cfg.train.actor_hidden) == list(cfg.train.critic_hidden) == list(HIDDEN)
+    assert defaults_of(make_actor, ("hidden",))["hidden"] == defaults_of(make_critic, ("hidden",))["hidden"]
+
+
+def test_a_default_changed_in_a_signature_reaches_its_node():
+    """signature_config reads the function: a changed default, a new sequence of widths and an
+    interpolated default are the node's, typed from the annotations."""
+    from typing import List, Optional
+
+    from omegaconf import II, OmegaConf
+    from omegaconf.errors import ValidationError
+
+    from oscar_torchrl.signature_configs import signature_config
+
+    def fit(data, *, steps: int = 7, latent: Optional[int] = None, hidden=(4, 2), rate: float = 0.5, seed=0):
+        pass
+
+    node = signature_config(
+        "FitNode", (fit, ("steps", "latent", "hidden", "rate")), defaults={"rate": II("x")}
+    )
+    fields = node.__dataclass_fields__
+    assert list(fields) == ["steps", "latent", "hidden", "rate"]
+    assert fields["steps"].type is int and fields["latent"].type == Optional[int]
+    assert fields["hidden"].type == List[int] and node().hidden == [4, 2]
+    assert fields["rate"].type is float and fields["rate"].default == "${x}"
+    with pytest.raises(ValidationError):
+        OmegaConf.structured(node).steps = "many"
+    with pytest.raises(TypeError, match="no parameter"):
+        signature_config("Bad", (fit, ("stepz",)))

@@ -518,8 +518,8 @@ def test_a_failing_job_does_not_lose_the_others(tmp_path, hopper_file):
 
 def test_presets_do_not_depend_on_the_defaults_order_and_the_groups_come_from_the_registry(tmp_path):
     from oscar_torchrl.data.sources import bundled_tasks
+    from oscar_torchrl.objectives.oscar import APPENDIX_B, appendix_b
     from oscar_torchrl.tasks import DATASET_TYPES, ENVIRONMENTS
-    from oscar_torchrl.train.algorithms.oscar import APPENDIX_B
     from oscar_torchrl.train.config_groups import register_configs
 
     register_configs()
@@ -536,7 +536,7 @@ def test_presets_do_not_depend_on_the_defaults_order_and_the_groups_come_from_th
         assert set(APPENDIX_B) - {None} <= set(DATASET_TYPES)  # a misspelt key would never match
         for dataset in DATASET_TYPES:
             cfg = compose("config", overrides=[f"dataset={dataset}"])
-            assert (cfg.ood.alpha, cfg.loss.beta) == APPENDIX_B.get(dataset, APPENDIX_B[None])
+            assert (cfg.ood.alpha, cfg.loss.beta) == appendix_b(dataset)
         for env in ENVIRONMENTS.values():
             assert compose("config", overrides=[f"env={env.name}"]).env.gym_id == env.gym_id
         assert len(bundled_tasks()) == 4

@@ -9,13 +9,15 @@ from torch import nn
 from torchrl.data.tensor_specs import Bounded, TensorSpec
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 
-__all__ = ["make_actor", "make_critic"]
+__all__ = ["HIDDEN", "make_actor", "make_critic"]
+
+HIDDEN = (256, 256, 256)  # Table A1's hidden widths of the actor and of each critic
 
 
 def make_actor(
     obs_dim: int,
     action_spec: TensorSpec,
-    hidden: Sequence[int] = (256, 256, 256),
+    hidden: Sequence[int] = HIDDEN,
     *,
     observation_key: str = "observation",
 ) -> ProbabilisticActor:
@@ -46,7 +48,7 @@ def make_actor(
 def make_critic(
     obs_dim: int,
     act_dim: int,
-    hidden: Sequence[int] = (256, 256, 256),
+    hidden: Sequence[int] = HIDDEN,
     *,
     observation_key: str = "observation",
     action_key: str = "action",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -10,7 +11,29 @@ from tensordict.utils import NestedKey
 from oscar_torchrl.data.buffers import OOD_KEY
 from oscar_torchrl.objectives.conservative import ConservativeLoss
 
-__all__ = ["OSCARLoss"]
+__all__ = ["APPENDIX_B", "OSCARLoss", "Preset", "appendix_b"]
+
+
+class Preset(NamedTuple):
+    """OSCAR's two knobs for a kind of dataset: the OOD distance of Eq. 2 and Eq. 8's weight."""
+
+    alpha: float
+    beta: float
+
+
+#: Appendix B's presets by dataset type: alpha 0.005 and beta 5 for medium-expert and expert, alpha
+#: 0.01 and beta 0.5 for every other dataset (None). OSCARLoss's ``beta`` and OODStateTransform's
+#: ``alpha`` default to the last; the trainer's ood.alpha and loss.beta to the dataset's.
+APPENDIX_B: dict[str | None, Preset] = {
+    "medium-expert": Preset(alpha=0.005, beta=5.0),
+    "expert": Preset(alpha=0.005, beta=5.0),
+    None: Preset(alpha=0.01, beta=0.5),
+}
+
+
+def appendix_b(dataset: str | None) -> Preset:
+    """Appendix B's preset for a dataset type (``medium-replay``, ...): its own, or every other one's."""
+    return APPENDIX_B.get(dataset, APPENDIX_B[None])
 
 
 class OSCARLoss(ConservativeLoss):
@@ -21,7 +44,8 @@ class OSCARLoss(ConservativeLoss):
     (a goal, ...). With ``beta=0`` the losses are exactly TorchRL's ``SACLoss(loss_function="l2")``
     with ``num_qvalue_nets`` critics (the paper's beta = 0 ablation), and the OOD states are still
     required, for Eq. 8's diagnostics. Every argument is :class:`ConservativeLoss`'s and
-    :class:`SACNLoss`'s (Table A1: 3 critics, beta = 0.5, N = 10).
+    :class:`SACNLoss`'s (Table A1: 3 critics, N = 10), ``beta`` defaulting to Appendix B's 0.5
+    (:data:`APPENDIX_B`, the preset of every dataset but medium-expert and expert).
 
     Examples:
         >>> import torch
@@ -75,6 +99,11 @@ class OSCARLoss(ConservativeLoss):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
+
+    def __init__(
+        self, actor_network, qvalue_network, *, beta: float = APPENDIX_B[None].beta, **kwargs
+    ) -> None:
+        super().__init__(actor_network, qvalue_network, beta=beta, **kwargs)
 
     @property
     def penalty_state_keys(self) -> list[NestedKey]:

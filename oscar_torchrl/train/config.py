@@ -17,6 +17,7 @@ from typing import List, Optional
 from omegaconf import MISSING, OmegaConf
 
 from oscar_torchrl.data.sources import D4RL_BASE_URL
+from oscar_torchrl.modules.actor_critic import HIDDEN
 from oscar_torchrl.train import run_files
 
 __all__ = [
@@ -83,8 +84,8 @@ class TrainConfig:
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
     tau: float = 0.005  # the target networks' SoftUpdate rate
-    actor_hidden: List[int] = field(default_factory=lambda: [256, 256, 256])
-    critic_hidden: List[int] = field(default_factory=lambda: [256, 256, 256])
+    actor_hidden: List[int] = field(default_factory=lambda: list(HIDDEN))
+    critic_hidden: List[int] = field(default_factory=lambda: list(HIDDEN))
     log_every: int = 1000
     precision: str = "fp32"  # fp32 (the paper's) | bf16 (autocast; faster on AMX CPUs and recent GPUs)
 

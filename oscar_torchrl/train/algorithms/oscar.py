@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import List, Optional
 
 import torch
 from omegaconf import II, DictConfig, OmegaConf
@@ -16,7 +15,6 @@ from oscar_torchrl.data import JointBatchSource, make_ood_buffer
 from oscar_torchrl.data.buffers import OOD_PAIRINGS
 from oscar_torchrl.loss_configs import OSCARLossConfig
 from oscar_torchrl.manifold import (
-    NULL_SPACE,
     StateVAE,
     check_direction,
     default_latent_dim,
@@ -25,18 +23,19 @@ from oscar_torchrl.manifold import (
     reconstruction_error,
 )
 from oscar_torchrl.objectives import OSCARLoss
+from oscar_torchrl.objectives.oscar import appendix_b
+from oscar_torchrl.signature_configs import signature_config
 from oscar_torchrl.train import hooks
 from oscar_torchrl.train.algorithms.conservative import ConservativeSAC, ConservativeTrainNode
 from oscar_torchrl.train.algorithms.sac_n import SACNRunConfig
 from oscar_torchrl.train.config import GAMMA, AlgoConfig, ConfigError, check_rates, finite_positive
 
 __all__ = [
-    "APPENDIX_B",
     "OSCAR",
     "OSCARRunConfig",
     "OODConfig",
     "VAEConfig",
-    "appendix_b",
+    "appendix_b_preset",
     "build_ood",
     "draw_ood_states",
     "fit_vae",
@@ -54,45 +53,41 @@ VAE_COLUMNS = tuple(f"{VAE_PREFIX}{name}" for name in ("loss", "reconstruction",
 #: the phases' names at the fault points (hooks.RunHooks.phase_step, phase_done)
 VAE_PHASE, OOD_PHASE = "vae", "ood"
 
-#: Appendix B's presets, (ood.alpha, loss.beta) per dataset type: alpha 0.005 and beta 5 for
-#: medium-expert and expert, alpha 0.01 and beta 0.5 for every other dataset (None)
-APPENDIX_B = {"medium-expert": (0.005, 5.0), "expert": (0.005, 5.0), None: (0.01, 0.5)}
 
-
-def appendix_b(key: str, dataset: str) -> float:
-    """Appendix B's ``alpha`` or ``beta`` for ``dataset``: the defaults of ood.alpha and loss.beta."""
-    alpha, beta = APPENDIX_B.get(dataset, APPENDIX_B[None])
-    return {"alpha": alpha, "beta": beta}[key]
+def appendix_b_preset(key: str, dataset: str) -> float:
+    """Appendix B's ``alpha`` or ``beta`` for ``dataset`` (the library's objectives.oscar.APPENDIX_B):
+    the defaults of ood.alpha and loss.beta."""
+    return getattr(appendix_b(dataset), key)
 
 
 if not OmegaConf.has_resolver("oscar_appendix_b"):
-    OmegaConf.register_new_resolver("oscar_appendix_b", appendix_b)
+    OmegaConf.register_new_resolver("oscar_appendix_b", appendix_b_preset)
 
-
-@dataclass
-class VAEConfig:
-    steps: int = 10_000  # Table A1's 10,000 "epochs", read as gradient steps
-    batch_size: int = 128
-    lr: float = 1e-3
-    latent_dim: Optional[int] = None  # None: the paper's, manifold.default_latent_dim(state_dim)
-    hidden: List[int] = field(default_factory=lambda: [128, 128])
-
-
-@dataclass
-class OODConfig:
-    alpha: float = II("oscar_appendix_b:alpha,${dataset.name}")  # the dataset's APPENDIX_B preset
-    # independent: each step's OOD states are drawn apart from its transitions (Algorithm 1);
-    # paired: each transition's OOD state is its own state's perturbation (data.buffers.JointBatchSource)
-    pairing: str = "independent"
-    # null_space: v(s) in the null space of J(s)^T (Eq. 2); isotropic: anywhere (manifold.DIRECTIONS)
-    direction: str = NULL_SPACE
-    chunk_size: int = 4096
+#: the ``vae`` node: fit_state_vae's sizes and rates, each default its signature's (Table A1's)
+VAEConfig = signature_config(
+    "VAEConfig",
+    (fit_state_vae, ("steps", "batch_size", "lr", "latent_dim", "hidden")),
+    doc="The state VAE's fit (Alg. 1, lines 2-5): fit_state_vae's arguments, with its defaults.",
+    module=__name__,
+)
+#: the ``ood`` node: D_ood's draw (perturb_states' alpha, chunk size and direction: null_space, v(s)
+#: in the null space of J(s)^T, Eq. 2; isotropic, anywhere) and how a step's OOD states are drawn
+#: (JointBatchSource's pairing: independent of its transitions, Algorithm 1's, or paired, each
+#: transition's own state's perturbation); alpha defaults to the dataset's Appendix B preset
+OODConfig = signature_config(
+    "OODConfig",
+    (perturb_states, ("alpha", "chunk_size", "direction")),
+    (JointBatchSource.__init__, ("pairing",)),
+    defaults={"alpha": II("oscar_appendix_b:alpha,${dataset.name}")},
+    doc="D_ood (Alg. 1, line 6) and its draw: perturb_states' and JointBatchSource's arguments.",
+    module=__name__,
+)
 
 
 @dataclass
 class OSCARRunConfig(SACNRunConfig):
     algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="oscar"))
-    # OSCARLoss's defaults, but beta: the dataset's APPENDIX_B preset
+    # OSCARLoss's defaults, but beta: the dataset's Appendix B preset
     loss: OSCARLossConfig = field(
         default_factory=lambda: OSCARLossConfig(gamma=GAMMA, beta=II("oscar_appendix_b:beta,${dataset.name}"))
     )
