@@ -63,9 +63,12 @@ def train(data, d_ood, beta, steps=1500, seed=0):
         (out["loss_qvalue"] + out["loss_conservative"] + out["loss_actor"] + out["loss_alpha"]).backward()
         optim.step()
         updater.step()
-    with torch.no_grad():
-        evaluation = loss(sampler.sample(2000))
-    return evaluation["q_data"].item(), evaluation["q_conservative"].item()
+    with torch.no_grad():  # Q on the data's pairs, and at the OOD states with the policy's actions
+        batch = sampler.sample(2000)
+        q_data = loss.critic_values(loss.state_inputs(batch), batch["action"]).mean()
+        ood = loss.conservative_inputs(batch)
+        q_ood = loss.critic_values(ood, loss.policy_sample(ood)[0]).mean()
+    return q_data.item(), q_ood.item()
 
 
 @pytest.fixture(scope="module")

@@ -133,8 +133,8 @@ def beta_zero_beside_sacloss(alpha_init=1.0, name="oscar"):
 
 
 def test_beta_zero_trains_as_sacn_step_after_step_with_ood_states_in_the_batch():
-    """At beta = 0 Eq. 8's diagnostics are drawn without touching the random stream, so OSCARLoss
-    trains exactly as SACNLoss: the same outputs on every one of several steps, not just the first."""
+    """At beta = 0 no sample of Eq. 8 is drawn, so OSCARLoss trains exactly as SACNLoss: the same
+    outputs on every one of several steps, not just the first, and no Eq. 8 diagnostic."""
     oscar, sacn = make_loss(beta=0.0), make_sacn()
     oscar.load_state_dict(sacn.state_dict(), strict=False)  # the same networks; OSCAR's extra buffer stays
     torch.manual_seed(11)
@@ -143,10 +143,10 @@ def test_beta_zero_trains_as_sacn_step_after_step_with_ood_states_in_the_batch()
         torch.manual_seed(11)
         runs.append([loss(make_batch(seed=step)) for step in range(3)])
     for out, ref in zip(*runs):
-        assert "q_conservative" in out.keys() and "q_gap" in out.keys()
+        assert not {"q_conservative", "q_gap", "conservative_term"} & set(out.keys())
+        assert set(out.keys()) == set(ref.keys()) | {"loss_conservative"}
         for key in ref.keys():
             assert torch.equal(out[key], ref[key]), key
-        torch.testing.assert_close(out["q_gap"], out["q_data"] - out["q_conservative"])
 
 
 def test_a_leaf_may_set_its_attributes_after_super_init():
@@ -159,7 +159,7 @@ def test_a_leaf_may_set_its_attributes_after_super_init():
             self.state_key = state_key
 
         @property
-        def penalty_state_keys(self):
+        def sample_state_keys(self):
             return [self.state_key]
 
         def conservative_inputs(self, batch):
@@ -175,18 +175,19 @@ def test_a_leaf_may_set_its_attributes_after_super_init():
     assert torch.isfinite(loss(batch)["loss_conservative"])
 
 
-def test_a_leaf_naming_its_states_under_the_old_property_is_refused_at_its_definition():
-    with pytest.raises(
-        TypeError, match="AtOldName.conservative_state_keys is not read: .* penalty_state_keys"
-    ):
-
-        class AtOldName(ConservativeLoss):
-            @property
-            def conservative_state_keys(self):
-                return ["negatives"]
-
-            def conservative_inputs(self, batch):
-                return self.inputs_at(batch, batch.get("negatives"))
+@pytest.mark.parametrize(
+    "old, new",
+    [
+        ("conservative_state_keys", "sample_state_keys"),
+        ("penalty_state_keys", "sample_state_keys"),
+        ("penalty_samples", "conservative_samples"),
+        ("critic_penalty", "critic_samples and critic_terms"),
+    ],
+)
+def test_a_leaf_written_for_an_earlier_seam_is_refused_at_its_definition(old, new):
+    """A method under a name the seam no longer calls would silently never run: refused instead."""
+    with pytest.raises(TypeError, match=f"AtOldName.{old} is not read: the critic-loss seam names it {new}"):
+        type("AtOldName", (ConservativeLoss,), {old: lambda self, *args: None})
 
 
 def test_sacn_is_sac_with_n_critics_and_nothing_more():
@@ -386,22 +387,31 @@ def test_beta_positive_without_ood_states_is_a_clear_error():
         loss(data)
 
 
-def test_beta_zero_measures_eq8_at_the_samples_a_positive_beta_takes():
-    """At beta = 0 the diagnostics are Eq. 8's, from the very samples a loss at beta > 0 draws at the
-    same point of the random stream (which beta = 0 leaves as it was): only the weight differs."""
-    outs = []
-    for beta in (0.0, 1.0):
-        loss = make_loss(beta=beta)
+@pytest.mark.parametrize("reduction", ["mean", "sum", "none"])
+def test_beta_zero_costs_what_sacn_costs(reduction, monkeypatch):
+    """At beta = 0 the critics are evaluated on the pairs alone, in the same calls as SACNLoss's, and
+    the random stream moves as SACNLoss's does; ``loss_conservative`` is a zero without gradient."""
+    evaluated = []
+    original = SACNLoss.critic_values
+
+    def recorded(self, inputs, action, params=None):
+        evaluated[-1].append(tuple(action.shape[:-1]))
+        return original(self, inputs, action, params)
+
+    monkeypatch.setattr(SACNLoss, "critic_values", recorded)
+    streams, outs = [], []
+    for loss in (make_loss(beta=0.0, reduction=reduction), make_sacn(reduction=reduction)):
+        evaluated.append([])
         torch.manual_seed(3)
         outs.append(loss(make_batch()))
-    at_zero, at_one = outs
-    assert set(at_zero.keys()) == set(at_one.keys())
-    for key in ("q_data", "q_conservative", "q_gap", "conservative_term"):
-        torch.testing.assert_close(at_zero[key], at_one[key], msg=key)
-    assert at_zero["loss_conservative"] == 0 and not at_zero["loss_conservative"].requires_grad
-    torch.testing.assert_close(
-        at_one["loss_conservative"], loss.num_qvalue_nets * at_one["conservative_term"]
-    )
+        streams.append(torch.get_rng_state())
+    assert evaluated[0] == evaluated[1] and (B,) in evaluated[0]  # the pairs, no sample beside them
+    assert torch.equal(*streams)
+    zero = outs[0]["loss_conservative"]
+    assert not zero.requires_grad and torch.equal(zero, torch.zeros_like(zero))
+    assert zero.shape == ((B,) if reduction == "none" else ())
+    at_one = make_loss(beta=1.0)(make_batch())
+    torch.testing.assert_close(at_one["loss_conservative"], 3 * at_one["conservative_term"])
     data = make_batch()
     del data["ood"]
     with pytest.raises(KeyError, match=r"needs the key\(s\) \('ood', 'observation'\)"):
@@ -658,9 +668,9 @@ def test_dtype_and_dim_errors_are_one_line_naming_the_key_and_the_fix():
         loss(wrong_action)
 
 
-def test_ood_states_read_for_the_beta_zero_diagnostic_are_checked_like_the_observation():
+def test_ood_states_are_checked_like_the_observation_at_every_beta():
     loss = make_loss(beta=0.0)
-    assert ("ood", "observation") in loss.in_keys  # read at every beta: for Eq. 8, or its diagnostics
+    assert ("ood", "observation") in loss.in_keys  # the loss's keys do not depend on its weight
     wrong_dim = make_batch()
     wrong_dim["ood", "observation"] = torch.randn(B, OBS + 1)
     with pytest.raises(ValueError, match=r"\('ood', 'observation'\) has dim 5 but 'observation' has dim 4"):

@@ -645,8 +645,10 @@ def test_keyword_calls_at_beta_zero(name):
     data = make_data()
     kwargs = {"_".join(k) if isinstance(k, tuple) else k: data.get(k) for k in loss.in_keys}
     values = loss(**kwargs)
-    assert len(values) == len(loss.out_keys) and "q_conservative" in loss.out_keys
-    assert set(loss.out_keys) == set(make_loss(name, beta=1.0).out_keys)  # the same entries at every beta
+    assert len(values) == len(loss.out_keys) and "loss_conservative" in loss.out_keys
+    # at beta = 0 no sample of Eq. 8 is drawn: its diagnostics are left out, its loss is a zero
+    at_one = make_loss(name, beta=1.0).out_keys
+    assert set(at_one) - set(loss.out_keys) == {"q_conservative", "q_gap", "conservative_term"}
 
 
 @pytest.mark.parametrize("name", CONSERVATIVE)

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import abc
-import contextlib
 import math
 
 import torch
@@ -15,12 +14,14 @@ from torchrl.modules.distributions.utils import rsample_and_log_prob
 
 from oscar_torchrl.objectives import checks
 from oscar_torchrl.objectives.keys import actor_in_keys
-from oscar_torchrl.objectives.sac_n import SACNLoss
+from oscar_torchrl.objectives.sac_n import CriticEvaluation, CriticSamples, SACNLoss
 
 __all__ = ["ConservativeLoss"]
 
 #: the Lagrange multiplier's cap, as in TorchRL's CQLLoss
 ALPHA_PRIME_MAX = 1e6
+#: the diagnostics of Eq. 8's samples, which a loss at beta = 0 does not draw
+EQ8_DIAGNOSTICS = ("q_conservative", "q_gap", "conservative_term")
 
 
 class ConservativeLoss(SACNLoss):
@@ -40,15 +41,15 @@ class ConservativeLoss(SACNLoss):
     conservative terms come from one evaluation of the critic ensemble. Diagnostics, detached:
     ``q_conservative`` (Q at the conservative states with policy actions), ``q_gap``
     (``q_data - q_conservative``), ``conservative_term`` (Eq. 8, averaged over critics, without beta).
-    At beta = 0 (the paper's ablation) it trains as SACNLoss, from the same draws (but inside a
-    CUDA graph's capture, whose random stream cannot be forked), with ``loss_conservative`` = 0;
-    the diagnostics are still Eq. 8's, measured without gradient.
+    At beta = 0 (the paper's ablation) it is SACNLoss, at SACNLoss's cost: no sample is drawn,
+    ``loss_conservative`` is 0 and Eq. 8's diagnostics are left out.
 
-    Eq. 8 enters through SACNLoss's critic-loss seam (:meth:`critic_penalty`). A leaf implements
-    :meth:`conservative_inputs`, the one abstract method (and, where those states come from keys
-    of their own, :attr:`penalty_state_keys`); it may add samples by overriding
-    :meth:`penalty_samples`. CQL's options beyond Eq. 8 live here too: ``max_q_backup`` and the
-    behaviour-cloning warm-up :meth:`actor_bc_loss`.
+    Eq. 8 enters through SACNLoss's critic-loss seam (:meth:`critic_samples`, :meth:`critic_terms`).
+    A leaf implements :meth:`conservative_inputs`, the one abstract method (and, where those
+    states come from keys of their own, :attr:`sample_state_keys`); it may add samples by
+    overriding :meth:`conservative_samples`, and push Q up on other rows than all of the batch's
+    pairs by overriding :meth:`pushed_up_values`. CQL's options beyond Eq. 8 live here too:
+    ``max_q_backup`` and the behaviour-cloning warm-up :meth:`actor_bc_loss`.
 
     Keyword Args:
         beta: the conservative weight (0.5; 5 for medium-expert and expert).
@@ -129,16 +130,11 @@ class ConservativeLoss(SACNLoss):
         # log U(a) for the uniform distribution over the action box
         log_volume = (self.action_high.cpu() - self.action_low.cpu()).log().sum()
         self.register_buffer("uniform_log_prob", -log_volume.to(self.action_low.device))
-        if not with_lagrange:  # forward's entries: the multiplier's only with it
-            self.out_keys = [key for key in self.out_keys if key not in ("loss_alpha_prime", "alpha_prime")]
-
-    def __init_subclass__(cls, **kwargs) -> None:
-        super().__init_subclass__(**kwargs)
-        if "conservative_state_keys" in vars(cls):  # the name before penalty_state_keys
-            raise TypeError(
-                f"{cls.__name__}.conservative_state_keys is not read: name the batch keys of its "
-                "conservative states in penalty_state_keys"
-            )
+        # forward's entries: the multiplier's only with it, Eq. 8's diagnostics only where it has a weight
+        left_out = (() if with_lagrange else ("loss_alpha_prime", "alpha_prime")) + (
+            EQ8_DIAGNOSTICS if self.beta == 0 else ()
+        )
+        self.out_keys = [key for key in self.out_keys if key not in left_out]
 
     def extra_repr(self) -> str:
         return f"beta={self.beta:g}"
@@ -149,7 +145,7 @@ class ConservativeLoss(SACNLoss):
     def conservative_inputs(self, batch: TensorDictBase) -> TensorDictBase:
         """The actor's and critic's inputs (:meth:`state_inputs`) at the states where Eq. 8 pushes
         Q down, for the flattened ``batch``. The batch keys they are read from beyond SAC's are
-        :attr:`penalty_state_keys` (none by default)."""
+        :attr:`sample_state_keys` (none by default)."""
 
     def inputs_at(self, batch: TensorDictBase, observation: Tensor) -> TensorDictBase:
         """The batch's inputs (:meth:`state_inputs`) with ``observation`` (B_s, S) for the observation:
@@ -187,7 +183,7 @@ class ConservativeLoss(SACNLoss):
         log_weight = torch.cat([self.uniform_log_prob.expand_as(policy_log_prob), policy_log_prob.detach()])
         return torch.cat([uniform_action, policy_action]), log_weight
 
-    def penalty_samples(self, batch: TensorDictBase) -> tuple[TensorDictBase, Tensor, Tensor]:
+    def conservative_samples(self, batch: TensorDictBase) -> tuple[TensorDictBase, Tensor, Tensor]:
         """The flattened ``batch``'s conservative inputs (B_s rows) and their samples (M, B_s, A) with
         log w (M, B_s): :meth:`conservative_inputs` and :meth:`importance_weighted_actions`."""
         inputs = self.conservative_inputs(batch)
@@ -210,7 +206,7 @@ class ConservativeLoss(SACNLoss):
         return torch.logsumexp(q_samples - log_weight, dim=1) - math.log(q_samples.shape[1])
 
     @classmethod
-    def weighted_logsumexp_penalty(cls, q_data: Tensor, q_samples: Tensor, log_weight: Tensor) -> Tensor:
+    def conservative_term(cls, q_data: Tensor, q_samples: Tensor, log_weight: Tensor) -> Tensor:
         """Eq. 8 per critic k: mean_s [log (1/M) sum_j exp(Q_k(s, a_j) - log w_j)] - mean_D Q_k(s, a).
 
         The logsumexp runs over all M importance-weighted samples of each conservative state. The
@@ -223,7 +219,7 @@ class ConservativeLoss(SACNLoss):
             log_weight: (M, B_s) the samples' log importance weights.
 
         Returns:
-            (K,) the penalty per critic.
+            (K,) Eq. 8 per critic.
         """
         return cls.weighted_logsumexp(q_samples, log_weight).mean(-1) - q_data.mean(-1)
 
@@ -236,24 +232,14 @@ class ConservativeLoss(SACNLoss):
         """The Lagrange multiplier on the conservative term, detached (``with_lagrange``; else None)."""
         return self._alpha_prime.detach() if self.with_lagrange else None
 
-    def _data_and_sample_values(
-        self, data_inputs, action, sample_inputs, sample_actions
-    ) -> tuple[Tensor, Tensor]:
-        """Q on the B dataset pairs (K, B) and on the (M, B_s) samples (K, M, B_s), in one evaluation."""
-        m, b_s = sample_actions.shape[:2]
-        inputs = torch.cat([data_inputs, sample_inputs.expand(m, b_s).reshape(m * b_s)])
-        q = self.critic_values(inputs, torch.cat([action, sample_actions.flatten(0, 1)]))
-        batch = action.shape[0]
-        return q[:, :batch], q[:, batch:].unflatten(1, (m, b_s))
-
-    def _conservative_terms(self, tensordict, q_data, q_samples, log_weight) -> dict:
+    def _conservative_losses(self, tensordict, q_data, q_samples, log_weight) -> dict:
         """``loss_conservative``: beta * Eq. 8 summed over critics, with ``with_lagrange``
         beta * alpha' * (Eq. 8 - lagrange_thresh), alpha' detached; and ``loss_alpha_prime``,
         -alpha' * (mean_k Eq. 8_k - lagrange_thresh), Eq. 8 detached (dual gradient descent)."""
-        per_critic = self.weighted_logsumexp_penalty(q_data, q_samples, log_weight)  # Eq. 8, (K,)
+        per_critic = self.conservative_term(q_data, q_samples, log_weight)  # Eq. 8, (K,)
         out = {"conservative_term": per_critic.detach().mean()}
         if self.reduction == "mean":
-            penalty = per_critic
+            term = per_critic
         else:
             lse = self.weighted_logsumexp(q_samples, log_weight)  # (K, B_s)
             if lse.shape[-1] != q_data.shape[-1]:
@@ -262,17 +248,17 @@ class ConservativeLoss(SACNLoss):
                     f"conservative state, but the batch has {q_data.shape[-1]} transitions and "
                     f"{lse.shape[-1]} OOD states: draw as many OOD states as transitions"
                 )
-            penalty = lse - q_data  # (K, B)
+            term = lse - q_data  # (K, B)
         terms = {}
         if self.with_lagrange:
             alpha_prime = self._alpha_prime
             terms["loss_conservative"] = (
-                self.beta * alpha_prime.detach() * (penalty - self.lagrange_thresh).sum(0)
+                self.beta * alpha_prime.detach() * (term - self.lagrange_thresh).sum(0)
             )
-            terms["loss_alpha_prime"] = -alpha_prime * (penalty.detach().mean(0) - self.lagrange_thresh)
+            terms["loss_alpha_prime"] = -alpha_prime * (term.detach().mean(0) - self.lagrange_thresh)
             out["alpha_prime"] = alpha_prime.detach()
         else:
-            terms["loss_conservative"] = self.beta * penalty.sum(0)
+            terms["loss_conservative"] = self.beta * term.sum(0)
         for key, value in terms.items():
             if self.reduction == "sum":
                 value = value.sum()
@@ -281,45 +267,42 @@ class ConservativeLoss(SACNLoss):
             out[key] = value
         return out
 
-    def critic_penalty(self, tensordict, batch, data_inputs, action) -> tuple[Tensor, dict]:
-        """Q on the pairs and Eq. 8's samples in one evaluation, and Eq. 8's terms (SACNLoss's seam).
+    def critic_samples(self, batch: TensorDictBase) -> CriticSamples | None:
+        """Eq. 8's samples (:meth:`conservative_samples`), evaluated with the pairs (SACNLoss's seam);
+        none at beta = 0, where Eq. 8 has no weight."""
+        if self.beta == 0:
+            return None
+        return CriticSamples(*self.conservative_samples(batch))
 
-        At beta = 0, the paper's ablation, Q on the pairs alone carries the gradient and
-        ``loss_conservative`` is 0: Eq. 8 is measured without gradient, from samples drawn without
-        changing the random stream, so that the training is SACNLoss's."""
-        if self.beta > 0:
-            inputs, sample_actions, log_weight = self.penalty_samples(batch)
-            q_data, q_samples = self._data_and_sample_values(data_inputs, action, inputs, sample_actions)
-            out = self._conservative_terms(tensordict, q_data, q_samples, log_weight)
-        else:
-            q_data = self.critic_values(data_inputs, action)
-            with torch.no_grad(), self._random_stream_kept():
-                inputs, sample_actions, log_weight = self.penalty_samples(batch)
-                no_pairs = data_inputs[:0], action[:0]  # the samples alone: Q on the pairs is above
-                _, q_samples = self._data_and_sample_values(*no_pairs, inputs, sample_actions)
-                out = self._conservative_terms(tensordict, q_data, q_samples, log_weight)
-            out["loss_conservative"] = torch.zeros_like(out["loss_conservative"])
+    def pushed_up_values(self, batch: TensorDictBase, evaluation: CriticEvaluation) -> Tensor:
+        """Q on the pairs that Eq. 8 pushes up, (K, B_D): every pair of the batch."""
+        return evaluation.q_data
+
+    def critic_terms(self, tensordict, batch, evaluation: CriticEvaluation) -> dict:
+        """Eq. 8's losses and diagnostics from the one evaluation (SACNLoss's seam); at beta = 0 a zero
+        ``loss_conservative`` alone."""
+        q_samples = evaluation.q_samples
+        if q_samples is None:
+            shape = tensordict.shape if self.reduction == "none" else ()
+            return {"loss_conservative": evaluation.q_data.new_zeros(shape).detach()}
+        log_weight = evaluation.samples.log_weight
+        q_data = self.pushed_up_values(batch, evaluation)
+        out = self._conservative_losses(tensordict, q_data, q_samples, log_weight)
         policy_samples = q_samples[:, self.num_random : 2 * self.num_random]  # rows N..2N: the policy's
         out["q_conservative"] = policy_samples.detach().mean()
-        out["q_gap"] = q_data.detach().mean() - out["q_conservative"]
-        return q_data, out
-
-    def _random_stream_kept(self):
-        """A context whose draws leave the random stream as it was (torch.random.fork_rng); inside a
-        CUDA graph's capture, which cannot fork it, none (the graph's draws differ from eager ones anyway)."""
-        device = self.action_low.device
-        if device.type == "cuda" and torch.cuda.is_current_stream_capturing():
-            return contextlib.nullcontext()
-        return torch.random.fork_rng([device] if device.type == "cuda" else [], device_type=device.type)
+        out["q_gap"] = evaluation.q_data.detach().mean() - out["q_conservative"]
+        return out
 
     def conservative_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
         """beta times Eq. 8, summed over critics; metadata: ``q_data``, ``q_conservative``, ``q_gap``,
         ``conservative_term`` and, with ``with_lagrange``, ``loss_alpha_prime`` and ``alpha_prime``."""
         keys = self.tensor_keys
-        needed = [keys.observation, keys.action, *self.context_keys, *self.penalty_state_keys]
+        needed = [keys.observation, keys.action, *self.context_keys, *self.sample_state_keys]
         self.check_batch(tensordict, list(dict.fromkeys(needed)))
-        out = self._critic_terms(tensordict, td=False, penalty=True)
-        return out.pop("loss_conservative"), out
+        batch = self._flat(tensordict)
+        evaluation = self.evaluate_critics(batch, self.critic_samples(batch))
+        out = self.critic_terms(tensordict, batch, evaluation)
+        return out.pop("loss_conservative"), {**out, "q_data": evaluation.q_data.detach().mean()}
 
     # ---- CQL's options beyond Eq. 8 ----------------------------------------------------------
 

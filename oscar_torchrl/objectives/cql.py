@@ -50,7 +50,7 @@ class CQLHLoss(ConservativeLoss):
         ...     ("next", "observation"): torch.randn(8, 3), ("next", "reward"): torch.randn(8, 1),
         ...     ("next", "done"): torch.zeros(8, 1, dtype=torch.bool),
         ...     ("next", "terminated"): torch.zeros(8, 1, dtype=torch.bool)}, [8])
-        >>> inputs, actions, log_weight = loss.penalty_samples(data)  # M = 3N = 30 samples a state
+        >>> inputs, actions, log_weight = loss.conservative_samples(data)  # M = 3N = 30 samples a state
         >>> actions.shape, log_weight.shape
         (torch.Size([30, 8, 2]), torch.Size([30, 8]))
         >>> bool(torch.isfinite(loss(data)["loss_conservative"]))
@@ -64,7 +64,7 @@ class CQLHLoss(ConservativeLoss):
         self.next_state_actions = bool(next_state_actions)
 
     @property
-    def penalty_state_keys(self) -> list[NestedKey]:
+    def sample_state_keys(self) -> list[NestedKey]:
         """The next states, with ``next_state_actions``; the dataset's own states are SAC's."""
         return [("next", self.tensor_keys.observation)] if self.next_state_actions else []
 
@@ -72,10 +72,10 @@ class CQLHLoss(ConservativeLoss):
         """The dataset's own states (in the batch's other inputs)."""
         return self.state_inputs(batch)
 
-    def penalty_samples(self, batch: TensorDictBase) -> tuple[TensorDictBase, Tensor, Tensor]:
+    def conservative_samples(self, batch: TensorDictBase) -> tuple[TensorDictBase, Tensor, Tensor]:
         """ConservativeLoss's samples, then with ``next_state_actions`` N policy actions drawn at s'
         (weighted by pi(a'|s'), detached)."""
-        inputs, actions, log_weight = super().penalty_samples(batch)
+        inputs, actions, log_weight = super().conservative_samples(batch)
         if not self.next_state_actions:
             return inputs, actions, log_weight
         with torch.no_grad():

@@ -42,8 +42,8 @@ class OSCARLoss(ConservativeLoss):
     The conservative states are the batch's ``("ood", "observation")`` (``ood_observation``,
     e.g. written by an :class:`~oscar_torchrl.OODStateTransform`), in the batch's other inputs
     (a goal, ...). With ``beta=0`` the losses are exactly TorchRL's ``SACLoss(loss_function="l2")``
-    with ``num_qvalue_nets`` critics (the paper's beta = 0 ablation), and the OOD states are still
-    required, for Eq. 8's diagnostics. Every argument is :class:`ConservativeLoss`'s and
+    with ``num_qvalue_nets`` critics (the paper's beta = 0 ablation), at its cost; the OOD states
+    are still required (the loss's keys are those of every beta). Every argument is :class:`ConservativeLoss`'s and
     :class:`SACNLoss`'s (Table A1: 3 critics, N = 10), ``beta`` defaulting to Appendix B's 0.5
     (:data:`APPENDIX_B`, the preset of every dataset but medium-expert and expert).
 
@@ -106,7 +106,7 @@ class OSCARLoss(ConservativeLoss):
         super().__init__(actor_network, qvalue_network, beta=beta, **kwargs)
 
     @property
-    def penalty_state_keys(self) -> list[NestedKey]:
+    def sample_state_keys(self) -> list[NestedKey]:
         """``ood_observation``."""
         return [self.tensor_keys.ood_observation]
 

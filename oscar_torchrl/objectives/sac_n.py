@@ -4,6 +4,7 @@ the loss family: ConservativeLoss adds Eq. 8, OSCARLoss and CQLHLoss say at whic
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
@@ -30,9 +31,39 @@ from oscar_torchrl.modules.ensemble import CriticEnsemble
 from oscar_torchrl.objectives import checks
 from oscar_torchrl.objectives.keys import SACNKeys, actor_in_keys, keys_from_actor, sac_in_keys
 
-__all__ = ["SACNLoss"]
+__all__ = ["CriticEvaluation", "CriticSamples", "SACNLoss"]
 
 _VALUE_KEYS = ("value", "reward", "done", "terminated")  # the keys the value estimator reads
+#: the critic-loss seam's names before its last change, and their names now: a subclass that still
+#: defines one is refused at its definition rather than silently never called
+_RENAMED_SEAM = {
+    "critic_penalty": "critic_samples and critic_terms",
+    "penalty_state_keys": "sample_state_keys",
+    "conservative_state_keys": "sample_state_keys",
+    "penalty_samples": "conservative_samples",
+}
+
+
+@dataclass
+class CriticSamples:
+    """State-action samples that the critic's loss evaluates beside the batch's pairs, in the same
+    call (:meth:`SACNLoss.critic_samples`): Eq. 8's importance-weighted actions, for instance."""
+
+    inputs: TensorDictBase  #: (B_s,) the samples' states, as :meth:`SACNLoss.state_inputs` gives them
+    actions: Tensor  #: (M, B_s, A) M actions at each of those states
+    log_weight: Tensor  #: (M, B_s) each sample's log importance weight
+
+
+@dataclass
+class CriticEvaluation:
+    """One evaluation of the critic ensemble (:meth:`SACNLoss.evaluate_critics`): Q on the batch's
+    pairs and on the samples beside them, with what they were evaluated at."""
+
+    inputs: TensorDictBase  #: (B,) the pairs' states (state_inputs of the flattened batch)
+    action: Tensor  #: (B, A) the pairs' actions
+    q_data: Tensor  #: (K, B) Q of each critic on the pairs
+    samples: CriticSamples | None = None
+    q_samples: Tensor | None = None  #: (K, M, B_s) Q of each critic on the samples
 
 
 class SACNLoss(LossModule):
@@ -51,9 +82,10 @@ class SACNLoss(LossModule):
     ``(loss, metadata)`` and check their input; :meth:`forward` checks the batch once and
     assembles them. Continuous actions only, in the networks' dtype.
 
-    A subclass adds a term to the critic's loss through one seam, :meth:`critic_penalty` (with
-    :attr:`penalty_state_keys`, the states it reads), and may change the TD target's backup in
-    :meth:`next_state_value` (ConservativeLoss does both).
+    A subclass adds terms to the critic's loss through one seam: :meth:`critic_samples` (samples to
+    evaluate beside the pairs, at states read from :attr:`sample_state_keys`) and
+    :meth:`critic_terms` (the terms, from the one :class:`CriticEvaluation`); it may change the TD
+    target's backup in :meth:`next_state_value` (ConservativeLoss does all three).
 
     Args:
         actor_network: a probabilistic actor (e.g. TanhNormal) over a continuous action, of the
@@ -223,16 +255,22 @@ class SACNLoss(LossModule):
         read = list(self.actor_network.in_keys) + list(self.qvalue_network.in_keys)
         return list(dict.fromkeys(k for k in read if k not in (keys.observation, keys.action)))
 
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        for old, new in _RENAMED_SEAM.items():
+            if old in vars(cls):
+                raise TypeError(f"{cls.__name__}.{old} is not read: the critic-loss seam names it {new}")
+
     @property
-    def penalty_state_keys(self) -> list[NestedKey]:
-        """The batch keys of the states :meth:`critic_penalty` reads beyond SAC's, checked like the
+    def sample_state_keys(self) -> list[NestedKey]:
+        """The batch keys of the states :meth:`critic_samples` reads beyond SAC's, checked like the
         observation (dtype and dim) and added to ``in_keys``; none here."""
         return []
 
     @property
     def in_keys(self):
         if self._in_keys is None:
-            keys = [*sac_in_keys(self.tensor_keys, self.context_keys), *self.penalty_state_keys]
+            keys = [*sac_in_keys(self.tensor_keys, self.context_keys), *self.sample_state_keys]
             self._in_keys = list(dict.fromkeys(keys))
         return self._in_keys
 
@@ -274,7 +312,7 @@ class SACNLoss(LossModule):
             tensor_keys=self.tensor_keys,
             name=type(self).__name__,
             described_as=self._description,
-            state_keys=[("next", self.tensor_keys.observation), *self.penalty_state_keys],
+            state_keys=[("next", self.tensor_keys.observation), *self.sample_state_keys],
             action_box=self.action_low,
             critic_in_keys=self.qvalue_network.in_keys,
             critic_in_features=self.critic_ensemble.in_features(self.qvalue_network_params),
@@ -358,42 +396,57 @@ class SACNLoss(LossModule):
         reduced = self._reduce_loss(loss, tensordict=batch, weights=self._maybe_get_priority_weight(batch))
         return reduced.reshape(tensordict.shape) if self.reduction == "none" else reduced
 
-    def critic_penalty(
-        self, tensordict: TensorDictBase, batch: TensorDictBase, data_inputs: TensorDictBase, action: Tensor
-    ) -> tuple[Tensor, dict]:
-        """The seam of the critic's loss: Q_k on the batch's pairs (K, B) and the terms a subclass adds
-        to the TD error, from one evaluation of the ensemble. ``batch`` is ``tensordict`` flattened,
-        ``data_inputs`` its :meth:`state_inputs` and ``action`` its actions; each returned entry named
-        in :attr:`loss_keys` (in ``tensordict``'s shape with ``reduction="none"``) is a loss of
-        :meth:`forward`, each in :attr:`diagnostic_keys` a diagnostic. SAC's: none."""
-        return self.critic_values(data_inputs, action), {}
+    # ---- the critic's loss: its one seam, critic_samples and critic_terms ---------------------
 
-    def _critic_terms(self, tensordict: TensorDictBase, *, td: bool, penalty: bool) -> dict:
-        """The TD part of Eq. 3 (with ``td``) and :meth:`critic_penalty`'s terms (with ``penalty``),
-        the ensemble evaluated once."""
-        batch = self._flat(tensordict)
-        data_inputs = self.state_inputs(batch)
-        action = batch.get(self.tensor_keys.action)
-        target = self.td_target(batch) if td else None
-        if penalty:
-            q_data, out = self.critic_penalty(tensordict, batch, data_inputs, action)
-        else:
-            q_data, out = self.critic_values(data_inputs, action), {}
-        out["q_data"] = q_data.detach().mean()
-        if target is not None:
-            loss_qvalue = distance_loss(q_data, target.expand_as(q_data), loss_function=self.loss_function)
-            out["loss_qvalue"] = self._per_sample(loss_qvalue.sum(0), tensordict, batch)
-            td_error = (q_data - target).detach().abs()
-            out["td_error"] = td_error.mean()
-            # on the caller's tensordict, in its own shape, for prioritized replay
-            tensordict.set(self.tensor_keys.priority, td_error.max(0)[0].reshape(tensordict.shape))
-        return out
+    def critic_samples(self, batch: TensorDictBase) -> CriticSamples | None:
+        """The samples the critic's loss evaluates beside the flattened ``batch``'s pairs, in the same
+        call of the ensemble; None (SAC's: the pairs alone)."""
+        return None
+
+    def critic_terms(
+        self, tensordict: TensorDictBase, batch: TensorDictBase, evaluation: CriticEvaluation
+    ) -> dict:
+        """The terms a subclass adds to the TD error, from the one ``evaluation`` of the ensemble on
+        the flattened ``batch`` (the pairs' inputs, actions and Q, and :meth:`critic_samples`' Q):
+        each entry named in :attr:`loss_keys` (in ``tensordict``'s shape with ``reduction="none"``)
+        is a loss of :meth:`forward`, each in :attr:`diagnostic_keys` a diagnostic. SAC's: none."""
+        return {}
+
+    def evaluate_critics(
+        self, batch: TensorDictBase, samples: CriticSamples | None = None
+    ) -> CriticEvaluation:
+        """Q of every critic on the flattened ``batch``'s pairs and on ``samples``, in one call."""
+        inputs, action = self.state_inputs(batch), batch.get(self.tensor_keys.action)
+        if samples is None:
+            return CriticEvaluation(inputs, action, self.critic_values(inputs, action))
+        m, b_s = samples.actions.shape[:2]
+        every_input = torch.cat([inputs, samples.inputs.expand(m, b_s).reshape(m * b_s)])
+        q = self.critic_values(every_input, torch.cat([action, samples.actions.flatten(0, 1)]))
+        pairs = action.shape[0]
+        return CriticEvaluation(inputs, action, q[:, :pairs], samples, q[:, pairs:].unflatten(1, (m, b_s)))
+
+    def td_terms(
+        self, tensordict: TensorDictBase, batch: TensorDictBase, target: Tensor, q_data: Tensor
+    ) -> dict:
+        """The TD part of Eq. 3 against ``target`` (``loss_qvalue``, summed over critics) and
+        ``td_error``; the per-transition TD error (max over critics) is written under
+        ``tensordict``'s ``priority`` key, in its own shape, for prioritized replay."""
+        loss_qvalue = distance_loss(q_data, target.expand_as(q_data), loss_function=self.loss_function)
+        td_error = (q_data - target).detach().abs()
+        tensordict.set(self.tensor_keys.priority, td_error.max(0)[0].reshape(tensordict.shape))
+        return {
+            "loss_qvalue": self._per_sample(loss_qvalue.sum(0), tensordict, batch),
+            "td_error": td_error.mean(),
+        }
 
     def qvalue_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
         """The TD part of Eq. 3, summed over critics; metadata: ``td_error``, ``q_data``."""
         self.check_batch(tensordict, sac_in_keys(self.tensor_keys, self.context_keys))
-        out = self._critic_terms(tensordict, td=True, penalty=False)
-        return out.pop("loss_qvalue"), out
+        batch = self._flat(tensordict)
+        target = self.td_target(batch)
+        q_data = self.evaluate_critics(batch).q_data
+        out = self.td_terms(tensordict, batch, target, q_data)
+        return out.pop("loss_qvalue"), {**out, "q_data": q_data.detach().mean()}
 
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict]:
         """Eq. 9 on dataset states, tau log pi(a|s) - min_k Q_k(s, a); metadata: log pi (under ``log_prob``), ``entropy``."""
@@ -425,7 +478,14 @@ class SACNLoss(LossModule):
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         self.check_batch(tensordict)
-        entries = self._critic_terms(tensordict, td=True, penalty=True)
+        batch = self._flat(tensordict)
+        target = self.td_target(batch)
+        evaluation = self.evaluate_critics(batch, self.critic_samples(batch))
+        entries = {
+            **self.td_terms(tensordict, batch, target, evaluation.q_data),
+            **self.critic_terms(tensordict, batch, evaluation),
+            "q_data": evaluation.q_data.detach().mean(),
+        }
         loss_actor, actor_metadata = self._actor_loss(tensordict)
         loss_alpha, _ = self.alpha_loss(actor_metadata, mask_tensordict=tensordict)
         entries.update(loss_actor=loss_actor, loss_alpha=loss_alpha)
