@@ -435,12 +435,12 @@ def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_c
     )
     assert result.returncode == 0, result.stderr[-3000:]
     summaries = {}
-    headers = set()
+    headers = {}
     for job in sweep_dir.glob("*/summary.json"):
         summary = json.loads(job.read_text())
         summaries[(summary["algo"], summary["seed"])] = summary
         with open(job.parent / "metrics.csv", newline="") as handle:
-            headers.add(tuple(next(csv.reader(handle))))
+            headers.setdefault(summary["algo"], set()).add(tuple(next(csv.reader(handle))))
         assert "bundled" in summary["dataset"] and summary["steps"] == 200
         config = yaml.safe_load((job.parent / "config.yaml").read_text())
         assert (config["loss"].get("num_random"), config.get("vae", {}).get("steps")) == {
@@ -448,16 +448,13 @@ def test_every_algo_trains_on_a_bundled_dataset_in_one_multirun_and_the_report_c
             "cql": (4, None),  # sac-n has no num_random: SACNLoss is SAC with N critics
         }.get(summary["algo"], (None, None))
     assert set(summaries) == {(algo, seed) for algo in ALGOS for seed in (0, 1)}
-    assert len({tuple(sorted(s)) for s in summaries.values()}) == 1, (
-        "summary.json fields differ between algos"
-    )
-    assert len(headers) == 1, "metrics.csv columns differ between algos"
-    assert summaries["oscar", 0]["ood_distance"] is not None and summaries["cql", 0]["ood_distance"] is None
-    assert (summaries["cql", 0]["beta"], summaries["sac-n", 0]["beta"], summaries["td3bc", 0]["beta"]) == (
-        5.0,
-        0.0,
-        None,
-    )
+    # each run writes every run's fields and its own algorithm's, the same for both seeds
+    for algo in ALGOS:
+        fields = {tuple(sorted(summaries[algo, seed])) for seed in (0, 1)}
+        assert len(fields) == 1 and {"final_normalized_score", "sampler", "seed"} <= set(*fields), algo
+        assert len(headers[algo]) == 1, f"{algo}'s metrics.csv columns differ between seeds"
+    assert summaries["oscar", 0]["ood_distance"] is not None and "ood_distance" not in summaries["cql", 0]
+    assert summaries["cql", 0]["beta"] == 5.0 and not {"beta", "ood_alpha"} & set(summaries["sac-n", 0])
     assert summaries["td3bc", 0]["normalize_states"] is True
     rows = {
         algo: read_csv(
