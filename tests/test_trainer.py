@@ -870,7 +870,9 @@ def test_every_algorithms_config_of_the_schema_before_builds_its_algorithm_in_th
     paths = before + sorted((ROOT / "benchmarks" / "runs").glob("*/*/config.yaml"))
     algorithms = set()
     for path in paths:
-        assert OmegaConf.load(path).loss.tau == 0.005, path
+        saved = OmegaConf.load(path)  # the schema before kept tau in the loss node, today's in train
+        assert (saved.loss.tau if "tau" in saved.loss else saved.train.tau) == 0.005, path
+        assert path not in before or "tau" in saved.loss
         cfg = read_run_config(path)
         make_algorithm(cfg).check()
         assert cfg.train.tau == 0.005 and "tau" not in cfg.loss
