@@ -295,3 +295,23 @@ def test_each_algorithms_metrics_header_is_its_own(algo):
     assert ("vae_loss" in columns) == ("ood_alpha" in columns) == (algo == "oscar")
     assert ("beta" in columns) == (algo in ("oscar", "cql"))
     assert ("q_bias" in columns) == (algo in ("oscar", "cql", "sac-n"))
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["algo=cql", "train.bc_steps=5"], "cudagraphs does not support train.bc_steps=5"),
+        (
+            ["algo=sac-n", "train.sampler=prioritized"],
+            "cudagraphs does not support train.sampler=prioritized",
+        ),
+    ],
+)
+def test_a_captured_step_refuses_what_changes_between_steps(overrides, message):
+    """A CUDA graph replays one captured step: the BC warm-up (the conservative algorithms' own) and
+    priorities are refused with it, in one line."""
+    from oscar_torchrl.train.config import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        make_algorithm(compose_cfg(*overrides, "cudagraphs=true")).check()
+    assert not hasattr(make_algorithm(compose_cfg("algo=sac-n")), "behaviour_cloning_steps")

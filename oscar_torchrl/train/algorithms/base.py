@@ -118,10 +118,6 @@ class Algorithm:
         """How D's transitions are drawn: ``make_dataset_buffer``'s sampler and its priority exponents."""
         return {"sampler": "uniform"}
 
-    def behaviour_cloning_steps(self) -> int:
-        """The first steps whose actor loss is behaviour cloning (the loss's ``actor_bc_loss``)."""
-        return 0
-
     def prepare_dataset(self, data: TensorDict) -> str | None:
         """Changes D's training copy in place (e.g. reward scaling); returns a line for the log."""
         return None
@@ -172,27 +168,26 @@ class Algorithm:
         ]
         return Agent(loss, self.optimizer(groups), SoftUpdate(loss, tau=cfg.train.tau))
 
+    def loss_outputs(self, loss_module, agent: Agent, batch: TensorDict, step: int) -> TensorDict:
+        """The losses of gradient ``step``: ``loss_module`` (the agent's loss, compiled or not) on ``batch``."""
+        return loss_module(batch)
+
     def make_update_step(self, agent: Agent) -> UpdateStep:
         """``update(batch, step)``: one gradient step (``step`` counts from 1); returns the detached outputs.
 
         ``compile`` wraps the loss in torch.compile; ``train.precision=bf16`` runs the loss
         forward under bfloat16 autocast (matmuls in bf16 with fp32 accumulation): an opt-in that
-        departs from the paper's fp32 numerics. The first :meth:`behaviour_cloning_steps` steps
-        train the actor by behaviour cloning (the loss's ``actor_bc_loss``) in place of its own
-        actor loss.
+        departs from the paper's fp32 numerics. Each step's losses are :meth:`loss_outputs`'.
         """
         cfg = self.cfg
         loss_module = torch.compile(agent.loss) if cfg.compile else agent.loss
         device_type = next(agent.loss.parameters()).device.type
         autocast = cfg.train.precision == "bf16"
         loss_keys = self.loss_keys
-        bc_steps = self.behaviour_cloning_steps()
 
         def update(batch: TensorDict, step: int) -> TensorDict:
             with torch.autocast(device_type, dtype=torch.bfloat16, enabled=autocast):
-                out = loss_module(batch)
-                if 0 < step <= bc_steps:  # the warm-up: behaviour cloning in place of Eq. 9
-                    out.set("loss_actor", agent.loss.actor_bc_loss(batch)[0])
+                out = self.loss_outputs(loss_module, agent, batch, step)
             total = sum(out[key] for key in loss_keys if key in out.keys())
             agent.optimizer.zero_grad(set_to_none=True)
             total.backward()

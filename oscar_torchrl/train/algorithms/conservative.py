@@ -20,17 +20,25 @@ class ConservativeTrainNode(SACNTrainNode):
 
 
 class ConservativeSAC(SACN):
-    """SAC-N's agent with a ConservativeLoss: the Lagrange multiplier's optimiser group and the
+    """SAC-N's agent with a ConservativeLoss: the Lagrange multiplier's optimiser group and CQL's
     behaviour-cloning warm-up."""
 
     def check(self) -> None:
-        if self.cfg.train.bc_steps < 0:
-            raise ConfigError(f"train.bc_steps must be >= 0, got {self.cfg.train.bc_steps}")
+        bc_steps = self.cfg.train.bc_steps
+        if bc_steps < 0:
+            raise ConfigError(f"train.bc_steps must be >= 0, got {bc_steps}")
+        if self.cfg.cudagraphs and bc_steps > 0:  # the graph replays one captured step's actor loss
+            raise ConfigError(f"cudagraphs does not support train.bc_steps={bc_steps}")
         check_rates(self.cfg.train, "train", "alpha_prime_lr")
         super().check()
 
-    def behaviour_cloning_steps(self) -> int:
-        return self.cfg.train.bc_steps
+    def loss_outputs(self, loss_module, agent, batch, step):
+        """The loss's outputs; in the first ``train.bc_steps`` steps (from 1: a captured CUDA-graph
+        step is step 0) the actor's loss is behaviour cloning (``actor_bc_loss``) in place of Eq. 9."""
+        out = super().loss_outputs(loss_module, agent, batch, step)
+        if 0 < step <= self.cfg.train.bc_steps:
+            out.set("loss_actor", agent.loss.actor_bc_loss(batch)[0])
+        return out
 
     def optimizer_groups(self, loss) -> list[dict]:
         groups = super().optimizer_groups(loss)

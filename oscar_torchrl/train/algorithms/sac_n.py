@@ -110,14 +110,9 @@ class SACN(Algorithm):
             if not ok:
                 raise ConfigError(message)
         check_rates(train, "train", "alpha_lr")
-        if self.cfg.cudagraphs:
-            # the graph replays one captured step: neither a changing actor loss nor priorities fit
-            for key, value, used in (
-                ("train.bc_steps", self.behaviour_cloning_steps(), self.behaviour_cloning_steps() > 0),
-                ("train.sampler", train.sampler, train.sampler != "uniform"),
-            ):
-                if used:
-                    raise ConfigError(f"cudagraphs does not support {key}={value}")
+        if self.cfg.cudagraphs and train.sampler != "uniform":
+            # the graph replays one captured step, whose priorities nothing would read
+            raise ConfigError(f"cudagraphs does not support train.sampler={train.sampler}")
         super().check()
 
     def replay_settings(self) -> dict:
