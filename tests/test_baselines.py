@@ -315,3 +315,32 @@ def test_a_captured_step_refuses_what_changes_between_steps(overrides, message):
     with pytest.raises(ConfigError, match=message):
         make_algorithm(compose_cfg(*overrides, "cudagraphs=true")).check()
     assert not hasattr(make_algorithm(compose_cfg("algo=sac-n")), "behaviour_cloning_steps")
+
+
+def test_a_conservative_algorithm_without_a_quick_preset_inherits_its_familys(monkeypatch):
+    """+experiment=quick sets N = 4 for every conservative algorithm: cql and a new variant that has
+    no experiment_algo/quick/<name>.yaml run with the family's conservative.yaml, oscar with its own
+    (which extends it); sac-n, which has no Eq. 8, gets none."""
+    from dataclasses import dataclass, field
+
+    from oscar_torchrl.train.algorithms import cql
+    from oscar_torchrl.train.config import AlgoConfig
+    from oscar_torchrl.train.config_groups import experiment_preset
+
+    @dataclass
+    class ToyRunConfig(cql.CQLRunConfig):
+        algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="toy"))
+
+    class Toy(cql.CQL):
+        name = "toy"
+        run_config = ToyRunConfig
+
+    monkeypatch.setitem(ALGORITHMS, "toy", Toy)
+    presets = {name: experiment_preset(algo, "quick") for name, algo in ALGORITHMS.items()}
+    assert presets == {
+        "oscar": "oscar", "cql": "conservative", "toy": "conservative", "sac-n": None, "td3bc": None, "iql": None,
+    }  # fmt: skip
+    for name in ("toy", "cql", "oscar"):
+        quick, plain = compose_cfg(f"algo={name}", "+experiment=quick"), compose_cfg(f"algo={name}")
+        assert (quick.loss.num_random, plain.loss.num_random) == (4, 10), name
+    assert compose_cfg("algo=oscar", "+experiment=quick").vae.steps == 2000

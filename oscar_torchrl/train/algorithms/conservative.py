@@ -23,6 +23,10 @@ class ConservativeSAC(SACN):
     """SAC-N's agent with a ConservativeLoss: the Lagrange multiplier's optimiser group and CQL's
     behaviour-cloning warm-up."""
 
+    #: the family's experiment presets (experiment_algo/<experiment>/conservative.yaml), which a
+    #: conservative algorithm without one of its own runs with (config_groups.experiment_preset)
+    preset = "conservative"
+
     def check(self) -> None:
         bc_steps = self.cfg.train.bc_steps
         if bc_steps < 0:
