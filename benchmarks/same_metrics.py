@@ -8,8 +8,9 @@ metrics.csv (every row, every column but steps/s) and summary.json (every key bu
 time and the peak GPU memory) as the files' text holds them: equal means bit for bit. A
 ``--rename`` maps a column or key of A to B's name for it (a renamed diagnostic); an ``--added``
 column or key, one that B's tree adds (a new diagnostic), is left out of the comparison. A
-``--dropped`` column or key, one that B's tree no longer writes, is left out of A's cells only
-where it holds no value (empty, zero, false or null): a dropped value is a difference. Prints
+``--dropped`` column or key, one that B's tree no longer writes, is left out where B lacks it and
+A holds no value (empty, zero, false or null): a dropped value is a difference, and where B
+writes it, it is compared. Prints
 one line per job and exits 1 if any cell differs, or if a job is in one sweep only.
 """
 
@@ -27,31 +28,31 @@ IGNORED = {run_files.STEPS_PER_S, "wall_time_s", "peak_gpu_memory_mb"}  # timing
 NO_VALUE = ("", "0", None, False, 0)  # what a dropped column or key may hold (0 == 0.0)
 
 
-def _rows(path: Path, rename: dict[str, str], added: set[str], dropped: set[str]) -> list[dict[str, str]]:
+def _rows(path: Path, rename: dict[str, str], added: set[str]) -> list[dict[str, str]]:
     with path.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
     # an empty cell and a column a tree does not write are the same thing: no value
     left_out = IGNORED | added
-
-    def kept(k: str, v: str) -> bool:
-        return k not in left_out and v != "" and not (k in dropped and float(v) == 0)
-
-    return [{rename.get(k, k): v for k, v in row.items() if kept(k, v)} for row in rows]
+    return [{rename.get(k, k): v for k, v in row.items() if k not in left_out and v != ""} for row in rows]
 
 
-def _summary(path: Path, rename: dict[str, str], added: set[str], dropped: set[str]) -> dict:
-    return {
-        rename.get(k, k): v
-        for k, v in json.loads(path.read_text()).items()
-        if k not in IGNORED | added and not (k in dropped and v in NO_VALUE)
-    }
+def _summary(path: Path, rename: dict[str, str], added: set[str]) -> dict:
+    return {rename.get(k, k): v for k, v in json.loads(path.read_text()).items() if k not in IGNORED | added}
 
 
-def _differing(a: dict, b: dict, where: str) -> list[str]:
+def _no_value(value) -> bool:
+    try:
+        return value in NO_VALUE or float(value) == 0
+    except (TypeError, ValueError):
+        return False
+
+
+def _differing(a: dict, b: dict, where: str, dropped: set[str] = frozenset()) -> list[str]:
+    """The keys whose values differ, but a ``dropped`` one that ``b`` lacks where ``a`` holds no value."""
     return [
         f"{where}{key}: {a.get(key)} != {b.get(key)}"
         for key in sorted(a.keys() | b.keys())
-        if a.get(key) != b.get(key)
+        if a.get(key) != b.get(key) and not (key in dropped and key not in b and _no_value(a[key]))
     ]
 
 
@@ -60,14 +61,13 @@ def differences(
 ) -> tuple[list[str], int]:
     """The cells in which job dir ``a`` and ``b`` differ (none: the same run), but ``added``'s and
     ``dropped``'s empty ones, and how many metrics cells ``a`` holds."""
-    rows_a = _rows(a / run_files.METRICS, rename, added, dropped)
-    rows_b = _rows(b / run_files.METRICS, {}, added, frozenset())
+    rows_a, rows_b = _rows(a / run_files.METRICS, rename, added), _rows(b / run_files.METRICS, {}, added)
     found = [] if len(rows_a) == len(rows_b) else [f"{len(rows_a)} metrics rows against {len(rows_b)}"]
     for row_a, row_b in zip(rows_a, rows_b):
-        found += _differing(row_a, row_b, f"step {row_a.get('step')} {row_a.get('kind')} ")
-    summary_a = _summary(a / run_files.SUMMARY, rename, added, dropped)
-    summary_b = _summary(b / run_files.SUMMARY, {}, added, frozenset())
-    found += _differing(summary_a, summary_b, "summary ")
+        found += _differing(row_a, row_b, f"step {row_a.get('step')} {row_a.get('kind')} ", dropped)
+    summary_a = _summary(a / run_files.SUMMARY, rename, added)
+    summary_b = _summary(b / run_files.SUMMARY, {}, added)
+    found += _differing(summary_a, summary_b, "summary ", dropped)
     return found, sum(map(len, rows_a))
 
 

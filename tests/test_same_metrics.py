@@ -67,3 +67,6 @@ def test_a_column_the_newer_tree_drops_is_left_out_only_where_it_held_no_value(t
     write_run(tmp_path / "c", "sac-n", column="beta", q_data="0.5")  # a value that is lost
     assert same_metrics.main([str(tmp_path / "c"), dirs[1], "--dropped", "beta"]) == 1
     assert "step 50 train beta: 0.5 != None" in capsys.readouterr().out
+    # where B writes the column it is compared as any other
+    assert same_metrics.main([str(tmp_path / "c"), str(tmp_path / "a"), "--dropped", "beta"]) == 1
+    assert "step 50 train beta: 0.5 != 0.0" in capsys.readouterr().out
