@@ -126,6 +126,94 @@ def _curve_panels(
     return path
 
 
+def _save(plt, fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=80, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _aggregate_figure(plt, results: Sequence[Aggregate], colors, path: Path) -> Path:
+    """aggregate_iqm.png: each label's IQM of the last scores with its stratified bootstrap CI."""
+    fig, ax = plt.subplots(figsize=(7.5, 0.5 * len(results) + 1.5))
+    ordered = results[::-1]
+    lows = [r.iqm - r.iqm_ci[0] if not math.isnan(r.iqm_ci[0]) else 0 for r in ordered]
+    highs = [r.iqm_ci[1] - r.iqm if not math.isnan(r.iqm_ci[1]) else 0 for r in ordered]
+    ax.barh(
+        aggregate_bar_labels(ordered),
+        [r.iqm for r in ordered],
+        xerr=[lows, highs],
+        capsize=3,
+        color=[colors.get(r.label, "grey") for r in ordered],
+    )
+    ax.set_xlabel("IQM of the last normalized score, 95% stratified bootstrap CI")
+    ax.set_title(f"aggregate over {len(compared_tasks(results))} task(s)", fontsize="medium")
+    return _save(plt, fig, path)
+
+
+def _profile_figure(plt, profiled, colors, path: Path, *, resamples: int, seed: int) -> Path:
+    """performance_profile.png: the fraction of runs above each tau, with its stratified bootstrap
+    band; an ablation dashed in its algorithm's colour."""
+    taus = profile_taus(profiled)
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for name, by_task in sorted(profiled.items()):
+        samples = list(by_task.values())
+        low, high = performance_profile_band(samples, taus, resamples=resamples, seed=seed)
+        group = name.removesuffix(ABLATION_SUFFIX)
+        color = colors.get(group, "grey")
+        linestyle = "--" if group != name else "-"
+        ax.plot(taus, performance_profile(samples, taus), color=color, linestyle=linestyle, label=name)
+        ax.fill_between(taus, low, high, color=color, alpha=0.2)
+    shared = sorted({task for by_task in profiled.values() for task in by_task})
+    runs = ", ".join(
+        f"{name} {sum(map(len, by_task.values()))}" for name, by_task in sorted(profiled.items())
+    )
+    ax.set_xlabel("normalized score tau (last evaluation)")
+    ax.set_ylabel("fraction of runs with score > tau")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(
+        f"performance profile over {', '.join(shared)}\n(runs: {runs}; 95% stratified bootstrap band)",
+        fontsize="medium",
+    )
+    ax.legend(fontsize="small")
+    return _save(plt, fig, path)
+
+
+def beta_lines(jobs: Sequence[Job]) -> dict[tuple[str, float], dict[float, list[float]]]:
+    """OSCAR's beta ablation (Table 3): (task, alpha) -> beta -> last scores, for the lines with more
+    than one beta. SAC-N is OSCAR at beta = 0, with no D_ood, so it sits on every alpha's line."""
+    done = [job for job in jobs if job.done]
+    lines = defaultdict(lambda: defaultdict(list))
+    for job in done:
+        if job.algo == REFERENCE_ALGO:
+            lines[(job.task, job.ood_alpha)][job.beta].append(job.last_score)
+    for job in done:
+        if job.algo == BETA_ZERO_ALGO:
+            for task, alpha in [key for key in lines if key[0] == job.task]:
+                lines[(task, alpha)][0.0].append(job.last_score)
+    return {key: by_beta for key, by_beta in lines.items() if len(by_beta) > 1}
+
+
+def _beta_figure(plt, lines, path: Path, *, resamples: int, seed: int) -> Path:
+    """score_vs_beta.png: OSCAR's last score against beta, one line per task and alpha."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for (task, alpha), by_beta in sorted(lines.items()):
+        betas = sorted(by_beta)
+        means = [np.mean(by_beta[b]) for b in betas]
+        cis = [bootstrap_ci([by_beta[b]], mean, resamples=resamples, seed=seed) for b in betas]
+        err = [
+            [0 if math.isnan(lo) else m - lo for m, (lo, _) in zip(means, cis)],
+            [0 if math.isnan(hi) else hi - m for m, (_, hi) in zip(means, cis)],
+        ]
+        ax.errorbar(betas, means, yerr=err, marker="o", capsize=3, label=f"{task}, alpha={alpha:g}")
+    ax.set_xscale("symlog", linthresh=0.5)
+    ax.set_xlabel("beta (0: SAC-N)")
+    ax.set_ylabel("last normalized score")
+    ax.set_title("OSCAR against beta: mean over seeds, 95% bootstrap CI", fontsize="medium")
+    ax.legend(fontsize="small")
+    return _save(plt, fig, path)
+
+
 def plot_report(
     jobs: Sequence[Job],
     results: Sequence[Aggregate],
@@ -147,104 +235,30 @@ def plot_report(
     tasks = sorted({task for task, _ in groups})
     names = sorted({name for _, name in groups})
     colors = {name: plt.cm.tab10(i % 10) for i, name in enumerate(names)}
-    written = []
+    bootstrap = {"resamples": resamples, "seed": seed}
 
     scores_title = "learning curves: each seed (thin), the mean over seeds with its 95% bootstrap CI"
-    written.append(
-        _curve_panels(plt, groups, tasks, colors, "curve", "normalized score", scores_title, out_dir / "learning_curves.png",
-                      resamples=resamples, seed=seed)
-    )  # fmt: skip
+    written = [
+        _curve_panels(plt, groups, tasks, colors, "curve", "normalized score", scores_title,
+                      out_dir / "learning_curves.png", **bootstrap)
+    ]  # fmt: skip
     if any(job.done and job.bias_curve for job in jobs):
         bias_title = (
             "estimation check: normalized Q bias (Q - soft return) / mean |soft return|, stochastic policy;\n"
             "each seed (thin), the mean over seeds with its 95% bootstrap CI"
         )
         written.append(
-            _curve_panels(plt, groups, tasks, colors, "bias_curve", "normalized Q bias", bias_title, out_dir / "q_bias.png",
-                          resamples=resamples, seed=seed, zero_line=True)
+            _curve_panels(plt, groups, tasks, colors, "bias_curve", "normalized Q bias", bias_title,
+                          out_dir / "q_bias.png", zero_line=True, **bootstrap)
         )  # fmt: skip
-
     if results:
-        fig, ax = plt.subplots(figsize=(7.5, 0.5 * len(results) + 1.5))
-        ordered = results[::-1]
-        lows = [r.iqm - r.iqm_ci[0] if not math.isnan(r.iqm_ci[0]) else 0 for r in ordered]
-        highs = [r.iqm_ci[1] - r.iqm if not math.isnan(r.iqm_ci[1]) else 0 for r in ordered]
-        ax.barh(
-            aggregate_bar_labels(ordered),
-            [r.iqm for r in ordered],
-            xerr=[lows, highs],
-            capsize=3,
-            color=[colors.get(r.label, "grey") for r in ordered],
-        )
-        ax.set_xlabel("IQM of the last normalized score, 95% stratified bootstrap CI")
-        ax.set_title(f"aggregate over {len(compared_tasks(results))} task(s)", fontsize="medium")
-        fig.tight_layout()
-        written.append(out_dir / "aggregate_iqm.png")
-        fig.savefig(written[-1], dpi=80, bbox_inches="tight")
-        plt.close(fig)
-
+        written.append(_aggregate_figure(plt, results, colors, out_dir / "aggregate_iqm.png"))
     profiled = profiled_scores(jobs)
     if profiled:
-        taus = profile_taus(profiled)
-        fig, ax = plt.subplots(figsize=(6.5, 4))
-        for name, by_task in sorted(profiled.items()):
-            samples = list(by_task.values())
-            low, high = performance_profile_band(samples, taus, resamples=resamples, seed=seed)
-            group = name.removesuffix(ABLATION_SUFFIX)
-            ax.plot(
-                taus,
-                performance_profile(samples, taus),
-                color=colors.get(group, "grey"),
-                linestyle="--" if group != name else "-",
-                label=name,
-            )
-            ax.fill_between(taus, low, high, color=colors.get(group, "grey"), alpha=0.2)
-        shared = sorted({task for by_task in profiled.values() for task in by_task})
-        runs = ", ".join(
-            f"{name} {sum(map(len, by_task.values()))}" for name, by_task in sorted(profiled.items())
+        written.append(
+            _profile_figure(plt, profiled, colors, out_dir / "performance_profile.png", **bootstrap)
         )
-        ax.set_xlabel("normalized score tau (last evaluation)")
-        ax.set_ylabel("fraction of runs with score > tau")
-        ax.set_ylim(-0.02, 1.02)
-        ax.set_title(
-            f"performance profile over {', '.join(shared)}\n(runs: {runs}; 95% stratified bootstrap band)",
-            fontsize="medium",
-        )
-        ax.legend(fontsize="small")
-        fig.tight_layout()
-        written.append(out_dir / "performance_profile.png")
-        fig.savefig(written[-1], dpi=80, bbox_inches="tight")
-        plt.close(fig)
-
-    # OSCAR's beta ablation (Table 3): SAC-N is OSCAR at beta = 0, with no D_ood, so on every alpha's line
-    done = [job for job in jobs if job.done]
-    lines = defaultdict(lambda: defaultdict(list))
-    for job in done:
-        if job.algo == REFERENCE_ALGO:
-            lines[(job.task, job.ood_alpha)][job.beta].append(job.last_score)
-    for job in done:
-        if job.algo == BETA_ZERO_ALGO:
-            for task, alpha in [key for key in lines if key[0] == job.task]:
-                lines[(task, alpha)][0.0].append(job.last_score)
-    lines = {key: by_beta for key, by_beta in lines.items() if len(by_beta) > 1}
+    lines = beta_lines(jobs)
     if lines:
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for (task, alpha), by_beta in sorted(lines.items()):
-            betas = sorted(by_beta)
-            means = [np.mean(by_beta[b]) for b in betas]
-            cis = [bootstrap_ci([by_beta[b]], mean, resamples=resamples, seed=seed) for b in betas]
-            err = [
-                [0 if math.isnan(lo) else m - lo for m, (lo, _) in zip(means, cis)],
-                [0 if math.isnan(hi) else hi - m for m, (_, hi) in zip(means, cis)],
-            ]
-            ax.errorbar(betas, means, yerr=err, marker="o", capsize=3, label=f"{task}, alpha={alpha:g}")
-        ax.set_xscale("symlog", linthresh=0.5)
-        ax.set_xlabel("beta (0: SAC-N)")
-        ax.set_ylabel("last normalized score")
-        ax.set_title("OSCAR against beta: mean over seeds, 95% bootstrap CI", fontsize="medium")
-        ax.legend(fontsize="small")
-        fig.tight_layout()
-        written.append(out_dir / "score_vs_beta.png")
-        fig.savefig(written[-1], dpi=80, bbox_inches="tight")
-        plt.close(fig)
+        written.append(_beta_figure(plt, lines, out_dir / "score_vs_beta.png", **bootstrap))
     return written

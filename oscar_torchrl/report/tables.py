@@ -94,14 +94,9 @@ def _bias_rows(
     ]
 
 
-def format_table(
-    jobs: Sequence[Job], results: Sequence[Aggregate] | None = None, *, resamples=DEFAULT_RESAMPLES, seed=0
-) -> str:
-    """The per-group table, the aggregate (``results``, :func:`aggregate`'s, computed if not given)
-    and, where D_ood was built, its Table 2 statistics."""
-    groups = group_jobs(jobs)
-    width = max([len(name) for _, name in groups] + [4])
-    task_width = max([len(task) for task, _ in groups] + [4])
+def _score_rows(groups, task_width: int, width: int, **bootstrap) -> list[str]:
+    """Per group: the last score and the final window (mean over seeds [95% CI]), the best score, and
+    how many seeds finished, failed and were interrupted."""
     lines = [
         f"{'task':<{task_width}}  {'algo':<{width}}  {'last score (mean [95% CI])':>28}  "
         f"{f'final window (last {FINAL_WINDOW})':>28}  {'best score':>10}  {'seeds':>5}  failed  interrupted"
@@ -112,8 +107,8 @@ def format_table(
         failed = sum(job.failed for job in group)
         interrupted = sum(job.interrupted is not None for job in group)
         if done:
-            cell = _seed_cell([job.last_score for job in done], resamples=resamples, seed=seed)
-            window = _seed_cell([job.final_window for job in done], resamples=resamples, seed=seed)
+            cell = _seed_cell([job.last_score for job in done], **bootstrap)
+            window = _seed_cell([job.final_window for job in done], **bootstrap)
             best = f"{np.mean([job.best_score for job in done]):10.1f}"
             ranged |= is_seed_range(len(done))
         else:
@@ -131,77 +126,90 @@ def format_table(
             f"{RANGE_MARK} fewer than {MIN_SEEDS} seeds: the interval is the seeds' range [lowest, highest], "
             "not a confidence interval"
         )
+    return lines
 
+
+def _seed_rows(groups, task_width: int, width: int) -> list[str]:
+    """Each seed's last score and final window, for the groups of at most MAX_LISTED_SEEDS seeds."""
     listed = [
         (key, [job for job in group if job.done])
         for key, group in groups.items()
         if 0 < sum(job.done for job in group) <= MAX_LISTED_SEEDS
     ]
-    if listed:
-        lines += ["", f"per seed: last score / final window (groups of at most {MAX_LISTED_SEEDS} seeds)"]
-        for (task, name), done in listed:
-            cells = "  ".join(
-                f"{job.seed}: {job.last_score:.1f} / {job.final_window:.1f}"
-                for job in sorted(done, key=lambda job: job.seed)
-            )
-            lines.append(f"{task:<{task_width}}  {name:<{width}}  {cells}")
-
-    lines += _versus_reference(groups, task_width, width)
-    lines += _bias_rows(groups, task_width, width, resamples=resamples, seed=seed)
-
-    if results is None:
-        results = aggregate(jobs, resamples=resamples, seed=seed)
-    if results:
-        shared = compared_tasks(results)
-        lines += [
-            "",
-            f"aggregate over the {len(shared)} tasks every algorithm ran ({', '.join(shared)}; an ablation "
-            "over the tasks it ran): IQM of the last scores, stratified bootstrap; P(improvement) as rliable's",
-        ]
-        lines.append(
-            f"{'algo':<{width}}  {'tasks':>5}  {'runs':>4}  {'IQM [95% CI]':>21}  P({REFERENCE_ALGO} > algo) [95% CI]"
+    if not listed:
+        return []
+    lines = ["", f"per seed: last score / final window (groups of at most {MAX_LISTED_SEEDS} seeds)"]
+    for (task, name), done in listed:
+        cells = "  ".join(
+            f"{job.seed}: {job.last_score:.1f} / {job.final_window:.1f}"
+            for job in sorted(done, key=lambda job: job.seed)
         )
-        few = False
-        for r in results:
-            iqm_mark = RANGE_MARK if r.fewest_seeds < MIN_SEEDS else ""
-            improvement = (
-                ""
-                if r.improvement is None
-                else f"{r.improvement:.2f} [{r.improvement_ci[0]:.2f}, {r.improvement_ci[1]:.2f}]"
-            )
-            if r.improvement is not None and math.isnan(r.improvement_ci[0]):
-                improvement = f"{r.improvement:.2f} [n/a]"
-            few_compared = r.improvement is not None and r.fewest_compared_seeds < MIN_SEEDS
-            if few_compared:
-                improvement += RANGE_MARK
-            few |= bool(iqm_mark) or few_compared
-            lines.append(
-                f"{r.label:<{width}}  {len(r.tasks):>5}  {r.runs:>4}  {r.iqm:6.1f} {_interval(*r.iqm_ci, iqm_mark)}"
-                f"  {improvement}"
-            )
-        if few:
-            lines.append(
-                f"{RANGE_MARK} fewer than {MIN_SEEDS} seeds on a task: a bootstrap over so few runs stays within "
-                "their spread, so the interval is not a confidence interval"
-            )
+        lines.append(f"{task:<{task_width}}  {name:<{width}}  {cells}")
+    return lines
 
+
+def _improvement_cell(r: Aggregate) -> str:
+    """P(reference > algo) [95% CI], marked where a compared task has fewer than MIN_SEEDS seeds."""
+    if r.improvement is None:
+        return ""
+    low, high = r.improvement_ci
+    cell = f"{r.improvement:.2f} [n/a]" if math.isnan(low) else f"{r.improvement:.2f} [{low:.2f}, {high:.2f}]"
+    return cell + (RANGE_MARK if r.fewest_compared_seeds < MIN_SEEDS else "")
+
+
+def _aggregate_rows(results: Sequence[Aggregate], width: int) -> list[str]:
+    """The IQM across the tasks every algorithm ran, and P(improvement), per label."""
+    if not results:
+        return []
+    shared = compared_tasks(results)
+    lines = [
+        "",
+        f"aggregate over the {len(shared)} tasks every algorithm ran ({', '.join(shared)}; an ablation "
+        "over the tasks it ran): IQM of the last scores, stratified bootstrap; P(improvement) as rliable's",
+        f"{'algo':<{width}}  {'tasks':>5}  {'runs':>4}  {'IQM [95% CI]':>21}  P({REFERENCE_ALGO} > algo) [95% CI]",
+    ]
+    few = False
+    for r in results:
+        iqm_mark = RANGE_MARK if r.fewest_seeds < MIN_SEEDS else ""
+        improvement = _improvement_cell(r)
+        few |= bool(iqm_mark) or improvement.endswith(RANGE_MARK)
+        lines.append(
+            f"{r.label:<{width}}  {len(r.tasks):>5}  {r.runs:>4}  {r.iqm:6.1f} {_interval(*r.iqm_ci, iqm_mark)}"
+            f"  {improvement}"
+        )
+    if few:
+        lines.append(
+            f"{RANGE_MARK} fewer than {MIN_SEEDS} seeds on a task: a bootstrap over so few runs stays within "
+            "their spread, so the interval is not a confidence interval"
+        )
+    return lines
+
+
+def _ood_rows(groups, task_width: int, width: int) -> list[str]:
+    """D_ood's Table 2 statistics (summary.json), mean over seeds, for the groups that built it."""
     ood = [
         (key, g) for key, g in groups.items() if any(j.summary and j.summary.get("ood_distance") for j in g)
     ]
-    if ood:
-        lines += [
-            "",
-            "D_ood (Table 2; mean over seeds): l2 distance to D min / mean / max, VAE reconstruction error D vs D_ood",
-        ]
-        for (task, name), group in ood:
-            done = [j.summary for j in group if j.summary and j.summary.get("ood_distance")]
-            d = {k: np.mean([s["ood_distance"][k] for s in done]) for k in ("min", "mean", "max")}
-            r = {k: np.mean([s["ood_reconstruction_error"][k] for s in done]) for k in ("data", "ood")}
-            lines.append(
-                f"{task:<{task_width}}  {name:<{width}}  {d['min']:.6g} / {d['mean']:.6g} / {d['max']:.6g}   "
-                f"{r['data']:.4g} vs {r['ood']:.4g}"
-            )
+    if not ood:
+        return []
+    lines = [
+        "",
+        "D_ood (Table 2; mean over seeds): l2 distance to D min / mean / max, VAE reconstruction error D vs D_ood",
+    ]
+    for (task, name), group in ood:
+        done = [j.summary for j in group if j.summary and j.summary.get("ood_distance")]
+        d = {k: np.mean([s["ood_distance"][k] for s in done]) for k in ("min", "mean", "max")}
+        r = {k: np.mean([s["ood_reconstruction_error"][k] for s in done]) for k in ("data", "ood")}
+        lines.append(
+            f"{task:<{task_width}}  {name:<{width}}  {d['min']:.6g} / {d['mean']:.6g} / {d['max']:.6g}   "
+            f"{r['data']:.4g} vs {r['ood']:.4g}"
+        )
+    return lines
 
+
+def _unfinished_rows(jobs: Sequence[Job]) -> list[str]:
+    """The failed jobs with their one-line errors, and the interrupted ones with their resume lines."""
+    lines = []
     failures = [job for job in jobs if job.failed]
     if failures:
         lines += ["", "failed jobs:"]
@@ -216,4 +224,28 @@ def format_table(
             f"  {job.directory} ({job.algo} {job.task}, seed={job.seed}): {job.interrupted}"
             for job in stopped
         ]
-    return "\n".join(lines)
+    return lines
+
+
+def format_table(
+    jobs: Sequence[Job], results: Sequence[Aggregate] | None = None, *, resamples=DEFAULT_RESAMPLES, seed=0
+) -> str:
+    """The per-group table, the aggregate (``results``, :func:`aggregate`'s, computed if not given)
+    and, where D_ood was built, its Table 2 statistics."""
+    groups = group_jobs(jobs)
+    width = max([len(name) for _, name in groups] + [4])
+    task_width = max([len(task) for task, _ in groups] + [4])
+    bootstrap = {"resamples": resamples, "seed": seed}
+    if results is None:
+        results = aggregate(jobs, **bootstrap)
+    return "\n".join(
+        [
+            *_score_rows(groups, task_width, width, **bootstrap),
+            *_seed_rows(groups, task_width, width),
+            *_versus_reference(groups, task_width, width),
+            *_bias_rows(groups, task_width, width, **bootstrap),
+            *_aggregate_rows(results, width),
+            *_ood_rows(groups, task_width, width),
+            *_unfinished_rows(jobs),
+        ]
+    )
