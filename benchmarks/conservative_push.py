@@ -33,15 +33,15 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from oscar_torchrl import run_files
 from oscar_torchrl.data.buffers import OOD_KEY, TED_KEYS
 from oscar_torchrl.envs import make_env
 from oscar_torchrl.manifold import perturb_states
-from oscar_torchrl.train import run_files
+from oscar_torchrl.train.algorithm1.phases import load_dataset
 from oscar_torchrl.train.algorithms import make_algorithm
 from oscar_torchrl.train.algorithms.oscar import vae_from_checkpoint
-from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir, load_checkpoint
-from oscar_torchrl.train.phases import load_dataset
-from oscar_torchrl.train.saved_config import read_run_config
+from oscar_torchrl.train.run_dir.checkpoint import Checkpoint, CheckpointDir, load_checkpoint
+from oscar_torchrl.train.run_dir.saved_config import read_run_config
 
 FIELDS = (
     "task",

@@ -56,13 +56,13 @@ def policy_rollouts(run_dir: Path, episodes: int) -> tuple[str, int, list[tuple[
     """(algorithm, checkpoint step, [(return, max |pitch|) per episode]) of a run dir's latest
     checkpoint, from the seed phases.evaluate used at that step."""
 
+    from oscar_torchrl import run_files
     from oscar_torchrl.envs import deterministic_rollouts
-    from oscar_torchrl.train import run_files
+    from oscar_torchrl.train.algorithm1.phases import evaluation_seed, load_dataset
+    from oscar_torchrl.train.algorithm1.preflight import make_checked_eval_env
     from oscar_torchrl.train.algorithms import make_algorithm
-    from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir
-    from oscar_torchrl.train.phases import evaluation_seed, load_dataset
-    from oscar_torchrl.train.preflight import make_checked_eval_env
-    from oscar_torchrl.train.saved_config import read_run_config
+    from oscar_torchrl.train.run_dir.checkpoint import Checkpoint, CheckpointDir
+    from oscar_torchrl.train.run_dir.saved_config import read_run_config
 
     cfg = read_run_config(run_dir / run_files.CONFIG)
     checkpoint = Checkpoint.from_payload(

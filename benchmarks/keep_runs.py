@@ -16,7 +16,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from oscar_torchrl.train import run_files
+from oscar_torchrl import run_files
 
 KEPT = (
     run_files.SUMMARY,

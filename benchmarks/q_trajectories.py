@@ -11,7 +11,7 @@ the mean over D of each pair's discounted return to its episode's end at the run
 (oscar_torchrl.data.episodes.discounted_returns), the behaviour policy's value that q_data
 over- or under-estimates; it loads each run's dataset as its config names it. ``--plot``
 draws q_data against the step, a panel per task and a line per group, with the data's
-discounted return as a dashed line. Reads run dirs (oscar_torchrl.train.run_files names
+discounted return as a dashed line. Reads run dirs (oscar_torchrl.run_files names
 their files) and, for ``--data-return``, their datasets.
 """
 
@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
+from oscar_torchrl import run_files
 from oscar_torchrl.data.episodes import discounted_returns
 from oscar_torchrl.report.runs import collect_jobs, group_jobs
-from oscar_torchrl.train import run_files
+from oscar_torchrl.train.algorithm1.phases import load_dataset
 from oscar_torchrl.train.algorithms import make_algorithm
-from oscar_torchrl.train.phases import load_dataset
 
 
 def q_curve(job) -> dict[int, float]:

@@ -22,7 +22,7 @@ import json
 import sys
 from pathlib import Path
 
-from oscar_torchrl.train import run_files
+from oscar_torchrl import run_files
 
 IGNORED = {run_files.STEPS_PER_S, "wall_time_s", "peak_gpu_memory_mb"}  # timings, not results
 NO_VALUE = ("", "0", None, False, 0)  # what a dropped column or key may hold (0 == 0.0)

@@ -25,7 +25,7 @@ from torchrl.objectives import CQLLoss, SACLoss, SoftUpdate
 
 from oscar_torchrl import make_actor, make_critic
 from oscar_torchrl.train.algorithms import make_algorithm
-from oscar_torchrl.train.config_groups import register_configs
+from oscar_torchrl.train.cli.config_groups import register_configs
 
 OBS, ACT, BATCH, N, HIDDEN = 17, 6, 256, 10, (256, 256, 256)
 

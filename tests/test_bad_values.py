@@ -91,7 +91,7 @@ def test_the_edges_that_are_meaningful_are_accepted(overrides):
     ],
 )
 def test_a_sweep_over_algorithms_with_one_algorithms_key_is_refused(overrides, key, having, lacking):
-    from oscar_torchrl.train.sweep_keys import check_sweep_keys
+    from oscar_torchrl.train.cli.sweep_keys import check_sweep_keys
 
     with pytest.raises(ConfigError) as caught:
         check_sweep_keys(overrides)
@@ -111,7 +111,7 @@ def test_a_sweep_over_algorithms_with_one_algorithms_key_is_refused(overrides, k
     ],
 )
 def test_sweeps_whose_keys_every_algorithm_has_pass(overrides):
-    from oscar_torchrl.train.sweep_keys import check_sweep_keys
+    from oscar_torchrl.train.cli.sweep_keys import check_sweep_keys
 
     check_sweep_keys(overrides)
 
@@ -132,7 +132,7 @@ def test_sweeps_whose_keys_every_algorithm_has_pass(overrides):
     ],
 )
 def test_the_command_line_is_checked_only_for_a_multirun_hydras_parser_takes(argv, refused):
-    from oscar_torchrl.train.sweep_keys import check_command_line
+    from oscar_torchrl.train.cli.sweep_keys import check_command_line
 
     if refused:
         with pytest.raises(ConfigError, match="is a setting of algo="):

@@ -15,7 +15,7 @@ from oscar_torchrl.data.episodes import episode_returns
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.objectives import ConservativeLoss, CQLHLoss, SACNLoss
 from oscar_torchrl.train.algorithms import ALGORITHMS, make_algorithm
-from oscar_torchrl.train.config_groups import register_configs
+from oscar_torchrl.train.cli.config_groups import register_configs
 
 OBS, ACT, B, N = 4, 2, 10, 3
 SPEC = Bounded(-1.0, 1.0, (ACT,))
@@ -324,8 +324,8 @@ def test_a_conservative_algorithm_without_a_quick_preset_inherits_its_familys(mo
     from dataclasses import dataclass, field
 
     from oscar_torchrl.train.algorithms import cql
+    from oscar_torchrl.train.cli.config_groups import experiment_preset
     from oscar_torchrl.train.config import AlgoConfig
-    from oscar_torchrl.train.config_groups import experiment_preset
 
     @dataclass
     class ToyRunConfig(cql.CQLRunConfig):

@@ -131,7 +131,7 @@ def test_the_trainers_loss_node_is_the_stores_config(algo, config, name):
     from hydra import initialize_config_dir
     from omegaconf import OmegaConf
 
-    from oscar_torchrl.train.config_groups import register_configs
+    from oscar_torchrl.train.cli.config_groups import register_configs
 
     register_configs()
     conf = Path(__file__).resolve().parents[1] / "oscar_torchrl" / "train" / "conf"
@@ -171,7 +171,7 @@ def trainer_config(*overrides):
 
     from hydra import initialize_config_dir
 
-    from oscar_torchrl.train.config_groups import register_configs
+    from oscar_torchrl.train.cli.config_groups import register_configs
 
     register_configs()
     conf = Path(__file__).resolve().parents[1] / "oscar_torchrl" / "train" / "conf"

@@ -2,7 +2,7 @@
 
 - the library (everything outside train/, report/ and tools/) imports only the library;
 - the trainer app (train/) imports the library and itself;
-- the report (report/) imports only itself and train/run_files.py, the module that names a run
+- the report (report/) imports only itself and run_files.py, the module that names a run
   dir's files: it reads run dirs, nothing else;
 - the tools (tools/) may import the library and the app, not the report.
 """
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 import oscar_torchrl
-from oscar_torchrl.train import run_files
+from oscar_torchrl import run_files
 
 PACKAGE = Path(oscar_torchrl.__file__).parent
 
@@ -68,7 +68,7 @@ def test_every_import_points_down():
     wrong = []
     for name in MODULES:
         for target in imports(name):
-            if target == "oscar_torchrl.train.run_files" and layer(name) == "report":
+            if target == "oscar_torchrl.run_files" and layer(name) == "report":
                 continue
             if layer(target) not in ALLOWED[layer(name)]:
                 wrong.append(f"{name} ({layer(name)}) imports {target} ({layer(target)})")
@@ -97,8 +97,11 @@ def test_no_import_goes_round():
 def test_the_layers_are_read_as_they_are_meant():
     # the checks above see real edges: the trainer imports the library, the report the run files
     assert "oscar_torchrl.objectives" in imports("oscar_torchrl.train.algorithms.base")
-    assert imports("oscar_torchrl.report.runs") == {"oscar_torchrl.train.run_files"}
-    assert layer("oscar_torchrl.manifold") == "library" and layer("oscar_torchrl.train.trainer") == "train"
+    assert imports("oscar_torchrl.report.runs") == {"oscar_torchrl.run_files"}
+    assert (
+        layer("oscar_torchrl.manifold") == "library"
+        and layer("oscar_torchrl.train.algorithm1.trainer") == "train"
+    )
 
 
 def calls(name: str, attribute: str, of: str) -> int:
@@ -115,7 +118,7 @@ def calls(name: str, attribute: str, of: str) -> int:
 
 def test_checkpoints_are_written_and_read_in_one_module():
     where = {name for name in MODULES for verb in ("save", "load") if calls(name, verb, "torch")}
-    assert where == {"oscar_torchrl.train.checkpoint"}
+    assert where == {"oscar_torchrl.train.run_dir.checkpoint"}
 
 
 def test_the_run_dir_lock_is_taken_in_one_place_per_kind_of_run():
@@ -126,10 +129,10 @@ def test_the_run_dir_lock_is_taken_in_one_place_per_kind_of_run():
         for name in MODULES
         if any(calls(name, verb, "run_lock") for verb in ("acquire", "holding"))
     }
-    assert takes == {"oscar_torchrl.train.hydra_callbacks": 1, "oscar_torchrl.train.entry": 1}
+    assert takes == {"oscar_torchrl.train.cli.hydra_callbacks": 1, "oscar_torchrl.train.cli.entry": 1}
     # the command line's edge runs the trainer, and the trainer knows nothing of it: no callback
-    assert "oscar_torchrl.train.trainer" in imports("oscar_torchrl.train.entry")
-    assert "oscar_torchrl.train.entry" not in imports("oscar_torchrl.train.trainer")
+    assert "oscar_torchrl.train.algorithm1.trainer" in imports("oscar_torchrl.train.cli.entry")
+    assert "oscar_torchrl.train.cli.entry" not in imports("oscar_torchrl.train.algorithm1.trainer")
 
 
 def identifiers(name: str) -> set[str]:
@@ -165,8 +168,9 @@ def strings(name: str) -> set[str]:
 
 
 GENERIC_TRAINER = (
-    "trainer", "preflight", "run_state", "loop", "checkpoint", "entry", "run_files", "hooks", "recording",
-    "phases", "algorithms.base",
+    "run_files", "train.algorithm1.trainer", "train.algorithm1.preflight", "train.algorithm1.loop",
+    "train.algorithm1.phases", "train.run_dir.run_state", "train.run_dir.checkpoint", "train.run_dir.hooks",
+    "train.run_dir.recording", "train.cli.entry", "train.algorithms.base",
 )  # fmt: skip
 
 
@@ -175,7 +179,7 @@ def test_the_generic_trainer_knows_nothing_of_oscars_vae_d_ood_and_knobs(module)
     # OSCAR's phases 2-3 are its algorithm's (build_states, batch_source, checkpoint_fields), and so
     # are its columns, row kinds, summary fields and fault points (Algorithm.train_knobs, row_kinds,
     # summary_fields; hooks.RunHooks.phase_step)
-    name = f"oscar_torchrl.train.{module}"
+    name = f"oscar_torchrl.{module}"
     # the columns earlier versions wrote, which run_files reads under their names now, are history
     found = identifiers(name) | strings(name) - set(run_files.RENAMED_METRICS)
     named = {i for i in found if {"vae", "ood", "beta"} & set(re.split(r"[^a-z]+", i.lower()))}
@@ -186,3 +190,15 @@ def test_oscars_phases_are_its_own():
     assert {"fit_vae", "build_ood", "vae", "VAE_COLUMNS"} <= identifiers(
         "oscar_torchrl.train.algorithms.oscar"
     )
+
+
+def test_no_folder_holds_more_than_12_modules():
+    """The layout shows the design: the trainer's modules are in folders by concern (Algorithm 1, the
+    run dir, the command line), none of the package's folders holding more than 12 modules directly."""
+    folders = {}
+    for path in PACKAGE.rglob("*.py"):
+        if path.name != "__init__.py":
+            folders.setdefault(path.parent.relative_to(PACKAGE.parent), []).append(path.name)
+    crowded = {str(folder): len(names) for folder, names in folders.items() if len(names) > 12}
+    assert not crowded, crowded
+    assert {"trainer.py", "loop.py"} <= set(folders[Path("oscar_torchrl/train/algorithm1")])

@@ -14,7 +14,7 @@ from conftest import ROOT, make_ted, run_report
 from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
-from oscar_torchrl.train.preemption import EXIT_INTERRUPTED, StopSignals
+from oscar_torchrl.train.run_dir.preemption import EXIT_INTERRUPTED, StopSignals
 
 TINY = [
     "env=hopper", "dataset=medium", "vae.steps=40", "train.steps=120", "eval.every=60", "eval.episodes=1",

@@ -11,7 +11,7 @@ from conftest import for_algo, make_ted, write_raw
 from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
-from oscar_torchrl.train.entry import EXIT_USER_ERROR
+from oscar_torchrl.train.cli.entry import EXIT_USER_ERROR
 
 TINY = [
     "env=hopper",

@@ -16,7 +16,7 @@ from conftest import ROOT, for_algo, make_ted
 from conftest import run_train as train
 
 from oscar_torchrl import save_d4rl_hdf5
-from oscar_torchrl.train.checkpoint import CheckpointDir
+from oscar_torchrl.train.run_dir.checkpoint import CheckpointDir
 
 TINY = [
     "env=hopper", "dataset=medium", "vae.steps=40", "eval.every=60", "eval.episodes=1",
@@ -192,11 +192,12 @@ def test_a_failed_job_writes_its_error_line_while_it_still_holds_the_run_dir(tmp
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
+    from oscar_torchrl import run_files
     from oscar_torchrl.atomic import partial_writes
-    from oscar_torchrl.train import run_files, run_lock
+    from oscar_torchrl.train.cli.config_groups import register_configs
+    from oscar_torchrl.train.cli.entry import run_from_hydra
     from oscar_torchrl.train.config import ConfigError
-    from oscar_torchrl.train.config_groups import register_configs
-    from oscar_torchrl.train.entry import run_from_hydra
+    from oscar_torchrl.train.run_dir import run_lock
 
     register_configs()
     job_dir = tmp_path / "job"
@@ -264,7 +265,7 @@ def test_resuming_an_oscar_run_from_a_checkpoint_without_a_vae_is_one_line_that_
 def test_a_checkpoint_of_another_loss_version_is_refused_in_one_line(tmp_path, data_file):
     """SAC-N's checkpoints from before the loss family hold OSCARLoss's buffer uniform_log_prob, which
     SACNLoss has not: resuming one is a line naming the step and the mismatch, not a traceback."""
-    from oscar_torchrl.train import run_files
+    from oscar_torchrl import run_files
 
     run_dir = tmp_path / "run"
     base = [*for_algo("sac-n", TINY), "algo=sac-n", "train.steps=60", f"dataset.path={data_file}"]

@@ -1,21 +1,21 @@
-"""The run dir's schema (train/run_files.py): the checkpoint record's round trip, the names, the columns."""
+"""The run dir's schema (run_files.py): the checkpoint record's round trip, the names, the columns."""
 
 import hashlib
 
 import pytest
 import torch
 
+from oscar_torchrl import run_files
 from oscar_torchrl.atomic import atomic_path, partial_writes, remove_partial_writes
 from oscar_torchrl.manifold import StateVAE
-from oscar_torchrl.train import run_files
 from oscar_torchrl.train.algorithms.oscar import (
     VAE_COLUMNS,
     VAE_ROWS,
     vae_checkpoint_fields,
     vae_from_checkpoint,
 )
-from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir, load_checkpoint
-from oscar_torchrl.train.recording import MetricsRecorder
+from oscar_torchrl.train.run_dir.checkpoint import Checkpoint, CheckpointDir, load_checkpoint
+from oscar_torchrl.train.run_dir.recording import MetricsRecorder
 
 # the payload's keys as every checkpoint so far has them on disk: a resume reads older files
 PAYLOAD_KEYS = {

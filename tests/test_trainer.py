@@ -223,7 +223,7 @@ def test_the_bc_warm_up_replaces_the_actors_loss_only_in_its_steps():
     from torchrl.data import Bounded
 
     from oscar_torchrl.train.algorithms import make_algorithm
-    from oscar_torchrl.train.config_groups import register_configs
+    from oscar_torchrl.train.cli.config_groups import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
@@ -276,7 +276,7 @@ def test_the_trainers_prioritized_sampler_takes_each_steps_td_errors():
 
 
 def test_dataset_groups_set_the_papers_alpha_and_beta_and_the_command_line_wins():
-    from oscar_torchrl.train.config_groups import register_configs
+    from oscar_torchrl.train.cli.config_groups import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
@@ -381,8 +381,8 @@ def test_the_estimation_check_leaves_training_and_the_scores_as_they_are(tmp_pat
         assert result.returncode == 0, result.stderr[-3000:]
         runs[episodes] = read_csv(run_dir / "metrics.csv")
 
+    from oscar_torchrl import run_files
     from oscar_torchrl.estimation import BIAS_KEYS
-    from oscar_torchrl.train import run_files
 
     def without_bias(rows):
         left_out = (*BIAS_KEYS, run_files.STEPS_PER_S)
@@ -517,7 +517,7 @@ def test_presets_do_not_depend_on_the_defaults_order_and_the_groups_come_from_th
     from oscar_torchrl.data.sources import bundled_tasks
     from oscar_torchrl.objectives.oscar import APPENDIX_B, appendix_b
     from oscar_torchrl.tasks import DATASET_TYPES, ENVIRONMENTS
-    from oscar_torchrl.train.config_groups import register_configs
+    from oscar_torchrl.train.cli.config_groups import register_configs
 
     register_configs()
     user_conf = tmp_path / "my_conf" / "dataset"
@@ -551,7 +551,7 @@ def test_a_runs_config_holds_only_its_own_algorithms_nodes():
     from hydra.errors import ConfigCompositionException
 
     from oscar_torchrl.train.algorithms import ALGORITHMS
-    from oscar_torchrl.train.config_groups import register_configs
+    from oscar_torchrl.train.cli.config_groups import register_configs
 
     register_configs()
     shared = {"algo", "env", "dataset", "loss", "train", "eval", "checkpoint"}
@@ -580,7 +580,7 @@ def test_a_runs_config_holds_only_its_own_algorithms_nodes():
 
 
 def test_quick_preset_composes():
-    from oscar_torchrl.train.config_groups import register_configs
+    from oscar_torchrl.train.cli.config_groups import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
@@ -714,7 +714,7 @@ def test_the_trainers_eval_env_takes_the_datasets_standardization():
     dataset's state mean and std, so a policy trained on standardized states sees them there too."""
     from oscar_torchrl.data.sources import OfflineDataset
     from oscar_torchrl.envs import make_env
-    from oscar_torchrl.train.preflight import make_checked_eval_env
+    from oscar_torchrl.train.algorithm1.preflight import make_checked_eval_env
 
     mean, std = torch.linspace(-1, 1, 11), torch.linspace(0.5, 2, 11)
     dataset = OfflineDataset(
@@ -774,7 +774,7 @@ def test_iql_trains_on_scaled_rewards_but_evaluates_raw_returns(tmp_path, hopper
 
 
 def compose_trainer_config(*overrides):
-    from oscar_torchrl.train.config_groups import register_configs
+    from oscar_torchrl.train.cli.config_groups import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "oscar_torchrl" / "train" / "conf"), version_base="1.3"):
@@ -825,7 +825,7 @@ def test_a_run_dir_of_the_schema_before_is_read_in_the_current_one_for_resume_an
 
     from oscar_torchrl.report.runs import collect_jobs
     from oscar_torchrl.train.config import ConfigError, check_resumable
-    from oscar_torchrl.train.saved_config import read_run_config
+    from oscar_torchrl.train.run_dir.saved_config import read_run_config
 
     old = ROOT / "benchmarks" / "runs" / "long-cql-halfcheetah-medium-replay-s0"
     saved = OmegaConf.load(old / "0" / "config.yaml")
@@ -848,7 +848,7 @@ def test_a_config_without_ood_direction_reads_as_null_space_for_resume_and_the_t
     from test_baselines import compose_cfg
 
     from oscar_torchrl.train.config import ConfigError, check_resumable
-    from oscar_torchrl.train.saved_config import read_run_config
+    from oscar_torchrl.train.run_dir.saved_config import read_run_config
 
     saved = OmegaConf.create(OmegaConf.to_container(compose_cfg(), resolve=True))
     del saved.ood["direction"]
@@ -864,7 +864,7 @@ def test_every_algorithms_config_of_the_schema_before_builds_its_algorithm_in_th
     """tests/data/schema_before: each algorithm's config.yaml of a 300-step run by the tree before the
     loss node became the library's; and every committed run dir's."""
     from oscar_torchrl.train.algorithms import make_algorithm
-    from oscar_torchrl.train.saved_config import read_run_config
+    from oscar_torchrl.train.run_dir.saved_config import read_run_config
 
     before = sorted((ROOT / "tests" / "data" / "schema_before").glob("*.yaml"))
     paths = before + sorted((ROOT / "benchmarks" / "runs").glob("*/*/config.yaml"))
@@ -882,7 +882,7 @@ def test_every_algorithms_config_of_the_schema_before_builds_its_algorithm_in_th
 
 def test_an_old_sac_n_run_with_an_option_sac_n_lost_is_refused_in_one_line(tmp_path):
     from oscar_torchrl.train.config import ConfigError
-    from oscar_torchrl.train.saved_config import read_run_config
+    from oscar_torchrl.train.run_dir.saved_config import read_run_config
 
     old = ROOT / "tests" / "data" / "schema_before" / "sac-n.yaml"
     saved = OmegaConf.load(old)

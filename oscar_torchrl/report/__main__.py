@@ -36,12 +36,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from oscar_torchrl import run_files
 from oscar_torchrl.report import statistics
 from oscar_torchrl.report.plots import plot_report
 from oscar_torchrl.report.runs import collect_jobs
 from oscar_torchrl.report.statistics import DEFAULT_RESAMPLES, aggregate
 from oscar_torchrl.report.tables import format_table
-from oscar_torchrl.train import run_files
 
 __all__ = ["main"]
 

@@ -4,7 +4,7 @@ A job dir is one holding .hydra/config.yaml; its config is the resolved config.y
 wrote once its inputs were checked (Hydra's own, unresolved, for a job that failed before),
 its outcome summary.json, error.txt or interrupted.txt, its learning curve and (SAC family) its
 estimation check's bias metrics.csv
-(file names in :mod:`oscar_torchrl.train.run_files`). Jobs are grouped by task (env, dataset), algorithm
+(file names in :mod:`oscar_torchrl.run_files`). Jobs are grouped by task (env, dataset), algorithm
 and any swept key (an override whose value differs between jobs).
 """
 
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
-from oscar_torchrl.train import run_files
+from oscar_torchrl import run_files
 
 __all__ = [
     "Job",

@@ -53,7 +53,7 @@ from oscar_torchrl.data.sources import generated_file_name
 from oscar_torchrl.envs import evaluate_policy, gym_id, make_env
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.tasks import DATASET_TYPES
-from oscar_torchrl.train.entry import EXIT_USER_ERROR
+from oscar_torchrl.train.cli.entry import EXIT_USER_ERROR
 
 log = logging.getLogger("oscar_torchrl.tools.collect")  # its __name__, also when run as __main__
 

@@ -38,14 +38,14 @@ def ood_embedding(run_dir: Path, samples: int = 500, alpha: float | None = None,
     Raises ConfigError for fewer than 2 samples, an alpha <= 0, or a dir that holds no training
     run, no readable checkpoint or no VAE.
     """
+    from oscar_torchrl import run_files
     from oscar_torchrl.manifold import reconstruction_error
-    from oscar_torchrl.train import run_files
+    from oscar_torchrl.train.algorithm1.phases import load_dataset
+    from oscar_torchrl.train.algorithm1.preflight import resolve_device
     from oscar_torchrl.train.algorithms.oscar import draw_ood_states, vae_from_checkpoint
-    from oscar_torchrl.train.checkpoint import Checkpoint, CheckpointDir
     from oscar_torchrl.train.config import ConfigError
-    from oscar_torchrl.train.phases import load_dataset
-    from oscar_torchrl.train.preflight import resolve_device
-    from oscar_torchrl.train.saved_config import read_run_config
+    from oscar_torchrl.train.run_dir.checkpoint import Checkpoint, CheckpointDir
+    from oscar_torchrl.train.run_dir.saved_config import read_run_config
 
     if samples < 2 or (alpha is not None and alpha <= 0):
         raise ConfigError(f"--samples must be >= 2 and --alpha > 0, got {samples} and {alpha}")
@@ -130,7 +130,7 @@ def plot(embedding: dict, out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from oscar_torchrl.train.entry import EXIT_USER_ERROR, USER_ERRORS, error_line
+    from oscar_torchrl.train.cli.entry import EXIT_USER_ERROR, USER_ERRORS, error_line
 
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter

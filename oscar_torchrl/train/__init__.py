@@ -1,7 +1,9 @@
 """The trainer app on top of the library: Algorithm 1 as a Hydra app (``oscar-train``, ``python train.py``).
 
-Its config and algorithms; the trainer (trainer, with phases, loop, preflight, entry and the
-fault points in hooks); the run dir (run_files, its schema; checkpoints, run state, lock,
-preemption, recording); and, in ``conf/``, the Hydra configs. Nothing is imported here, so that
-the report can read :mod:`oscar_torchrl.train.run_files` without loading the trainer.
+In folders by concern: ``algorithm1/`` (the trainer, top to bottom: trainer, phases, preflight,
+loop), ``run_dir/`` (checkpoints, run state, metrics, the lock, stop signals, fault points, a
+saved config read back), ``cli/`` (the Hydra entry and its callback, the stored config groups,
+the sweep checks), ``algorithms/`` (the Algorithm seam and one module per algorithm), ``config.py``
+(the nodes every run has) and ``conf/`` (the Hydra configs). The run dir's schema, which the
+report reads too, is :mod:`oscar_torchrl.run_files`. Nothing is imported here.
 """

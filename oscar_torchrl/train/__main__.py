@@ -9,10 +9,10 @@ import sys
 
 import hydra
 
+from oscar_torchrl.train.cli.config_groups import register_configs
+from oscar_torchrl.train.cli.entry import EXIT_USER_ERROR, run_from_hydra
+from oscar_torchrl.train.cli.sweep_keys import check_command_line
 from oscar_torchrl.train.config import ConfigError
-from oscar_torchrl.train.config_groups import register_configs
-from oscar_torchrl.train.entry import EXIT_USER_ERROR, run_from_hydra
-from oscar_torchrl.train.sweep_keys import check_command_line
 
 register_configs()
 

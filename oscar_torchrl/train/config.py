@@ -3,7 +3,7 @@
 :class:`RunConfig` holds the nodes every run has (algo, env, dataset, loss, train, eval,
 checkpoint and the top-level keys); each algorithm extends it with its own ``loss`` node and
 nodes of its own (``Algorithm.run_config``, oscar_torchrl/train/algorithms/), stored as the
-``algo`` group's option (:func:`oscar_torchrl.train.config_groups.register_configs`), so a
+``algo`` group's option (:func:`oscar_torchrl.train.cli.config_groups.register_configs`), so a
 run's config.yaml holds only its own algorithm's settings. The YAML files in conf/ fill these
 schemas: a typo, a wrong type or another algorithm's key in an override fails in Hydra before
 anything runs. Values that are well-typed but out of range are caught by :func:`check_config`
@@ -16,9 +16,9 @@ from typing import List, Optional
 
 from omegaconf import MISSING, OmegaConf
 
+from oscar_torchrl import run_files
 from oscar_torchrl.data.sources import D4RL_BASE_URL
 from oscar_torchrl.modules.actor_critic import HIDDEN
-from oscar_torchrl.train import run_files
 
 __all__ = [
     "GAMMA",
@@ -224,7 +224,7 @@ def resume_mode(cfg) -> str:
 
 def check_resumable(saved, current, run_dir) -> None:
     """Refuses to continue a run dir whose config.yaml (``saved``, read by
-    :func:`~oscar_torchrl.train.saved_config.read_run_config`) differs from ``current`` in a key
+    :func:`~oscar_torchrl.train.run_dir.saved_config.read_run_config`) differs from ``current`` in a key
     that changes results."""
 
     def leaves(node, prefix=""):

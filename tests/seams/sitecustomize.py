@@ -9,7 +9,7 @@ it does nothing unless one of these is set.
 - ``OSCAR_TEST_ENOSPC_AFTER=N``: every checkpoint write after the N-th fails with ENOSPC, as
   a full filesystem's would (for machines where no tmpfs can be mounted).
 
-The faults go through the trainer's hooks (oscar_torchrl.train.hooks): a FaultHooks is
+The faults go through the trainer's hooks (oscar_torchrl.train.run_dir.hooks): a FaultHooks is
 installed with ``hooks.install`` when the process itself imports that module (an import hook),
 so this file imports nothing heavy at start-up, and the other Python processes that inherit the
 environment (tools that torch or a launcher starts) are left alone. No production module reads
@@ -23,7 +23,7 @@ import os
 import signal
 import sys
 
-HOOKS = "oscar_torchrl.train.hooks"
+HOOKS = "oscar_torchrl.train.run_dir.hooks"
 _fault = os.environ.get("OSCAR_FAULT")
 _enospc_after = os.environ.get("OSCAR_TEST_ENOSPC_AFTER")
 
@@ -70,7 +70,7 @@ def _install(hooks) -> None:
 
 
 class _AfterHooksImport(importlib.abc.MetaPathFinder):
-    """Runs _install on oscar_torchrl.train.hooks once it is loaded."""
+    """Runs _install on oscar_torchrl.train.run_dir.hooks once it is loaded."""
 
     def find_spec(self, name, path, target=None):
         if name != HOOKS:

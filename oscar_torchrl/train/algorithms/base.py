@@ -25,9 +25,9 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.objectives import LossModule, SoftUpdate
 
+from oscar_torchrl import run_files
 from oscar_torchrl.data import JointBatchSource, make_dataset_buffer
 from oscar_torchrl.objectives import check_hyperparameters
-from oscar_torchrl.train import run_files
 from oscar_torchrl.train.config import ConfigError, RunConfig, check_against_data
 
 __all__ = ["Agent", "Algorithm", "UpdateStep"]

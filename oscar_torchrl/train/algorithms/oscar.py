@@ -25,10 +25,10 @@ from oscar_torchrl.manifold import (
 from oscar_torchrl.objectives import OSCARLoss
 from oscar_torchrl.objectives.oscar import appendix_b
 from oscar_torchrl.signature_configs import signature_config
-from oscar_torchrl.train import hooks
 from oscar_torchrl.train.algorithms.conservative import ConservativeSAC, ConservativeTrainNode
 from oscar_torchrl.train.algorithms.sac_n import SACNRunConfig
 from oscar_torchrl.train.config import GAMMA, AlgoConfig, ConfigError, check_rates, finite_positive
+from oscar_torchrl.train.run_dir import hooks
 
 __all__ = [
     "OSCAR",
@@ -112,7 +112,7 @@ def fit_vae(
     """The state VAE, fitted with the ``vae`` node's sizes; its losses recorded 20 times in
     ``recorder`` (the run's MetricsRecorder).
 
-    ``stop`` (a :class:`~oscar_torchrl.train.preemption.StopSignals`) is checked after each step:
+    ``stop`` (a :class:`~oscar_torchrl.train.run_dir.preemption.StopSignals`) is checked after each step:
     nothing is checkpointed yet, so a stop loses the fit and a resume starts it again.
     """
     bar = tqdm(total=vae_cfg.steps, desc="VAE", disable=not progress, dynamic_ncols=True)

@@ -20,4 +20,4 @@ hydra:
     chdir: false
   callbacks:
     check_output_dir:
-      _target_: oscar_torchrl.train.hydra_callbacks.CheckOutputDir
+      _target_: oscar_torchrl.train.cli.hydra_callbacks.CheckOutputDir

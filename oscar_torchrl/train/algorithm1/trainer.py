@@ -1,6 +1,6 @@
 """OSCAR's trainer: Algorithm 1 read top to bottom in :func:`run_algorithm`.
 
-1. D           :func:`~oscar_torchrl.train.phases.load_dataset`, in TorchRL's TED layout
+1. D           :func:`~oscar_torchrl.train.algorithm1.phases.load_dataset`, in TorchRL's TED layout
                (optionally standardized);
 2-3.           the algorithm's own phases, ``Algorithm.build_states``: for OSCAR the VAE
                (:func:`~oscar_torchrl.train.algorithms.oscar.fit_vae`, Alg. 1 lines 2-5) and
@@ -9,18 +9,18 @@
                its batch source, ``Algorithm.batch_source``;
 4. the agent   ``Algorithm.make_agent``: for OSCAR, SAC with N critics and OSCARLoss, one Adam,
                SoftUpdate;
-5. training    :func:`~oscar_torchrl.train.loop.train`, the gradient steps (lines 7-12),
+5. training    :func:`~oscar_torchrl.train.algorithm1.loop.train`, the gradient steps (lines 7-12),
                evaluating every ``eval.every`` steps and checkpointing every
                ``checkpoint.every`` steps.
 
-Before phase 1 the run is checked and its outputs opened (:mod:`~oscar_torchrl.train.preflight`);
+Before phase 1 the run is checked and its outputs opened (:mod:`~oscar_torchrl.train.algorithm1.preflight`);
 the command line's edge, which checks the inputs, takes the run dir's lock and turns each error
-into one line and an exit code, is :mod:`~oscar_torchrl.train.entry`. ``algo=`` picks the
+into one line and an exit code, is :mod:`~oscar_torchrl.train.cli.entry`. ``algo=`` picks the
 algorithm (:mod:`oscar_torchrl.train.algorithms`): the baselines (cql, sac-n, td3bc, iql) build
 their own loss and update step in phase 4 and skip phases 2 and 3; the rest of the run is the
 same for all of them.
 
-Checkpoints hold everything a resume needs (:mod:`~oscar_torchrl.train.checkpoint`),
+Checkpoints hold everything a resume needs (:mod:`~oscar_torchrl.train.run_dir.checkpoint`),
 so a resumed run on CPU ends with the same metrics as an uninterrupted one.
 """
 
@@ -34,15 +34,15 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig
 
+from oscar_torchrl import run_files
 from oscar_torchrl.atomic import atomic_write_text
-from oscar_torchrl.train import run_files
+from oscar_torchrl.train.algorithm1.loop import train
+from oscar_torchrl.train.algorithm1.phases import load_dataset
+from oscar_torchrl.train.algorithm1.preflight import make_checked_eval_env, open_outputs, set_up_device
 from oscar_torchrl.train.algorithms import Algorithm
-from oscar_torchrl.train.checkpoint import open_checkpoints, restore, save_checkpoint
-from oscar_torchrl.train.loop import train
-from oscar_torchrl.train.phases import load_dataset
-from oscar_torchrl.train.preemption import StopSignals
-from oscar_torchrl.train.preflight import make_checked_eval_env, open_outputs, set_up_device
-from oscar_torchrl.train.run_state import RunState
+from oscar_torchrl.train.run_dir.checkpoint import open_checkpoints, restore, save_checkpoint
+from oscar_torchrl.train.run_dir.preemption import StopSignals
+from oscar_torchrl.train.run_dir.run_state import RunState
 
 __all__ = ["run_algorithm", "write_summary"]
 
@@ -50,13 +50,13 @@ log = logging.getLogger(__name__)
 
 
 def run_algorithm(algorithm: Algorithm, run_dir: Path, stop: StopSignals | None = None) -> dict:
-    """Algorithm 1, top to bottom, for the algorithm :func:`~oscar_torchrl.train.preflight.check_inputs`
+    """Algorithm 1, top to bottom, for the algorithm :func:`~oscar_torchrl.train.algorithm1.preflight.check_inputs`
     returned (holding the run's config), in ``run_dir`` whose lock is held. Returns the summary that
     is also written to summary.json.
 
-    ``stop`` (entered by :func:`~oscar_torchrl.train.entry.run_from_hydra`) turns SIGTERM, SIGUSR2,
+    ``stop`` (entered by :func:`~oscar_torchrl.train.cli.entry.run_from_hydra`) turns SIGTERM, SIGUSR2,
     SIGINT and SIGHUP into a checkpoint at the next safe point and
-    :class:`~oscar_torchrl.train.preemption.RunInterrupted`.
+    :class:`~oscar_torchrl.train.run_dir.preemption.RunInterrupted`.
     """
     start_time = time.time()
     stop = stop if stop is not None else StopSignals()  # not entered: never requested

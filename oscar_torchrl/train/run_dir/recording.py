@@ -9,8 +9,8 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from oscar_torchrl import run_files
 from oscar_torchrl.atomic import atomic_path
-from oscar_torchrl.train import run_files
 from oscar_torchrl.train.config import ConfigError
 
 __all__ = ["MetricsRecorder", "make_torchrl_logger"]

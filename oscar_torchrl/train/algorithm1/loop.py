@@ -9,15 +9,16 @@ import time
 
 from tqdm.auto import tqdm
 
+from oscar_torchrl import run_files
 from oscar_torchrl.atomic import atomic_write_text
 from oscar_torchrl.data import JointBatchSource
-from oscar_torchrl.train import hooks, run_files
+from oscar_torchrl.train.algorithm1.phases import evaluate
 from oscar_torchrl.train.algorithms import Agent, Algorithm
-from oscar_torchrl.train.checkpoint import CheckpointDir, TrainingDiverged, save_checkpoint
-from oscar_torchrl.train.phases import evaluate
-from oscar_torchrl.train.preemption import RunInterrupted, StopSignals
-from oscar_torchrl.train.recording import MetricsRecorder
-from oscar_torchrl.train.run_state import RunState
+from oscar_torchrl.train.run_dir import hooks
+from oscar_torchrl.train.run_dir.checkpoint import CheckpointDir, TrainingDiverged, save_checkpoint
+from oscar_torchrl.train.run_dir.preemption import RunInterrupted, StopSignals
+from oscar_torchrl.train.run_dir.recording import MetricsRecorder
+from oscar_torchrl.train.run_dir.run_state import RunState
 
 __all__ = ["check_finite", "train"]
 

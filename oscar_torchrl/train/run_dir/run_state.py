@@ -1,8 +1,8 @@
 """A training run's state beside its networks: the step, the evaluation scalars and the logging
 accumulators of the interval in progress.
 
-Its round trip through a checkpoint is :func:`~oscar_torchrl.train.checkpoint.capture` and
-:func:`~oscar_torchrl.train.checkpoint.restore`; on CPU a resumed run ends with the same
+Its round trip through a checkpoint is :func:`~oscar_torchrl.train.run_dir.checkpoint.capture` and
+:func:`~oscar_torchrl.train.run_dir.checkpoint.restore`; on CPU a resumed run ends with the same
 metrics as an uninterrupted one.
 """
 

@@ -9,9 +9,9 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from oscar_torchrl.train import run_lock
+from oscar_torchrl.train.cli.entry import EXIT_USER_ERROR
 from oscar_torchrl.train.config import lock_wait_seconds
-from oscar_torchrl.train.entry import EXIT_USER_ERROR
+from oscar_torchrl.train.run_dir import run_lock
 
 __all__ = ["CheckOutputDir"]
 

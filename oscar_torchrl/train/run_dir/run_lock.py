@@ -27,7 +27,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from oscar_torchrl.train import run_files
+from oscar_torchrl import run_files
 
 __all__ = ["RunDirLocked", "acquire", "release", "holding"]
 

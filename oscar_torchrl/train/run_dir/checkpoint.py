@@ -24,11 +24,12 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig
 
+from oscar_torchrl import run_files
 from oscar_torchrl.atomic import atomic_path, remove_partial_writes
-from oscar_torchrl.train import hooks, run_files
 from oscar_torchrl.train.config import ConfigError, check_resumable, resume_mode
-from oscar_torchrl.train.run_state import RunState
-from oscar_torchrl.train.saved_config import read_run_config
+from oscar_torchrl.train.run_dir import hooks
+from oscar_torchrl.train.run_dir.run_state import RunState
+from oscar_torchrl.train.run_dir.saved_config import read_run_config
 
 __all__ = [
     "Checkpoint",
@@ -92,7 +93,7 @@ def load_checkpoint(path: str | os.PathLike, map_location=None) -> dict:
 
 
 class CheckpointDir:
-    """The checkpoints of one run in ``directory``, named by :func:`~oscar_torchrl.train.run_files.checkpoint_name`.
+    """The checkpoints of one run in ``directory``, named by :func:`~oscar_torchrl.run_files.checkpoint_name`.
 
     A checkpoint is complete before the older ones are pruned, so a kill at any
     moment leaves the last good checkpoint in place.

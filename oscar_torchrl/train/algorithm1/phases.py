@@ -18,16 +18,17 @@ import torch
 from omegaconf import DictConfig
 from tqdm.auto import tqdm
 
+from oscar_torchrl import run_files
 from oscar_torchrl.data import D4RLFormatError
 from oscar_torchrl.data.episodes import first_episodes
 from oscar_torchrl.data.hdf5 import check_sha256
 from oscar_torchrl.data.scores import normalize_return
 from oscar_torchrl.data.sources import OfflineDataset, resolve_dataset
 from oscar_torchrl.envs import evaluate_policy
-from oscar_torchrl.train import hooks, run_files
 from oscar_torchrl.train.config import ConfigError
-from oscar_torchrl.train.recording import MetricsRecorder
-from oscar_torchrl.train.run_state import RunState
+from oscar_torchrl.train.run_dir import hooks
+from oscar_torchrl.train.run_dir.recording import MetricsRecorder
+from oscar_torchrl.train.run_dir.run_state import RunState
 
 __all__ = ["STATE_STD_EPS", "evaluation_seed", "load_dataset", "evaluate"]
 

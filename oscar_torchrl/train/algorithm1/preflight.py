@@ -9,14 +9,14 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from oscar_torchrl import run_files
 from oscar_torchrl.atomic import atomic_write_text
 from oscar_torchrl.data.sources import OfflineDataset
 from oscar_torchrl.envs import make_env
-from oscar_torchrl.train import run_files
 from oscar_torchrl.train.algorithms import Algorithm, make_algorithm
-from oscar_torchrl.train.checkpoint import Checkpoint
 from oscar_torchrl.train.config import ConfigError, check_config
-from oscar_torchrl.train.recording import MetricsRecorder, make_torchrl_logger
+from oscar_torchrl.train.run_dir.checkpoint import Checkpoint
+from oscar_torchrl.train.run_dir.recording import MetricsRecorder, make_torchrl_logger
 
 __all__ = [
     "resolve_device",

@@ -17,20 +17,21 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
+from oscar_torchrl import run_files
 from oscar_torchrl.atomic import WRITE_ERRORS, atomic_write_text
 from oscar_torchrl.data import ChecksumMismatch, D4RLFormatError
 from oscar_torchrl.data.sources import DatasetNotFound
-from oscar_torchrl.train import run_files, run_lock
-from oscar_torchrl.train.checkpoint import (
+from oscar_torchrl.train.algorithm1.preflight import check_inputs
+from oscar_torchrl.train.algorithm1.trainer import run_algorithm
+from oscar_torchrl.train.config import ConfigError, lock_wait_seconds
+from oscar_torchrl.train.run_dir import run_lock
+from oscar_torchrl.train.run_dir.checkpoint import (
     CheckpointDir,
     IncompatibleCheckpoint,
     TrainingDiverged,
     UnsafeCheckpoint,
 )
-from oscar_torchrl.train.config import ConfigError, lock_wait_seconds
-from oscar_torchrl.train.preemption import EXIT_INTERRUPTED, RunInterrupted, StopSignals
-from oscar_torchrl.train.preflight import check_inputs
-from oscar_torchrl.train.trainer import run_algorithm
+from oscar_torchrl.train.run_dir.preemption import EXIT_INTERRUPTED, RunInterrupted, StopSignals
 
 __all__ = [
     "EXIT_USER_ERROR",
@@ -90,7 +91,7 @@ def write_error_message(err: OSError, run_dir: Path) -> str:
 
 
 def run_from_hydra(cfg: DictConfig) -> float:
-    """train.py's body: :func:`~oscar_torchrl.train.trainer.run_algorithm` in Hydra's output dir, once
+    """train.py's body: :func:`~oscar_torchrl.train.algorithm1.trainer.run_algorithm` in Hydra's output dir, once
     the inputs are checked and under the run dir's lock; returns the final normalized score.
 
     The lock is taken once per kind of run: a single run's by the CheckOutputDir callback, before

@@ -9,7 +9,7 @@ benchmarks/) takes the names from here.
 ``metrics.csv``           one row per log interval and evaluation (:data:`KINDS`), and the
                           rows of an algorithm's own phases (``Algorithm.row_kinds``)
 ``summary.json``          written when the run finishes
-``checkpoints/``          ``step_<step, 9 digits>.pt``, each a :class:`~oscar_torchrl.train.checkpoint.Checkpoint`
+``checkpoints/``          ``step_<step, 9 digits>.pt``, each a :class:`~oscar_torchrl.train.run_dir.checkpoint.Checkpoint`
 ``diverged.json``         the interval's mean metrics, when a loss became NaN or inf
 ``error.txt``             a failed multirun job's one-line error
 ``interrupted.txt``       the line of a run a signal stopped, until it is resumed
@@ -96,7 +96,7 @@ def checkpoint_step(name: str) -> int | None:
 # ---- metrics.csv ---------------------------------------------------------------------------------
 
 #: the kinds of row every run writes, and who writes them: ``train`` the training loop
-#: (train/loop.py), once per ``train.log_every`` steps; ``eval`` each evaluation (phases.evaluate).
+#: (oscar_torchrl/train/algorithm1/loop.py), once per ``train.log_every`` steps; ``eval`` each evaluation (phases.evaluate).
 #: An algorithm with phases of its own adds its kinds (``Algorithm.row_kinds``: OSCAR's ``vae``).
 TRAIN, EVAL = KINDS = ("train", "eval")
 KEY_COLUMNS = ("step", "kind")  # every row's
