@@ -321,19 +321,12 @@ def test_a_conservative_algorithm_without_a_quick_preset_inherits_its_familys(mo
     """+experiment=quick sets N = 4 for every conservative algorithm: cql and a new variant that has
     no experiment_algo/quick/<name>.yaml run with the family's conservative.yaml, oscar with its own
     (which extends it); sac-n, which has no Eq. 8, gets none."""
-    from dataclasses import dataclass, field
-
     from oscar_torchrl.train.algorithms import cql
     from oscar_torchrl.train.cli.config_groups import experiment_preset
-    from oscar_torchrl.train.config import AlgoConfig
-
-    @dataclass
-    class ToyRunConfig(cql.CQLRunConfig):
-        algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="toy"))
 
     class Toy(cql.CQL):
-        name = "toy"
-        run_config = ToyRunConfig
+        name = "toy"  # written once: the run config's algo node takes it
+        run_config = cql.CQLRunConfig
 
     monkeypatch.setitem(ALGORITHMS, "toy", Toy)
     presets = {name: experiment_preset(algo, "quick") for name, algo in ALGORITHMS.items()}
@@ -344,3 +337,20 @@ def test_a_conservative_algorithm_without_a_quick_preset_inherits_its_familys(mo
         quick, plain = compose_cfg(f"algo={name}", "+experiment=quick"), compose_cfg(f"algo={name}")
         assert (quick.loss.num_random, plain.loss.num_random) == (4, 10), name
     assert compose_cfg("algo=oscar", "+experiment=quick").vae.steps == 2000
+
+
+def test_each_algorithm_writes_its_name_once():
+    """The class's name is its run config's algo node's: no algorithm module writes it again, and a
+    class that sets a run config without a name is refused at its definition."""
+    from omegaconf import OmegaConf
+
+    from oscar_torchrl.train.algorithms.base import Algorithm
+
+    for name, algorithm in ALGORITHMS.items():
+        assert algorithm.name == name == OmegaConf.structured(algorithm.run_config).algo.name
+        source = (
+            ROOT / "oscar_torchrl" / "train" / "algorithms" / f"{name.replace('-', '_')}.py"
+        ).read_text()
+        assert source.count(f'name = "{name}"') == 1 and "AlgoConfig(name=" not in source, name
+    with pytest.raises(TypeError, match="Nameless sets run_config but not name"):
+        type("Nameless", (Algorithm,), {"run_config": ALGORITHMS["cql"].run_config})

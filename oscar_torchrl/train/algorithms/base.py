@@ -14,6 +14,7 @@ trainer's, shared by all of them.
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -28,7 +29,7 @@ from torchrl.objectives import LossModule, SoftUpdate
 from oscar_torchrl import run_files
 from oscar_torchrl.data import JointBatchSource, make_dataset_buffer
 from oscar_torchrl.objectives import check_hyperparameters
-from oscar_torchrl.train.config import ConfigError, RunConfig, check_against_data
+from oscar_torchrl.train.config import AlgoConfig, ConfigError, RunConfig, check_against_data
 
 __all__ = ["Agent", "Algorithm", "UpdateStep"]
 
@@ -56,7 +57,8 @@ class Algorithm:
     """One algorithm the trainer can run, ``algo=<name>``, built from the run's config."""
 
     name: ClassVar[str]
-    #: the schema of a run of this algorithm: RunConfig with the algorithm's own nodes
+    #: the schema of a run of this algorithm: RunConfig with the algorithm's own nodes; its ``algo``
+    #: node's name is :attr:`name`, set here when the class is defined (each name is written once)
     run_config: ClassVar[type[RunConfig]]
     #: the checkpoint fields a resume cannot do without (checkpoint_fields' keys that must not be None)
     checkpoint_keys: ClassVar[tuple[str, ...]] = ()
@@ -73,6 +75,22 @@ class Algorithm:
 
     def __init__(self, cfg: DictConfig) -> None:
         self.cfg = cfg
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        own = vars(cls)
+        if "run_config" not in own:
+            return
+        if "name" not in own:
+            raise TypeError(f"{cls.__name__} sets run_config but not name, the algo= name it runs under")
+        name, schema = cls.name, cls.run_config
+        algo = dataclasses.field(default_factory=lambda: AlgoConfig(name=name))
+        cls.run_config = dataclasses.make_dataclass(
+            schema.__name__,
+            [("algo", AlgoConfig, algo)],
+            bases=(schema,),
+            namespace={"__module__": schema.__module__, "__doc__": schema.__doc__},
+        )
 
     @classmethod
     def train_metrics(cls) -> tuple[str, ...]:

@@ -8,14 +8,13 @@ from oscar_torchrl.loss_configs import CQLHLossConfig
 from oscar_torchrl.objectives import CQLHLoss
 from oscar_torchrl.train.algorithms.conservative import ConservativeSAC, ConservativeTrainNode
 from oscar_torchrl.train.algorithms.sac_n import SACNRunConfig
-from oscar_torchrl.train.config import GAMMA, AlgoConfig
+from oscar_torchrl.train.config import GAMMA
 
 __all__ = ["CQL", "CQLRunConfig"]
 
 
 @dataclass
 class CQLRunConfig(SACNRunConfig):
-    algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="cql"))
     # CQLHLoss's defaults: weight 5, 3 critics like OSCAR (loss.num_qvalue_nets=2 is the usual
     # 2-critic CQL), loss.next_state_actions=true draws reference CQL's next-state actions
     loss: CQLHLossConfig = field(default_factory=lambda: CQLHLossConfig(gamma=GAMMA))

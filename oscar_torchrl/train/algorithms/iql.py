@@ -13,7 +13,6 @@ from oscar_torchrl.data.episodes import episode_returns
 from oscar_torchrl.modules.actor_critic import make_actor, make_critic
 from oscar_torchrl.train.algorithms.base import Agent, Algorithm, parameters
 from oscar_torchrl.train.config import (
-    AlgoConfig,
     ConfigError,
     RunConfig,
     check_rates,
@@ -33,7 +32,6 @@ class IQLConfig:
 
 @dataclass
 class IQLRunConfig(RunConfig):
-    algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="iql"))
     iql: IQLConfig = field(default_factory=IQLConfig)
 
 

@@ -27,7 +27,7 @@ from oscar_torchrl.objectives.oscar import appendix_b
 from oscar_torchrl.signature_configs import signature_config
 from oscar_torchrl.train.algorithms.conservative import ConservativeSAC, ConservativeTrainNode
 from oscar_torchrl.train.algorithms.sac_n import SACNRunConfig
-from oscar_torchrl.train.config import GAMMA, AlgoConfig, ConfigError, check_rates, finite_positive
+from oscar_torchrl.train.config import GAMMA, ConfigError, check_rates, finite_positive
 from oscar_torchrl.train.run_dir import hooks
 
 __all__ = [
@@ -86,7 +86,6 @@ OODConfig = signature_config(
 
 @dataclass
 class OSCARRunConfig(SACNRunConfig):
-    algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="oscar"))
     # OSCARLoss's defaults, but beta: the dataset's Appendix B preset
     loss: OSCARLossConfig = field(
         default_factory=lambda: OSCARLossConfig(gamma=GAMMA, beta=II("oscar_appendix_b:beta,${dataset.name}"))

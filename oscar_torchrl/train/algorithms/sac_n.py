@@ -15,7 +15,6 @@ from oscar_torchrl.objectives import SACNLoss
 from oscar_torchrl.train.algorithms.base import Agent, Algorithm, UpdateStep
 from oscar_torchrl.train.config import (
     GAMMA,
-    AlgoConfig,
     ConfigError,
     EvalConfig,
     RunConfig,
@@ -54,7 +53,6 @@ class SACNEvalNode(EvalConfig):
 class SACNRunConfig(RunConfig):
     """The SAC family's run: oscar and cql extend it with their own loss and train nodes."""
 
-    algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="sac-n"))
     # the library's config of the loss (each default its constructor's), with Table A1's discount
     loss: SACNLossConfig = field(default_factory=lambda: SACNLossConfig(gamma=GAMMA))
     train: SACNTrainNode = field(default_factory=SACNTrainNode)

@@ -13,7 +13,7 @@ from torchrl.objectives import TD3BCLoss
 
 from oscar_torchrl.modules.actor_critic import make_critic
 from oscar_torchrl.train.algorithms.base import Agent, Algorithm, UpdateStep
-from oscar_torchrl.train.config import AlgoConfig, ConfigError, DatasetConfig, RunConfig
+from oscar_torchrl.train.config import ConfigError, DatasetConfig, RunConfig
 
 __all__ = ["TD3BC", "TD3BCConfig", "TD3BCRunConfig", "make_deterministic_actor"]
 
@@ -28,7 +28,6 @@ class TD3BCConfig:
 
 @dataclass
 class TD3BCRunConfig(RunConfig):
-    algo: AlgoConfig = field(default_factory=lambda: AlgoConfig(name="td3bc"))
     dataset: DatasetConfig = field(default_factory=lambda: DatasetConfig(normalize_states=True))
     td3bc: TD3BCConfig = field(default_factory=TD3BCConfig)
 
