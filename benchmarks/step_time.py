@@ -6,8 +6,9 @@ Each step is the loss forward and backward, the Adam step and the target update.
 OSCAR's is the trainer's own (the algorithm's make_agent + make_update_step, its default config);
 CQL's and SAC's are TorchRL's losses with a plain Adam, as in TorchRL's recipes.
 The trainer's SAC-N (SACNLoss, no D_ood) runs beside SACLoss with 3
-critics: the SAC half of OSCARLoss against TorchRL's own, the same maths (tested).
-After warm-up the four alternate step by step in one process, so machine noise
+critics: the SAC half of OSCARLoss against TorchRL's own, the same maths (tested); OSCAR at
+beta 0 (the paper's ablation) beside SAC-N, which it should cost.
+After warm-up the five alternate step by step in one process, so machine noise
 hits them alike; the medians, the OSCAR/CQL and SAC-N/SACLoss ratios are printed, with OSCAR's
 achieved GFLOP/s (MLP FLOPs only) against the faster of a dense bmm and
 per-critic mm of the step's shapes.
@@ -67,10 +68,11 @@ def trainer_config(*overrides):
 
 def make_step(kind, device, compile=False, precision="fp32", cudagraphs=False):
     spec = Bounded(-1.0, 1.0, (ACT,), device=device)
-    if kind in ("oscar", "sac-n"):
+    if kind in ("oscar", "oscar-beta0", "sac-n"):
         # exactly the trainer's step: the algorithm's make_agent (its loss, fused Adam, SoftUpdate) and
-        # make_update_step
-        cfg = trainer_config(f"algo={kind}")
+        # make_update_step; oscar-beta0 is OSCAR at loss.beta=0, the paper's ablation
+        algo = kind.removesuffix("-beta0")
+        cfg = trainer_config(f"algo={algo}", *(["loss.beta=0"] if kind.endswith("-beta0") else []))
         cfg.cudagraphs, cfg.compile, cfg.train.precision = cudagraphs, compile, precision
         algorithm = make_algorithm(cfg)
         update = algorithm.make_update_step(algorithm.make_agent(OBS, spec, device))
@@ -199,6 +201,7 @@ def main():
         "cql": make_step("cql", device),
         "sac3": make_step("sac3", device),
         "sac-n": make_step("sac-n", device),
+        "oscar-beta0": make_step("oscar-beta0", device),
     }
     for _ in range(args.warmup):
         for step in steps.values():
@@ -221,6 +224,7 @@ def main():
         ("cql", "CQLLoss, 2 critics"),
         ("sac3", "SACLoss, 3 critics"),
         ("sac-n", "SAC-N (SACNLoss)"),
+        ("oscar-beta0", "OSCAR at beta 0"),
     ):
         t = sorted(times[kind])
         print(
@@ -233,6 +237,8 @@ def main():
     print(
         f"  SAC-N/SACLoss ratio {sac_n / sac:.3f} (SACNLoss, the base of OSCARLoss, against TorchRL's SACLoss)"
     )
+    beta0 = statistics.median(times["oscar-beta0"])
+    print(f"  OSCAR at beta 0: {beta0 / oscar:.3f} of OSCAR's step, {beta0 / sac_n:.3f} of SAC-N's")
     if device.type == "cuda":
         print(
             f"  peak GPU memory {torch.cuda.max_memory_allocated(device) / 2**20:.0f} MiB (all three losses)"
