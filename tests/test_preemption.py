@@ -183,6 +183,9 @@ def test_a_second_signal_exits_at_once_and_leaves_nothing_broken(tmp_path, data_
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # a suite started in the background of a non-interactive shell inherits SIGINT ignored, which
+        # the run (rightly) keeps ignored: the child gets SIGINT's default, as a terminal's run has
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     metrics = run_dir / "metrics.csv"
     deadline = time.time() + 120
